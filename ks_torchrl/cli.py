@@ -115,6 +115,36 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_figures(args) -> int:
+    from .figures import EXPERIMENTS, format_summary, make_figures
+
+    named = {}
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"argument {item!r} is not of the form key=value")
+        named[key] = value
+    valid = {"target", "out", "experiments", "n", "t_end", "t_uncontrolled", "E1", "E2", "E3"}
+    if set(named) - valid:
+        raise SystemExit(f"unknown arguments {sorted(set(named) - valid)}; figures takes "
+                         f"{', '.join(f'{k}=' for k in sorted(valid))}")
+    experiments = named["experiments"].split(",") if "experiments" in named else EXPERIMENTS
+    try:
+        result = make_figures(
+            target=named.get("target", "E2"), out=named.get("out", "runs/figures"), experiments=experiments,
+            n=int(named.get("n", 15)), t_end=float(named.get("t_end", 100.0)),
+            t_uncontrolled=float(named.get("t_uncontrolled", 3000.0)),
+            policies={t: named[t] for t in ("E1", "E2", "E3") if t in named},
+            log=lambda *a: print(*a, file=sys.stderr))
+    except ValueError as err:
+        print(f"ks-torchrl figures: {err}", file=sys.stderr)
+        return 2
+    text = "\n".join([f"wrote {path}" for path in result["written"].values()]
+                     + ([format_summary(result["summary"]["rows"])] if result["summary"]["rows"] else []))
+    _print(result, args.json, text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ks-torchrl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -148,6 +178,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("figures", help="the paper's figures and the LQR/LQG comparison: target=E1|E2|E3|all "
+                                       "[experiments=a,b] [n=15] [t_end=100] [out=runs/figures] [E2=<policy.pt>]")
+    p.add_argument("overrides", nargs="*")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_figures)
     return parser
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictModuleBase
 
 from .agents.ddpg import make_actor_critic, make_env
 from .checkpoint import POLICY_FORMAT, load_checked
@@ -35,12 +36,22 @@ def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> 
 
 @torch.no_grad()
 def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345, initial=None,
-               critic=None, env=None, bank_seed: int | None = None) -> dict:
-    """Closed-loop runs; returns distances, actions, values (if ``critic``) and times, all per control step."""
+               critic=None, env=None, bank_seed: int | None = None, control_from: float = 0.0) -> dict:
+    """Closed-loop runs; returns distances, actions, values (if ``critic``) and times, all per control step.
+
+    ``control_from``: the actuation is zero before this time (the paper switches control on at
+    t = 20); the policy still runs, so recurrent estimators start at the switch (see
+    :class:`SwitchOn`). A policy with a ``make_tensordict_primer`` method (LQG, TorchRL's
+    recurrent modules) gets its primer appended to the env.
+    """
     control_dt = cfg.env.control_interval * 0.05
     steps = int(math.ceil(t_end / control_dt))
     env = env or make_env(cfg, batch=n, train=False, initial=initial, horizon=steps + 1, seed=seed,
                           include_state=True, divergence_threshold=1e6, bank_seed=bank_seed)
+    if hasattr(policy, "make_tensordict_primer"):
+        env = env.append_transform(policy.make_tensordict_primer())
+    if control_from > 0:
+        policy = SwitchOn(policy, int(round(control_from / control_dt)))
     td = env.reset()
     d0 = td["distance"].clone()
     traj = env.rollout(steps, policy, tensordict=td, auto_reset=False, break_when_any_done=False)
@@ -51,6 +62,29 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     if critic is not None:
         out["value"] = critic(traj.select(*critic.in_keys).clone())["state_action_value"][..., 0]
     return out
+
+
+class SwitchOn(TensorDictModuleBase):
+    """``policy`` with its outputs zeroed while ``step_count < start_step``: the controller is off.
+
+    Every output is zeroed, not only the action, so an estimator state (LQG) is still at its
+    initial value when the controller starts, as for a controller switched on at that time.
+    """
+
+    def __init__(self, policy, start_step: int):
+        super().__init__()
+        self.policy, self.start_step = policy, int(start_step)
+        self.in_keys = list(dict.fromkeys([*policy.in_keys, "step_count"]))
+        self.out_keys = list(policy.out_keys)
+
+    def forward(self, td):
+        off = td.get("step_count") < self.start_step          # (*batch, 1)
+        td = self.policy(td)
+        for key in self.out_keys:
+            value = td.get(key)
+            mask = off.reshape(*off.shape[:-1], *([1] * (value.dim() - off.dim() + 1)))
+            td.set(key, torch.where(mask, torch.zeros_like(value), value))
+        return td
 
 
 def evaluate_policy(cfg: DictConfig, actor, n: int | None = None, t_end: float | None = None,
@@ -97,4 +131,4 @@ def load_policy(path, target: str | None = None):
     return cfg, actor.eval(), critic.eval()
 
 
-__all__ = ["evaluate_policy", "hit_times", "load_policy", "run_policy"]
+__all__ = ["SwitchOn", "evaluate_policy", "hit_times", "load_policy", "run_policy"]

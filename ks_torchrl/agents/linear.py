@@ -1,0 +1,188 @@
+r"""Model-based baselines of the paper's appendix A: LQR (full state) and LQG (4 sensors).
+
+**Linear model.** About an equilibrium :math:`v_E`, the deviation :math:`e = v - v_E` obeys
+:math:`\dot e = J e + \Pi\Phi^\top a` and the sensors read :math:`y - y_E = S^\top e`, with
+:math:`J` the Jacobian of the KS right-hand side (:meth:`SpectralSolver.jacobian`),
+:math:`\Phi` the actuator shapes, :math:`\Pi` the removal of the spatial mean (the solver removes
+the mean of the forcing) and :math:`S` the sensor evaluation matrix.
+
+**Reduced state.** The mean mode is conserved and no zero-mean forcing reaches it: its
+eigenvalue 0 is uncontrollable, so the pair is not stabilisable in :math:`\mathbb R^N` and no
+Riccati solver accepts it. The state is therefore written in an orthonormal basis
+:math:`Q \in \mathbb R^{N\times(N-1)}` of the zero-mean subspace, :math:`e = \sqrt N\,Q z`,
+so that :math:`\|z\|_2` is the RMS distance :math:`d` of the env. The translation mode
+:math:`\partial_x v_E` (the other eigenvalue 0 at an equilibrium) is kept: the actuators and
+sensors break the translation symmetry, so it is controllable and observable, and the Riccati
+solvers accept it (checked by the tests through the closed-loop eigenvalues).
+
+**Gains.** The continuous LQR gain minimises :math:`\int d^2 + r\,|a|^2\,dt`
+(``scipy.linalg.solve_continuous_are``). The env holds each action for
+:math:`T = ` ``control_interval`` :math:`\times\,\Delta t`, so the deployed controllers use the
+zero-order-hold discretisation :math:`A_d = e^{AT}`, :math:`B_d = \int_0^T e^{As}ds\,B`
+(one matrix exponential of the augmented matrix) and the discrete Riccati equations
+(``solve_discrete_are``) with the same weights times :math:`T`. The LQG estimator is the steady
+Kalman filter of :math:`z_{k+1} = A_d z_k + B_d a_k + w_k`, :math:`y_k = C z_k + \nu_k` with
+process noise covariance :math:`W = w\,I` (``process_noise``, per control interval) and sensor
+noise covariance :math:`V = \sigma^2 I` (``sensor_noise``). Actions saturate at the env's bound;
+the estimator predicts with the saturated action it applied.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Unbounded
+from torchrl.envs import TensorDictPrimer
+
+
+@dataclass
+class LinearModel:
+    """Continuous linearisation about ``target`` in reduced coordinates ``z`` (see module doc)."""
+    A: np.ndarray          # (m, m)
+    B: np.ndarray          # (m, n_actuators)
+    C: np.ndarray          # (n_sensors, m)
+    basis: np.ndarray      # (N, m): v = target + sqrt(N) basis z
+    target: np.ndarray     # (N,)
+    sensor_target: np.ndarray  # (n_sensors,)
+    period: float          # control interval T in time units
+    action_bound: float
+
+    @classmethod
+    def from_env(cls, env) -> "LinearModel":
+        """The linearisation about the target of a :class:`SpectralPDEEnv` (or a transformed one)."""
+        base = getattr(env, "base_env", env)
+        solver = base.solver
+        target = base.target.to(torch.float64).cpu()
+        n = target.shape[-1]
+        jac = solver.jacobian(target).cpu().numpy()
+        shapes = base.actuators.shapes.to(torch.float64).cpu().numpy()
+        shapes = shapes - shapes.mean(-1, keepdims=True)
+        sensors = base.sensors.matrix.to(torch.float64).cpu().numpy()        # y = v @ sensors
+        basis = sla.null_space(np.ones((1, n)))                               # orthonormal, zero mean
+        scale = np.sqrt(n)
+        return cls(A=basis.T @ jac @ basis, B=basis.T @ shapes.T / scale, C=scale * sensors.T @ basis,
+                   basis=basis, target=target.numpy(), sensor_target=target.numpy() @ sensors,
+                   period=base.control_interval * solver.dt, action_bound=base.action_bound)
+
+    def reduce(self, v: np.ndarray) -> np.ndarray:
+        return (v - self.target) @ self.basis / np.sqrt(self.target.shape[-1])
+
+    def discretise(self) -> tuple[np.ndarray, np.ndarray]:
+        """Zero-order hold over one control interval: ``(A_d, B_d)``."""
+        m, k = self.B.shape
+        aug = np.zeros((m + k, m + k))
+        aug[:m, :m], aug[:m, m:] = self.A, self.B
+        expo = sla.expm(aug * self.period)
+        return expo[:m, :m], expo[:m, m:]
+
+    def lqr_continuous(self, action_weight: float = 1.0) -> np.ndarray:
+        """Gain ``K`` of :math:`a = -Kz` minimising :math:`\\int |z|^2 + r|a|^2`."""
+        m, k = self.B.shape
+        P = sla.solve_continuous_are(self.A, self.B, np.eye(m), action_weight * np.eye(k))
+        return self.B.T @ P / action_weight
+
+    def lqr(self, action_weight: float = 1.0) -> np.ndarray:
+        """Discrete gain for the held actions (same weights, integrated over the interval)."""
+        Ad, Bd = self.discretise()
+        m, k = self.B.shape
+        Q, R = self.period * np.eye(m), self.period * action_weight * np.eye(k)
+        P = sla.solve_discrete_are(Ad, Bd, Q, R)
+        return np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+
+    def kalman(self, process_noise: float = 1e-4, sensor_noise: float = 0.05) -> np.ndarray:
+        """Steady Kalman gain ``L`` of the measurement update :math:`z \\leftarrow z + L(y - Cz)`."""
+        Ad, _ = self.discretise()
+        m, p = self.A.shape[0], self.C.shape[0]
+        W, V = process_noise * np.eye(m), sensor_noise**2 * np.eye(p)
+        P = sla.solve_discrete_are(Ad.T, self.C.T, W, V)                      # prior covariance
+        return P @ self.C.T @ np.linalg.inv(self.C @ P @ self.C.T + V)
+
+
+def _t(a) -> torch.Tensor:
+    return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float64)
+
+
+class LQRPolicy(TensorDictModuleBase):
+    r"""Full-state feedback :math:`a = \mathrm{clip}(-K z)`, :math:`z` the reduced deviation of ``"state"``.
+
+    A reference with full information: it reads the true state, so sensor noise and delay
+    transforms (which act on ``"observation"``) do not reach it.
+
+    Examples:
+        >>> from ks_torchrl.envs import KuramotoSivashinskyEnv
+        >>> env = KuramotoSivashinskyEnv(target="E2", initial="E2", batch_size=[2])
+        >>> policy = LQRPolicy(LinearModel.from_env(env))
+        >>> env.rollout(4, policy)["action"].shape
+        torch.Size([2, 4, 4])
+    """
+
+    def __init__(self, model: LinearModel, action_weight: float = 1.0, state_key="state"):
+        super().__init__()
+        self.in_keys, self.out_keys = [state_key], ["action"]
+        self.model, self.action_weight = model, action_weight
+        gain = model.lqr(action_weight)
+        # a = -K Q^T (v - v_E) / sqrt(N): one (N, n_act) matrix on the full state
+        self.register_buffer("gain", _t(model.basis @ gain.T / np.sqrt(model.target.shape[-1])))
+        self.register_buffer("target", _t(model.target))
+        self.bound = model.action_bound
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        v = td.get(self.in_keys[0]).to(torch.float64)
+        action = -(v - self.target) @ self.gain
+        td.set("action", action.clamp(-self.bound, self.bound).to(torch.float32))
+        return td
+
+
+class LQGPolicy(TensorDictModuleBase):
+    r"""LQR gain on the steady Kalman estimate from the sensors; the estimate lives in the TensorDict.
+
+    Per control step, with the prior :math:`\hat z^-` read from ``"lqg_estimate"``:
+    :math:`\hat z = \hat z^- + L(y - y_E - C\hat z^-)`, :math:`a = \mathrm{clip}(-K\hat z)`, and the
+    next prior :math:`A_d\hat z + B_d a` is written to ``("next", "lqg_estimate")``. The estimate
+    starts at 0 (the target) on every (partial) reset: append :meth:`make_tensordict_primer` to
+    the env, as for TorchRL's recurrent modules. Only the newest ``n_sensors`` entries of
+    ``"observation"`` are used, so the policy runs behind a ``CatFrames`` history as well.
+
+    Examples:
+        >>> from ks_torchrl.envs import KuramotoSivashinskyEnv
+        >>> env = KuramotoSivashinskyEnv(target="E2", initial="E2", batch_size=[2])
+        >>> policy = LQGPolicy(LinearModel.from_env(env))
+        >>> env = env.append_transform(policy.make_tensordict_primer())
+        >>> env.rollout(4, policy)["next", "lqg_estimate"].shape
+        torch.Size([2, 4, 63])
+    """
+
+    estimate_key = "lqg_estimate"
+
+    def __init__(self, model: LinearModel, action_weight: float = 1.0, process_noise: float = 1e-4,
+                 sensor_noise: float = 0.05, observation_key="observation"):
+        super().__init__()
+        self.in_keys = [observation_key, self.estimate_key]
+        self.out_keys = ["action", ("next", self.estimate_key)]
+        self.model = model
+        Ad, Bd = model.discretise()
+        for name, value in dict(gain=model.lqr(action_weight), kalman=model.kalman(process_noise, sensor_noise),
+                                Ad=Ad, Bd=Bd, C=model.C, sensor_target=model.sensor_target).items():
+            self.register_buffer(name, _t(value))
+        self.bound = model.action_bound
+
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        m = self.Ad.shape[0]
+        return TensorDictPrimer({self.estimate_key: Unbounded((m,), dtype=torch.float64)}, expand_specs=True)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        n_sensors = self.C.shape[0]
+        y = td.get(self.in_keys[0])[..., -n_sensors:].to(torch.float64) - self.sensor_target
+        prior = td.get(self.estimate_key).to(torch.float64)
+        estimate = prior + (y - prior @ self.C.T) @ self.kalman.T
+        action = (-estimate @ self.gain.T).clamp(-self.bound, self.bound)
+        td.set("action", action.to(torch.float32))
+        td.set(("next", self.estimate_key), estimate @ self.Ad.T + action @ self.Bd.T)
+        return td
+
+
+__all__ = ["LQGPolicy", "LQRPolicy", "LinearModel"]

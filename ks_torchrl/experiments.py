@@ -1,0 +1,181 @@
+r"""The paper's experiments (section 5) and the baseline comparisons, as data; :mod:`figures` draws them.
+
+Every closed-loop experiment goes through :func:`ks_torchrl.evaluate.run_policy`, the harness of
+``ks-torchrl evaluate``: the same env, initial conditions (evaluation attractor bank, env seed
+12345) and observation pipeline for every controller. Controllers (:func:`make_controller`):
+
+* ``"ddpg"``: the deterministic actor of a policy file (no exploration noise);
+* ``"lqr"``: full-state LQR about the target (:class:`~ks_torchrl.agents.linear.LQRPolicy`);
+* ``"lqg"``: LQR on a steady Kalman estimate from the 4 sensors (:class:`LQGPolicy`);
+* ``"none"``: zero actuation.
+
+**Phase space.** :math:`\hat e_n = 2|\hat v_n|/N`, the moduli of the first three Fourier
+coefficients: invariant under translation, so each equilibrium is one point and each traveling
+wave too (its moduli are constant).
+"""
+from __future__ import annotations
+
+import functools
+
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictModuleBase
+
+from . import solutions
+from .agents.linear import LinearModel, LQGPolicy, LQRPolicy
+from .envs import FixedState, KuramotoSivashinskyEnv, PerturbedState
+from .evaluate import hit_times, load_policy, run_policy
+from .solver import ks_solver
+
+CONTROLLERS = ("ddpg", "lqr", "lqg", "none")
+PHASE_SPACE_NAMES = ("E0", "E1", "E2", "E3", "TW1", "TW2")
+
+
+class ZeroPolicy(TensorDictModuleBase):
+    """No control: zero actuation of ``n_actuators`` actuators."""
+
+    def __init__(self, n_actuators: int = 4):
+        super().__init__()
+        self.in_keys, self.out_keys, self.n_actuators = ["observation"], ["action"], n_actuators
+
+    def forward(self, td):
+        td.set("action", torch.zeros(*td.batch_size, self.n_actuators))
+        return td
+
+
+def fourier_moduli(v, n_modes: int = 3) -> np.ndarray:
+    """:math:`2|\\hat v_n|/N`, ``n = 1..n_modes``, along the last axis."""
+    v = torch.as_tensor(np.asarray(v), dtype=torch.float64)
+    return (torch.fft.rfft(v, dim=-1)[..., 1:n_modes + 1].abs() * (2.0 / v.shape[-1])).numpy()
+
+
+def _with(cfg: DictConfig, **env_overrides) -> DictConfig:
+    cfg = OmegaConf.create(OmegaConf.to_container(cfg))
+    for key, value in env_overrides.items():
+        cfg.env[key] = value
+    return cfg
+
+
+def make_controller(name: str, cfg: DictConfig, actor=None, action_weight: float = 1.0,
+                    process_noise: float = 1e-4):
+    """A controller for the target of ``cfg``. LQG's filter assumes the sensor noise std of the
+    recipe's env, at least 0.01 (a filter designed for exact sensors trusts them too much)."""
+    if name == "ddpg":
+        if actor is None:
+            raise ValueError("controller 'ddpg' needs the actor of a policy file")
+        return actor
+    if name == "none":
+        return ZeroPolicy()
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
+    e = cfg.env
+    plant = (e.target, e.control_interval, e.scheme, e.actuator_normalisation, e.action_bound)
+    return _linear_controller(name, plant, action_weight, process_noise, max(e.sensor_noise, 0.01))
+
+
+@functools.lru_cache(maxsize=64)
+def _linear_controller(name, plant, action_weight, process_noise, sensor_noise):
+    """Riccati solutions are the slow part (0.3 s each): one controller per plant and weights."""
+    target, control_interval, scheme, normalisation, bound = plant
+    env = KuramotoSivashinskyEnv(target=target, control_interval=control_interval, scheme=scheme,
+                                 actuator_normalisation=normalisation, action_bound=bound, initial="E0")
+    model = LinearModel.from_env(env)
+    if name == "lqr":
+        return LQRPolicy(model, action_weight)
+    return LQGPolicy(model, action_weight, process_noise, sensor_noise=sensor_noise)
+
+
+def summarise(res: dict, cfg: DictConfig, control_from: float = 0.0) -> dict:
+    """Success statistics of a :func:`run_policy` result (times measured from the switch-on)."""
+    ev = cfg.eval
+    time = res["time"]
+    start = int(round(control_from / float(time[1] - time[0])))
+    hits = hit_times(res["distance"][:, start:], time[start:] - time[start], ev.success_distance)
+    success = [h is not None and h <= ev.success_within for h in hits]
+    reached = sorted(h for h in hits if h is not None)
+    action = res["action"][:, start:]
+    return {
+        "n": len(hits), "successes": int(sum(success)), "success_rate": sum(success) / len(hits),
+        "reached": len(reached), "time_to_target": hits,
+        "time_median": reached[len(reached) // 2] if reached else None,
+        "time_worst": reached[-1] if reached else None,
+        "final_distance": res["distance"][:, -1].tolist(),
+        "final_distance_mean": float(res["distance"][:, -1].mean()),
+        # mean over time of sum_i a_i^2: the actuation energy per unit time
+        "actuation_energy": float(action.pow(2).sum(-1).mean()),
+    }
+
+
+def uncontrolled(t_end: float = 3000.0, seed: int = 0, every: float = 0.5) -> dict:
+    """Paper Fig. 3: E0 plus Gaussian noise of amplitude 1e-4, uncontrolled for ``t_end``."""
+    solver = ks_solver()
+    gen = torch.Generator().manual_seed(seed)
+    v0 = PerturbedState(torch.zeros(solver.grid.N, dtype=torch.float64), 1e-4).sample(1, gen)[0]
+    stride = max(1, int(round(every / solver.dt)))
+    states = solver.trajectory(v0, int(round(t_end / solver.dt)), every=stride).numpy()
+    sols = solutions.load()
+    return {"time": np.arange(len(states)) * stride * solver.dt, "x": solver.grid.x.cpu().numpy(),
+            "state": states, "fourier": fourier_moduli(states),
+            "solutions": {k: sols[k][0] for k in PHASE_SPACE_NAMES},
+            "solution_fourier": {k: fourier_moduli(sols[k][0]) for k in PHASE_SPACE_NAMES}}
+
+
+def closed_loop(policy_file, controller: str = "ddpg", n: int = 15, t_on: float = 20.0,
+                t_end: float = 100.0, initial=None, seed: int = 12345, **cfg_env) -> dict:
+    """Paper Fig. 4-5: control off until ``t_on``, then ``controller`` for the policy's target.
+
+    Returns :func:`run_policy`'s arrays (``distance``, ``value`` for DDPG, ``state``, ``time``,
+    ``fourier``) and :func:`summarise`'s statistics under ``"summary"``.
+    """
+    cfg, actor, critic = load_policy(policy_file)
+    if cfg_env:
+        cfg = _with(cfg, **cfg_env)
+    policy = make_controller(controller, cfg, actor)
+    res = run_policy(cfg, policy, n, t_on + t_end, seed=seed, initial=initial,
+                     critic=critic if controller == "ddpg" else None, control_from=t_on)
+    res = {k: v.numpy() if torch.is_tensor(v) else v for k, v in res.items()}
+    res["fourier"] = fourier_moduli(res["state"])
+    res["summary"] = summarise({k: torch.as_tensor(v) for k, v in res.items() if k in ("distance", "time", "action")},
+                               cfg, control_from=t_on)
+    res["target"], res["controller"], res["t_on"] = cfg.env.target, controller, t_on
+    return res
+
+
+def transition(start: str, policy_file, t_on: float = 20.0, t_end: float = 80.0, noise: float = 1e-6) -> dict:
+    """Paper Fig. 4 transitions: start on solution ``start``; the policy's target from ``t_on``."""
+    state = torch.from_numpy(solutions.load()[start][0])
+    initial = PerturbedState(state, noise) if noise > 0 else FixedState(state)
+    res = closed_loop(policy_file, n=1, t_on=t_on, t_end=t_end, initial=initial)
+    res["start"] = start
+    return res
+
+
+def robustness(policy_file, n: int = 10, t_end: float = 100.0, rms: float = 1.0, max_mode: int = 8,
+               seed: int = 2024) -> dict:
+    """Paper Fig. 6: the policy from ``n`` random smooth states (modes 1..``max_mode``, RMS
+    ``rms``, about the attractor's size), control on from t = 0; time each takes to reach it."""
+    initial = PerturbedState(torch.zeros(64, dtype=torch.float64), rms, max_mode=max_mode)
+    return closed_loop(policy_file, n=n, t_on=0.0, t_end=t_end, initial=initial, seed=seed)
+
+
+def compare(policy_file, controllers=CONTROLLERS, n: int = 15, t_on: float = 20.0, t_end: float = 100.0) -> dict:
+    """Every controller on the same initial conditions; ``{controller: closed_loop result}``."""
+    return {c: closed_loop(policy_file, c, n=n, t_on=t_on, t_end=t_end) for c in controllers}
+
+
+def noise_delay_study(policy_file, controllers=("ddpg", "lqr", "lqg"), noise=(0.0, 0.01, 0.05, 0.1, 0.2),
+                      delay=(0, 1, 2, 3, 4), n: int = 15, t_end: float = 100.0) -> dict:
+    """Success rate and time to target against sensor-noise std and observation delay (steps)."""
+    out = {"noise": {"levels": list(noise)}, "delay": {"levels": list(delay)}}
+    for c in controllers:
+        out["noise"][c] = [closed_loop(policy_file, c, n=n, t_on=0.0, t_end=t_end, sensor_noise=float(s))["summary"]
+                           for s in noise]
+        out["delay"][c] = [closed_loop(policy_file, c, n=n, t_on=0.0, t_end=t_end, observation_delay=int(k))["summary"]
+                           for k in delay]
+    return out
+
+
+__all__ = ["CONTROLLERS", "ZeroPolicy", "closed_loop", "compare", "fourier_moduli", "make_controller",
+           "noise_delay_study", "robustness", "summarise", "transition", "uncontrolled"]

@@ -1,0 +1,265 @@
+"""Figures and tables of the paper's results section, with the LQR/LQG baselines (``ks-torchrl figures``).
+
+:func:`make_figures` runs the experiments of :mod:`ks_torchrl.experiments` and writes, under
+``out``, PNG figures and ``summary.json`` / ``summary.csv``. Signed fields use the diverging
+``RdBu_r`` colour map centred at 0; times are in the KS time unit.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import experiments as X  # noqa: E402
+from . import solutions  # noqa: E402
+
+EXPERIMENTS = ("uncontrolled", "closed_loop", "transitions", "robustness", "baselines", "noise_delay", "summary")
+TRANSITIONS = (("E3", "E1"), ("E1", "E2"), ("E2", "E3"))
+MARKERS = {"E0": "o", "E1": "s", "E2": "D", "E3": "^", "TW1": "v", "TW2": "P"}
+COLOURS = {"ddpg": "C0", "lqr": "C1", "lqg": "C2", "none": "0.4"}
+
+
+def _spacetime(ax, time, x, state, t_on=None, title="", vmax=None):
+    vmax = vmax or float(np.abs(state).max()) or 1.0
+    im = ax.pcolormesh(time, x, state.T, cmap="RdBu_r", vmin=-vmax, vmax=vmax, shading="auto", rasterized=True)
+    if t_on:
+        ax.axvline(t_on, color="k", lw=1, ls="--")
+    ax.set(xlabel="t", ylabel="x", title=title)
+    return im
+
+
+def _mark_solutions(ax, i=0, j=1, k=None):
+    sols = solutions.load()
+    for name in X.PHASE_SPACE_NAMES:
+        f = X.fourier_moduli(sols[name][0])
+        coords = (f[i], f[j]) if k is None else (f[i], f[j], f[k])
+        ax.scatter(*coords, marker=MARKERS[name], s=60, color="k", zorder=5, label=name, edgecolor="w")
+
+
+def _light_and_mean(ax, time, rows, colour, label):
+    for row in rows:
+        ax.plot(time, row, color=colour, alpha=0.2, lw=0.7)
+    ax.plot(time, rows.mean(0), color=colour, lw=2, label=label)
+
+
+def _save(fig, path: Path) -> str:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def fig_uncontrolled(data, out: Path, window: float = 300.0) -> str:
+    fig = plt.figure(figsize=(13, 8))
+    ax = fig.add_subplot(2, 2, (1, 2))
+    show = data["time"] <= window
+    im = _spacetime(ax, data["time"][show], data["x"], data["state"][show],
+                    title=f"uncontrolled KS from E0 + 1e-4 noise (first {window:g} of {data['time'][-1]:g} time units)")
+    fig.colorbar(im, ax=ax, label="v")
+    ax = fig.add_subplot(2, 2, 3, projection="3d")
+    f = data["fourier"]
+    ax.plot(f[:, 0], f[:, 1], f[:, 2], lw=0.3, alpha=0.5)
+    _mark_solutions(ax, 0, 1, 2)
+    ax.set(xlabel=r"$\hat e_1$", ylabel=r"$\hat e_2$", zlabel=r"$\hat e_3$", title="phase space, whole run")
+    ax.legend(fontsize=8, loc="upper left")
+    ax = fig.add_subplot(2, 2, 4)
+    for name, v in data["solutions"].items():
+        ax.plot(data["x"], v, label=name, marker=MARKERS[name], markevery=8, ms=4)
+    ax.set(xlabel="x", ylabel="v", title="invariant solutions (shipped phase)")
+    ax.legend(fontsize=8, ncol=3)
+    return _save(fig, out / "uncontrolled.png")
+
+
+def fig_closed_loop(res, out: Path, n_spacetime: int = 3) -> str:
+    target, t_on = res["target"], res["t_on"]
+    fig = plt.figure(figsize=(16, 9), layout="constrained")
+    vmax = float(np.abs(res["state"][:n_spacetime]).max())
+    for i in range(min(n_spacetime, len(res["state"]))):
+        ax = fig.add_subplot(2, 3, i + 1)
+        im = _spacetime(ax, res["time"], _x(res), res["state"][i], t_on,
+                        f"experiment {i + 1}: control on at t = {t_on:g}", vmax=vmax)
+    fig.colorbar(im, ax=ax, label="v")
+    ax = fig.add_subplot(2, 3, 4, projection="3d")
+    for f in res["fourier"]:
+        _phase3d(ax, f)
+    _mark_solutions(ax, 0, 1, 2)
+    ax.set_title(f"phase space, {len(res['fourier'])} experiments")
+    ax.legend(fontsize=7, loc="upper left")
+    ax = fig.add_subplot(2, 3, 5)
+    _light_and_mean(ax, res["time"], res["distance"], "C0", "mean")
+    ax.axvline(t_on, color="k", ls="--", lw=1)
+    ax.axhline(0.1, color="r", ls=":", lw=1, label="success threshold 0.1")
+    ax.set(yscale="log", xlabel="t", ylabel=f"RMS distance to {target}", title="distance to the target")
+    ax.legend(fontsize=8)
+    if "value" in res:
+        ax = fig.add_subplot(2, 3, 6)
+        _light_and_mean(ax, res["time"][:-1], res["value"], "C3", "mean")
+        ax.axvline(t_on, color="k", ls="--", lw=1)
+        ax.set(xlabel="t", ylabel="Q(o, π(o))", title="critic's value of the policy's action")
+    s = res["summary"]
+    fig.suptitle(f"π_{target}: {s['successes']}/{s['n']} reach d < 0.1 within 20 time units of the switch-on and stay")
+    fig.savefig(out / f"closed_loop_{target}.png", dpi=110)
+    plt.close(fig)
+    return str(out / f"closed_loop_{target}.png")
+
+
+def _phase3d(ax, f, alpha=0.5, lw=0.6):
+    ax.plot(f[:, 0], f[:, 1], f[:, 2], alpha=alpha, lw=lw)
+    ax.set(xlabel=r"$\hat e_1$", ylabel=r"$\hat e_2$", zlabel=r"$\hat e_3$")
+
+
+def _x(res) -> np.ndarray:
+    n = res["state"].shape[-1]
+    return np.arange(n) * 22.0 / n
+
+
+def fig_transitions(results, out: Path) -> str:
+    fig, axes = plt.subplots(2, len(results), figsize=(5 * len(results), 7), squeeze=False)
+    for col, res in enumerate(results):
+        _spacetime(axes[0, col], res["time"], _x(res), res["state"][0], res["t_on"],
+                   f"{res['start']} -> {res['target']} (π_{res['target']} on at t = {res['t_on']:g})")
+        ax = axes[1, col]
+        ax.plot(res["time"], res["distance"][0], label=f"to {res['target']}")
+        sol = solutions.load()[res["start"]][0]
+        d_start = np.sqrt(((res["state"][0] - sol) ** 2).mean(-1))
+        ax.plot(res["time"], d_start, label=f"from {res['start']}", ls="--")
+        ax.axvline(res["t_on"], color="k", ls="--", lw=1)
+        ax.set(yscale="log", xlabel="t", ylabel="RMS distance")
+        ax.legend(fontsize=8)
+    return _save(fig, out / "transitions.png")
+
+
+def fig_robustness(res, out: Path) -> str:
+    fig = plt.figure(figsize=(15, 4.8), layout="constrained")
+    axes = [fig.add_subplot(1, 3, 1), fig.add_subplot(1, 3, 2, projection="3d"), fig.add_subplot(1, 3, 3)]
+    _light_and_mean(axes[0], res["time"], res["distance"], "C0", "mean")
+    axes[0].axhline(0.1, color="r", ls=":", lw=1)
+    axes[0].set(yscale="log", xlabel="t", ylabel=f"RMS distance to {res['target']}",
+                title=f"π_{res['target']} from {len(res['distance'])} random states")
+    for f in res["fourier"]:
+        _phase3d(axes[1], f)
+    _mark_solutions(axes[1], 0, 1, 2)
+    axes[1].legend(fontsize=7, loc="upper left")
+    times = [np.nan if t is None else t for t in res["summary"]["time_to_target"]]
+    axes[2].bar(np.arange(1, len(times) + 1), times)
+    axes[2].set(xlabel="initial condition", ylabel="time to target", title="time to reach d < 0.1 for good")
+    fig.savefig(out / f"robustness_{res['target']}.png", dpi=110)
+    plt.close(fig)
+    return str(out / f"robustness_{res['target']}.png")
+
+
+def fig_baselines(results: dict, out: Path) -> str:
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for name, res in results.items():
+        s = res["summary"]
+        _light_and_mean(ax, res["time"], res["distance"], COLOURS[name], f"{name}: {s['successes']}/{s['n']}")
+    res = next(iter(results.values()))
+    ax.axvline(res["t_on"], color="k", ls="--", lw=1)
+    ax.axhline(0.1, color="r", ls=":", lw=1)
+    ax.set(yscale="log", xlabel="t", ylabel=f"RMS distance to {res['target']}",
+           title=f"{res['target']}: DDPG, LQR, LQG and no control, same {s['n']} initial conditions")
+    ax.legend()
+    return _save(fig, out / f"baselines_{res['target']}.png")
+
+
+def fig_noise_delay(study: dict, target: str, out: Path) -> str:
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for ax, kind, xlabel in ((axes[0], "noise", "sensor noise std"), (axes[1], "delay", "observation delay (control steps)")):
+        levels = study[kind]["levels"]
+        for name, rows in study[kind].items():
+            if name == "levels":
+                continue
+            ax.plot(levels, [r["success_rate"] for r in rows], marker="o", color=COLOURS[name], label=name)
+        ax.set(xlabel=xlabel, ylabel="success rate", ylim=(-0.05, 1.05), title=f"{target}: success against {kind}")
+        ax.legend()
+    return _save(fig, out / f"noise_delay_{target}.png")
+
+
+def _row(target, name, s):
+    return {"target": target, "controller": name, "successes": s["successes"], "n": s["n"],
+            "reached": s["reached"], "time_median": s["time_median"], "time_worst": s["time_worst"],
+            "final_distance_mean": round(s["final_distance_mean"], 4),
+            "actuation_energy": round(s["actuation_energy"], 4)}
+
+
+def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS, n: int = 15,
+                 t_end: float = 100.0, t_uncontrolled: float = 3000.0, policies=None, log=print,
+                 noise_levels=(0.0, 0.01, 0.05, 0.1, 0.2), delay_levels=(0, 1, 2, 3, 4)) -> dict:
+    """Run ``experiments`` and write their figures and summaries under ``out``; returns what was written.
+
+    ``target`` picks the policy of the per-target experiments (closed loop, baselines, noise and
+    delay); ``"all"`` runs them for E1, E2 and E3. ``policies`` maps targets to policy files
+    (default: the shipped policies).
+    """
+    unknown = set(experiments) - set(EXPERIMENTS)
+    if unknown:
+        raise ValueError(f"unknown experiments {sorted(unknown)}; valid: {', '.join(EXPERIMENTS)}")
+    targets = ("E1", "E2", "E3") if target == "all" else (target,)
+    if any(t not in ("E1", "E2", "E3") for t in targets):
+        raise ValueError(f"unknown target {target!r}; valid: E1, E2, E3, all")
+    policies = {t: t for t in ("E1", "E2", "E3")} | dict(policies or {})
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written, summary = {}, {"rows": []}
+    if "uncontrolled" in experiments:
+        log(f"uncontrolled run of {t_uncontrolled:g} time units")
+        written["uncontrolled"] = fig_uncontrolled(X.uncontrolled(t_uncontrolled), out)
+    for t in targets:
+        if "closed_loop" in experiments or "baselines" in experiments:
+            log(f"closed loop {t}: DDPG, LQR, LQG, no control from {n} initial conditions")
+            results = X.compare(policies[t], n=n, t_end=t_end)
+            if "closed_loop" in experiments:
+                written[f"closed_loop_{t}"] = fig_closed_loop(results["ddpg"], out)
+            if "baselines" in experiments:
+                written[f"baselines_{t}"] = fig_baselines(results, out)
+            summary["rows"] += [_row(t, c, r["summary"]) for c, r in results.items()]
+        if "noise_delay" in experiments:
+            log(f"noise and delay study {t}")
+            study = X.noise_delay_study(policies[t], noise=noise_levels, delay=delay_levels, n=n, t_end=t_end)
+            written[f"noise_delay_{t}"] = fig_noise_delay(study, t, out)
+            summary[f"noise_delay_{t}"] = {k: {c: v if c == "levels" else [_row(t, c, s) for s in v]
+                                               for c, v in d.items()} for k, d in study.items()}
+    if "transitions" in experiments:
+        log("transitions " + ", ".join(f"{a} -> {b}" for a, b in TRANSITIONS))
+        results = [X.transition(a, policies[b], t_end=t_end) for a, b in TRANSITIONS]
+        written["transitions"] = fig_transitions(results, out)
+        summary["transitions"] = [{"start": r["start"], "target": r["target"],
+                                   "time_to_target": r["summary"]["time_to_target"][0]} for r in results]
+    if "robustness" in experiments:
+        log(f"robustness of π_E3 from {min(n, 10)} random states")
+        res = X.robustness(policies["E3"], n=min(n, 10), t_end=t_end)
+        written["robustness_E3"] = fig_robustness(res, out)
+        summary["robustness_E3"] = _row("E3", "ddpg", res["summary"]) | {"time_to_target": res["summary"]["time_to_target"]}
+    if "summary" in experiments and not summary["rows"]:
+        for t in ("E1", "E2", "E3"):
+            results = X.compare(policies[t], n=n, t_end=t_end)
+            summary["rows"] += [_row(t, c, r["summary"]) for c, r in results.items()]
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    written["summary.json"] = str(out / "summary.json")
+    if summary["rows"]:
+        with open(out / "summary.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(summary["rows"][0]))
+            w.writeheader()
+            w.writerows(summary["rows"])
+        written["summary.csv"] = str(out / "summary.csv")
+    return {"written": written, "summary": summary}
+
+
+def format_summary(rows) -> str:
+    head = f"{'target':6} {'controller':10} {'success':>8} {'reached':>7} {'t median':>8} {'t worst':>7} {'final d':>8} {'energy':>7}"
+    lines = [head]
+    for r in rows:
+        tm = "-" if r["time_median"] is None else f"{r['time_median']:.1f}"
+        tw = "-" if r["time_worst"] is None else f"{r['time_worst']:.1f}"
+        lines.append(f"{r['target']:6} {r['controller']:10} {r['successes']:>3}/{r['n']:<4} {r['reached']:>7} "
+                     f"{tm:>8} {tw:>7} {r['final_distance_mean']:>8.3f} {r['actuation_energy']:>7.3f}")
+    return "\n".join(lines)
+
+
+__all__ = ["EXPERIMENTS", "format_summary", "make_figures"]

@@ -1,0 +1,48 @@
+"""Figure commands end to end on the shipped policies, with short runs."""
+import json
+
+import pytest
+
+from ks_torchrl import experiments as X
+from ks_torchrl.cli import main
+from ks_torchrl.figures import EXPERIMENTS, make_figures
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_make_figures_writes_every_figure_and_the_summary(tmp_path):
+    result = make_figures("E2", tmp_path, n=2, t_end=3.0, t_uncontrolled=10.0, log=lambda *a: None,
+                          noise_levels=(0.0, 0.1), delay_levels=(0, 2))
+    names = {"uncontrolled.png", "closed_loop_E2.png", "baselines_E2.png", "noise_delay_E2.png",
+             "transitions.png", "robustness_E3.png", "summary.json", "summary.csv"}
+    assert {p.name for p in tmp_path.iterdir()} == names
+    for name in names - {"summary.json", "summary.csv"}:
+        data = (tmp_path / name).read_bytes()
+        assert data.startswith(PNG) and len(data) > 10_000, name
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert {r["controller"] for r in summary["rows"]} == set(X.CONTROLLERS)
+    none = next(r for r in summary["rows"] if r["controller"] == "none")
+    assert none["actuation_energy"] == 0 and none["successes"] == 0
+    assert set(result["written"]) >= {"transitions", "robustness_E3", "noise_delay_E2"}
+
+
+def test_controllers_share_initial_conditions():
+    runs = {c: X.closed_loop("E2", c, n=3, t_on=2.0, t_end=1.0) for c in ("ddpg", "lqr", "none")}
+    first = [r["state"][:, 0] for r in runs.values()]
+    assert all((f == first[0]).all() for f in first)
+    # control is off until t_on: identical trajectories up to the switch
+    on = int(2.0 / 0.25)
+    assert (runs["lqr"]["state"][:, on] == runs["none"]["state"][:, on]).all()
+    assert not (runs["lqr"]["state"][:, -1] == runs["none"]["state"][:, -1]).all()
+
+
+def test_cli_figures_rejects_unknown_arguments_and_experiments(tmp_path, capsys):
+    with pytest.raises(SystemExit, match="unknown arguments"):
+        main(["figures", "colour=red"])
+    assert main(["figures", f"out={tmp_path}", "experiments=spacetime"]) == 2
+    assert "unknown experiments" in capsys.readouterr().err
+    assert main(["figures", f"out={tmp_path}", "target=E7"]) == 2
+    assert main(["figures", f"out={tmp_path}", "experiments=uncontrolled", "t_uncontrolled=5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["written"]["uncontrolled"].endswith("uncontrolled.png")
+    assert set(EXPERIMENTS) >= {"uncontrolled", "summary"}
