@@ -14,11 +14,11 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 RECIPE_DIR = Path(__file__).resolve().parent.parent / "recipes"
-TARGETS = ("E1", "E2", "E3")
 
 
 @dataclass
 class EnvConfig:
+    system: str = "ks"                  # a name in ks_torchrl.envs.SYSTEMS (ks, burgers, or registered)
     target: str = "E2"
     num_envs: int = 16                  # plants stepped together
     control_interval: int = 5           # solver steps per action (dt = 0.05)
@@ -200,7 +200,10 @@ def validate(cfg: DictConfig) -> None:
         if value not in valid:
             raise RecipeError(f"{key}={value!r} is not valid; valid values: {', '.join(map(str, valid))}")
 
-    choice("env.target", cfg.env.target, TARGETS)
+    from .envs.systems import SYSTEMS
+
+    choice("env.system", cfg.env.system, sorted(SYSTEMS))
+    choice("env.target", cfg.env.target, SYSTEMS[cfg.env.system].targets)
     choice("env.reward", cfg.env.reward, ("distance", "squared_distance", "log_distance"))
     choice("env.actuator_normalisation", cfg.env.actuator_normalisation, ("seed", "peak", "area"))
     choice("env.dtype", cfg.env.dtype, ("float32", "float64"))

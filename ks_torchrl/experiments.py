@@ -25,7 +25,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from . import solutions
 from .agents.linear import LinearModel, LQGPolicy, LQRPolicy
-from .envs import FixedState, KuramotoSivashinskyEnv, PerturbedState
+from .envs import FixedState, PerturbedState, get_system
 from .evaluate import hit_times, load_policy, run_policy
 from .solver import ks_solver
 
@@ -71,16 +71,18 @@ def make_controller(name: str, cfg: DictConfig, actor=None, action_weight: float
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
     e = cfg.env
-    plant = (e.target, e.control_interval, e.scheme, e.actuator_normalisation, e.action_bound)
+    plant = (e.system, e.target, e.control_interval, e.scheme, e.actuator_normalisation, e.action_bound)
     return _linear_controller(name, plant, action_weight, process_noise, max(e.sensor_noise, 0.01))
 
 
 @functools.lru_cache(maxsize=64)
 def _linear_controller(name, plant, action_weight, process_noise, sensor_noise):
     """Riccati solutions are the slow part (0.3 s each): one controller per plant and weights."""
-    target, control_interval, scheme, normalisation, bound = plant
-    env = KuramotoSivashinskyEnv(target=target, control_interval=control_interval, scheme=scheme,
-                                 actuator_normalisation=normalisation, action_bound=bound, initial="E0")
+    system, target, control_interval, scheme, normalisation, bound = plant
+    state = get_system(system).target_state(target)
+    env = get_system(system).env_class(target=target, control_interval=control_interval, scheme=scheme,
+                                       actuator_normalisation=normalisation, action_bound=bound,
+                                       initial=FixedState(state))
     model = LinearModel.from_env(env)
     if name == "lqr":
         return LQRPolicy(model, action_weight)

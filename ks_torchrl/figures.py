@@ -194,7 +194,8 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
     """Run ``experiments`` and write their figures and summaries under ``out``; returns what was written.
 
     ``target`` picks the policy of the per-target experiments (closed loop, baselines, noise and
-    delay); ``"all"`` runs them for E1, E2 and E3. ``policies`` maps targets to policy files
+    delay); ``"all"`` runs them for E1, E2 and E3 (noise and delay for E2 only, as the paper's
+    future-work question is asked of π_E2). ``policies`` maps targets to policy files
     (default: the shipped policies).
     """
     unknown = set(experiments) - set(EXPERIMENTS)
@@ -219,7 +220,7 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
             if "baselines" in experiments:
                 written[f"baselines_{t}"] = fig_baselines(results, out)
             summary["rows"] += [_row(t, c, r["summary"]) for c, r in results.items()]
-        if "noise_delay" in experiments:
+        if "noise_delay" in experiments and (target != "all" or t == "E2"):
             log(f"noise and delay study {t}")
             study = X.noise_delay_study(policies[t], noise=noise_levels, delay=delay_levels, n=n, t_end=t_end)
             written[f"noise_delay_{t}"] = fig_noise_delay(study, t, out)

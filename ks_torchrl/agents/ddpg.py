@@ -13,8 +13,7 @@ from torchrl.envs import CatFrames, Compose, DoubleToFloat, InitTracker, RewardS
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
-from .. import solutions
-from ..envs import AttractorBank, KuramotoSivashinskyEnv, Mixture, PerturbedState
+from ..envs import Mixture, PerturbedState, get_system
 from ..envs.rewards import REWARDS, WithActionCost
 from ..transforms import ObservationDelay, SensorNoise
 from .networks import make_actor, make_critic
@@ -28,23 +27,25 @@ TRAIN_BANK_SEED, EVAL_BANK_SEED, VALIDATION_BANK_SEED = 0, 1, 2
 def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, initial=None,
              horizon: int | None = None, seed: int | None = None, include_state: bool | None = None,
              divergence_threshold: float | None = None, bank_seed: int | None = None) -> TransformedEnv:
-    """The KS env of the recipe with its observation pipeline (noise, delay, history) and trackers."""
+    """The env of the recipe's system (``env.system``, see :mod:`ks_torchrl.envs.systems`) with its
+    observation pipeline (noise, delay, history) and trackers."""
     e = cfg.env
     scale = e.reward_scale
     reward = REWARDS[e.reward](scale)
     if e.action_cost > 0:
         reward = WithActionCost(reward, scale * e.action_cost)
+    system = get_system(e.system)
     if initial is None:
         if bank_seed is None:
             bank_seed = TRAIN_BANK_SEED if train else EVAL_BANK_SEED
-        bank = AttractorBank(dt=0.05, scheme=e.scheme, seed=bank_seed)
+        bank = system.initial_bank(bank_seed, e.scheme)
         initial = bank
         if train and e.near_target_fraction > 0:
-            near = PerturbedState(solutions.load()[e.target][0], amplitude=e.near_target_rms, max_mode=8)
+            near = PerturbedState(system.target_state(e.target), amplitude=e.near_target_rms, max_mode=8)
             initial = Mixture([bank, near], [1 - e.near_target_fraction, e.near_target_fraction])
     if include_state is None:
         include_state = "state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
-    base = KuramotoSivashinskyEnv(
+    base = system.env_class(
         target=e.target, batch_size=(batch or e.num_envs,), device=e.device, scheme=e.scheme,
         dtype=getattr(torch, e.dtype), control_interval=e.control_interval, horizon=horizon or e.horizon,
         initial=initial, reward=reward, actuator_normalisation=e.actuator_normalisation,

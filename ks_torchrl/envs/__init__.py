@@ -1,8 +1,12 @@
-"""TorchRL environments: a generic periodic spectral PDE env and the Kuramoto-Sivashinsky env."""
-from .initial import AttractorBank, FixedState, InitialCondition, Mixture, PerturbedState
+"""TorchRL environments: a generic periodic spectral PDE env, the Kuramoto-Sivashinsky env and a
+reaction-Burgers env built on it, and the registry of systems the training pipeline knows."""
+from .burgers import BurgersEnv, ReactionBurgers
+from .initial import AttractorBank, FixedState, InitialCondition, Mixture, PerturbedState, SettledStates
 from .ks import TARGETS, KuramotoSivashinskyEnv
 from .rewards import REWARDS, NegativeDistance, NegativeSquaredDistance, rms_distance
 from .spectral import SpectralPDEEnv
+from .systems import SYSTEMS, System, get_system, register_system
 
-__all__ = ["AttractorBank", "FixedState", "InitialCondition", "KuramotoSivashinskyEnv", "Mixture", "NegativeDistance",
-           "NegativeSquaredDistance", "PerturbedState", "REWARDS", "SpectralPDEEnv", "TARGETS", "rms_distance"]
+__all__ = ["AttractorBank", "BurgersEnv", "FixedState", "InitialCondition", "KuramotoSivashinskyEnv", "Mixture",
+           "NegativeDistance", "NegativeSquaredDistance", "PerturbedState", "REWARDS", "ReactionBurgers", "SYSTEMS",
+           "SettledStates", "SpectralPDEEnv", "System", "TARGETS", "get_system", "register_system", "rms_distance"]

@@ -117,3 +117,48 @@ class AttractorBank(InitialCondition):
         bank = self.bank
         idx = torch.randint(0, bank.shape[0], (n,), generator=generator)
         return bank[idx].clone()
+
+
+class SettledStates(InitialCondition):
+    """States of any solver after a transient: a bank from uncontrolled runs, drawn uniformly.
+
+    The generic form of :class:`AttractorBank`: ``n_trajectories`` runs of ``solver`` from
+    random zero-mean states of RMS ``amplitude``, each sampled every ``every`` time units over
+    ``t_sample`` after ``t_transient``. Built on first use and kept by the instance; different
+    ``seed`` values give different runs.
+
+    Examples:
+        >>> from ks_torchrl.solver import SpectralSolver, Burgers
+        >>> bank = SettledStates(SpectralSolver(Burgers(0.1), L=6.28, N=32, dt=0.05), seed=1,
+        ...                      n_trajectories=2, t_transient=1.0, t_sample=2.0, every=1.0)
+        >>> bank.sample(3, torch.Generator().manual_seed(0)).shape
+        torch.Size([3, 32])
+    """
+
+    def __init__(self, solver, seed: int = 0, n_trajectories: int = 32, t_transient: float = 50.0,
+                 t_sample: float = 100.0, every: float = 5.0, amplitude: float = 0.5):
+        if not (t_sample >= every > 0 and t_transient >= 0):
+            raise ValueError(f"need t_sample >= every > 0 and t_transient >= 0, got {t_sample!r}, {every!r}, "
+                             f"{t_transient!r}")
+        self.solver, self.seed, self.n_trajectories = solver, int(seed), int(n_trajectories)
+        self.t_transient, self.t_sample, self.every, self.amplitude = t_transient, t_sample, every, amplitude
+        self._bank = None
+
+    @property
+    def bank(self) -> torch.Tensor:
+        if self._bank is None:
+            s, n = self.solver, self.solver.grid.N
+            gen = torch.Generator().manual_seed(self.seed)
+            v = self.amplitude * torch.randn(self.n_trajectories, n, dtype=torch.float64, generator=gen)
+            v = s.advance((v - v.mean(-1, keepdim=True)).to(s.device), int(round(self.t_transient / s.dt)))
+            states = [v]
+            for _ in range(int(self.t_sample / self.every) - 1):
+                v = s.advance(v, int(round(self.every / s.dt)))
+                states.append(v)
+            bank = torch.cat(states).to(torch.float64).cpu()
+            self._bank = bank - bank.mean(-1, keepdim=True)
+        return self._bank
+
+    def sample(self, n, generator):
+        idx = torch.randint(0, self.bank.shape[0], (n,), generator=generator)
+        return self.bank[idx].clone()
