@@ -232,3 +232,74 @@ def format_train(rows: list[dict]) -> str:
 
 
 SUITES["train"] = (train_throughput, format_train)
+
+
+def _default_batches(device: str) -> tuple:
+    top = 65536 if device.startswith("cuda") else 4096
+    return tuple(b for b in (1, 4, 16, 64, 256, 1024, 4096, 16384, 65536) if b <= top)
+
+
+def env_scaling(batches=None, device: str | None = None, n_steps: int = 20) -> list[dict]:
+    """Env frames/s (plants x control steps / s, sensor observations only) against batch size."""
+    from .envs import KuramotoSivashinskyEnv
+
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    rows = []
+    for batch in batches or _default_batches(device):
+        env = KuramotoSivashinskyEnv(batch_size=(batch,), horizon=10**9, include_state=False, device=device)
+        env.set_seed(0)
+
+        def run():
+            env.rollout(n_steps, break_when_any_done=False, auto_reset=False, tensordict=env.reset())
+            if device.startswith("cuda"):
+                torch.cuda.synchronize()
+
+        rows.append({"device": device, "batch": batch, "env_frames_per_s": _best_rate(run, batch * n_steps, 0.5, 2)})
+    return rows
+
+
+def collector_scaling(workers=(0, 1, 2), num_envs: int = 16, n_batches: int = 20) -> list[dict]:
+    """Collection frames/s of the training pipeline's collector (actor + OU noise, recipe E2) against
+    the number of env processes: 0 is TorchRL's ``Collector`` in this process, W > 0 its
+    ``MultiSyncCollector`` with W workers of ``num_envs / W`` plants each."""
+    from .agents.ddpg import make_actor_critic, make_collector, make_env, make_exploration
+    from .config import load_config
+
+    rows = []
+    for w in workers:
+        cfg = load_config("E2", [f"collector.num_workers={w}", "exploration.param_noise=false",
+                                 f"env.num_envs={num_envs}", f"collector.frames_per_batch={num_envs * 10}"])
+        env = make_env(cfg, batch=num_envs // w if w else None)
+        actor, _ = make_actor_critic(cfg, env)
+        fpb = cfg.collector.frames_per_batch
+        collector = make_collector(cfg, env, make_exploration(cfg, actor, env), total_frames=fpb * (n_batches + 3))
+        it = iter(collector)
+        for _ in range(3):                      # warm-up: process start, first resets
+            next(it)
+        t0 = time.perf_counter()
+        for _ in range(n_batches):
+            next(it)
+        rate = fpb * n_batches / (time.perf_counter() - t0)
+        collector.shutdown()
+        rows.append({"workers": w, "collector": "MultiSyncCollector" if w else "Collector",
+                     "plants": num_envs, "frames_per_s": rate})
+    base = rows[0]["frames_per_s"]
+    for r in rows:
+        r["speedup"] = r["frames_per_s"] / base
+    return rows
+
+
+def scaling() -> dict:
+    return {"env": env_scaling(), "collector": collector_scaling()}
+
+
+def format_scaling(result: dict) -> str:
+    env = table(result["env"], [("device", "device", ""), ("batch", "batch", "d"),
+                                ("env frames/s", "env_frames_per_s", ".3e")])
+    col = table(result["collector"], [("workers", "workers", "d"), ("collector", "collector", ""),
+                                      ("plants", "plants", "d"), ("frames/s", "frames_per_s", ".0f"),
+                                      ("speedup", "speedup", ".2f")])
+    return env + "\n\n" + col
+
+
+SUITES["scaling"] = (scaling, format_scaling)

@@ -98,6 +98,10 @@ class CollectorConfig:
     frames_per_batch: int = 160
     total_frames: int = 320000
     init_random_frames: int = 3200
+    num_workers: int = 0                # >0: this many env workers on `backend` (OU noise only)
+    backend: str = "process"            # for num_workers > 0: process (local) | ray
+    ray_init: dict = field(default_factory=dict)   # ray.init arguments, e.g. {address: auto} for a cluster
+    ray_cpus_per_worker: float = 1.0
 
 
 @dataclass
@@ -208,6 +212,7 @@ def validate(cfg: DictConfig) -> None:
     choice("env.actuator_normalisation", cfg.env.actuator_normalisation, ("seed", "peak", "area"))
     choice("env.dtype", cfg.env.dtype, ("float32", "float64"))
     choice("env.scheme", cfg.env.scheme, ("sirk3", "ars443", "etdrk4"))
+    choice("collector.backend", cfg.collector.backend, ("process", "ray"))
     choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3"))
     choice("logger.backend", cfg.logger.backend, ("csv", "wandb", "tensorboard", "none"))
     choice("logger.wandb_mode", cfg.logger.wandb_mode, ("offline", "online", "disabled"))
@@ -227,6 +232,14 @@ def validate(cfg: DictConfig) -> None:
     if cfg.collector.frames_per_batch % cfg.env.num_envs:
         raise RecipeError(f"collector.frames_per_batch={cfg.collector.frames_per_batch} must be a multiple of "
                           f"env.num_envs={cfg.env.num_envs}")
+    workers = cfg.collector.num_workers
+    if workers < 0:
+        raise RecipeError(f"collector.num_workers={workers} must be >= 0")
+    if workers > 0 and cfg.env.num_envs % workers:
+        raise RecipeError(f"env.num_envs={cfg.env.num_envs} must be a multiple of collector.num_workers={workers}")
+    if workers > 0 and cfg.exploration.param_noise:
+        raise RecipeError(f"collector.num_workers={workers} needs exploration.param_noise=false: the parameter "
+                          "noise of each plant and its adaptation live in the training process")
     if not 0 <= cfg.env.near_target_fraction <= 1:
         raise RecipeError(f"env.near_target_fraction={cfg.env.near_target_fraction} must be in [0, 1]")
     if not 0 < cfg.loss.gamma < 1:

@@ -51,7 +51,9 @@ class Trainer:
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
-        self.env = make_env(cfg)
+        # with collector workers, this env only gives the specs of one worker's env to the policy
+        workers = cfg.collector.num_workers
+        self.env = make_env(cfg, batch=cfg.env.num_envs // workers if workers > 0 else None)
         self.actor, self.critic = make_actor_critic(cfg, self.env)
         self.explorer = make_exploration(cfg, self.actor, self.env)
         self.buffer = make_buffer(cfg)
@@ -157,6 +159,8 @@ class Trainer:
         cfg = self.cfg
         total = cfg.collector.total_frames
         collector = make_collector(cfg, self.env, self.explorer, total_frames=max(total - self.frames, 1))
+        if cfg.collector.num_workers > 0:
+            collector.update_policy_weights_(self.explorer)   # workers start from the trainer's weights
         next_checkpoint = (self.frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         every_val = cfg.eval.every_frames
         next_val = (self.frames // every_val + 1) * every_val if every_val > 0 else None
@@ -178,6 +182,8 @@ class Trainer:
                        "distance": float(batch["next", "distance"].mean())}
             if self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size:
                 metrics.update(self.update())
+                if cfg.collector.num_workers > 0:
+                    collector.update_policy_weights_()
             if self.param_noise is not None:
                 metrics["param_noise_distance"] = self.param_noise.adapt(
                     batch["observation"].reshape(-1, self.param_noise.n_plants, batch["observation"].shape[-1]))

@@ -4,6 +4,8 @@ Following TorchRL's sota-implementations, a user swaps one part by replacing one
 """
 from __future__ import annotations
 
+import functools
+
 import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
@@ -98,11 +100,26 @@ def make_exploration(cfg: DictConfig, actor, env):
     return TensorDictSequential(*modules)
 
 
-def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None) -> Collector:
+def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None):
+    """TorchRL's generic ``Collector``: over ``env`` in this process (``collector.num_workers = 0``),
+    or on ``collector.backend`` ("process": local processes, "ray": a Ray cluster) with W =
+    ``num_workers`` workers, each with its own env of ``num_envs / W`` plants (seeds
+    ``seed + 1 + i``) and a copy of ``policy``; the workers step in sync. After each update call
+    ``collector.update_policy_weights_()``."""
     c = cfg.collector
-    return Collector(env, policy, frames_per_batch=c.frames_per_batch,
-                     total_frames=total_frames if total_frames is not None else c.total_frames,
-                     device=cfg.env.device, reset_at_each_iter=False)
+    total = total_frames if total_frames is not None else c.total_frames
+    if c.num_workers == 0:
+        return Collector(env, policy, frames_per_batch=c.frames_per_batch, total_frames=total,
+                         device=cfg.env.device, reset_at_each_iter=False)
+    w = c.num_workers
+    make = [functools.partial(make_env, cfg, batch=cfg.env.num_envs // w, seed=cfg.seed + 1 + i) for i in range(w)]
+    options = {"cat_results": "stack"} if c.backend == "process" else {}
+    if c.backend == "ray":
+        options = {"ray_init_config": dict(c.ray_init) or None,
+                   "remote_configs": {"num_cpus": c.ray_cpus_per_worker}}
+    return Collector(make, policy, backend=c.backend, num_collectors=w, sync=True, backend_options=options or None,
+                     frames_per_batch=c.frames_per_batch, total_frames=total, device=cfg.env.device,
+                     reset_at_each_iter=False)
 
 
 def make_buffer(cfg: DictConfig):
