@@ -11,13 +11,25 @@ from .solver import (ARS443, ETDRK4, KAR_SIRK3, Burgers, GaussianActuators, Kura
 
 __version__ = "0.1.0"
 
+#: Public API: name -> module (imported on first use).
 _LAZY = {
+    # environments and their parts
     "SpectralPDEEnv": "ks_torchrl.envs", "KuramotoSivashinskyEnv": "ks_torchrl.envs",
-    "AttractorBank": "ks_torchrl.envs", "PerturbedState": "ks_torchrl.envs",
+    "BurgersEnv": "ks_torchrl.envs", "ReactionBurgers": "ks_torchrl.envs",
+    "AttractorBank": "ks_torchrl.envs", "SettledStates": "ks_torchrl.envs", "PerturbedState": "ks_torchrl.envs",
+    "FixedState": "ks_torchrl.envs", "Mixture": "ks_torchrl.envs", "InitialCondition": "ks_torchrl.envs",
+    "REWARDS": "ks_torchrl.envs", "System": "ks_torchrl.envs", "SYSTEMS": "ks_torchrl.envs",
+    "register_system": "ks_torchrl.envs",
+    # transforms, exploration, baselines
     "SensorNoise": "ks_torchrl.transforms", "ObservationDelay": "ks_torchrl.transforms",
     "ActionDelay": "ks_torchrl.transforms", "ParameterNoiseActor": "ks_torchrl.agents.param_noise",
+    "LinearModel": "ks_torchrl.agents.linear", "LQRPolicy": "ks_torchrl.agents.linear",
+    "LQGPolicy": "ks_torchrl.agents.linear",
+    # pipeline
     "load_config": "ks_torchrl.config", "train": "ks_torchrl.train",
     "evaluate_policy": "ks_torchrl.evaluate", "load_policy": "ks_torchrl.evaluate",
+    "run_policy": "ks_torchrl.evaluate", "make_figures": "ks_torchrl.figures",
+    "make_controller": "ks_torchrl.experiments",
 }
 
 __all__ = [

@@ -212,6 +212,14 @@ def validate(cfg: DictConfig) -> None:
     choice("env.actuator_normalisation", cfg.env.actuator_normalisation, ("seed", "peak", "area"))
     choice("env.dtype", cfg.env.dtype, ("float32", "float64"))
     choice("env.scheme", cfg.env.scheme, ("sirk3", "ars443", "etdrk4"))
+    device = cfg.env.device
+    if not (device == "cpu" or device.startswith("cuda")):
+        raise RecipeError(f"env.device={device!r} is not valid; valid values: cpu, cuda, cuda:<index>")
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise RecipeError(f"env.device={device!r} but CUDA is not available on this machine")
     choice("collector.backend", cfg.collector.backend, ("process", "ray"))
     choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3"))
     choice("logger.backend", cfg.logger.backend, ("csv", "wandb", "tensorboard", "none"))

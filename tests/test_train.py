@@ -99,3 +99,23 @@ def test_wandb_logger_runs_offline(tmp_path, monkeypatch):
           log=lambda *a: None)
     runs = list((tmp_path / "smoke" / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and any(runs[0].rglob("*.wandb"))
+
+
+def test_cuda_device_is_checked_before_training():
+    import torch
+
+    from ks_torchrl.config import RecipeError, load_config
+
+    with pytest.raises(RecipeError, match="env.device='tpu' is not valid"):
+        load_config("smoke", ["env.device=tpu"])
+    if not torch.cuda.is_available():
+        with pytest.raises(RecipeError, match="CUDA is not available"):
+            load_config("smoke", ["env.device=cuda"])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_smoke_training_on_cuda(tmp_path):
+    from ks_torchrl.train import train
+
+    result = train("smoke", ["env.device=cuda", f"run_dir={tmp_path}"], log=lambda *a: None)
+    assert result["frames"] >= 400 and result["n"] == 3

@@ -78,7 +78,7 @@ def make_actor_critic(cfg: DictConfig, env):
     actor = make_actor(n_obs, n_act, net.actor_hidden, net.actor_activations, cfg.env.action_bound)
     critic_in = sum(env.observation_spec[k].shape[-1] for k in net.critic_keys)
     critic = make_critic(critic_in, n_act, net.critic_hidden, net.critic_activations, in_keys=net.critic_keys)
-    return actor, critic
+    return actor.to(cfg.env.device), critic.to(cfg.env.device)
 
 
 def make_exploration(cfg: DictConfig, actor, env):
@@ -124,7 +124,7 @@ def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None
 
 def make_buffer(cfg: DictConfig):
     b = cfg.buffer
-    storage = LazyTensorStorage(b.size)
+    storage = LazyTensorStorage(b.size, device=cfg.env.device)
     if b.prioritized:
         return TensorDictPrioritizedReplayBuffer(alpha=b.alpha, beta=b.beta, storage=storage,
                                                  batch_size=cfg.optim.batch_size, priority_key="td_error")
