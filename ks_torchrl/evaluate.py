@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from .agents.ddpg import make_actor_critic, make_env
 from .checkpoint import POLICY_FORMAT, load_checked
+from .config import TrainConfig
 
 
 def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> list:
@@ -117,7 +118,8 @@ def load_policy(path, target: str | None = None):
     if not Path(path).exists() and shipped_policy(str(path)) is not None:
         path = shipped_policy(str(path))
     ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
-    cfg = OmegaConf.create(ckpt["config"])
+    # merged onto the schema: a policy saved before a key existed gets that key's default
+    cfg = OmegaConf.merge(OmegaConf.structured(TrainConfig), ckpt["config"])
     if target is not None and target != cfg.env.target:
         OmegaConf.set_readonly(cfg, False)
         cfg.env.target = target
