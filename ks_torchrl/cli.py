@@ -124,7 +124,7 @@ def cmd_figures(args) -> int:
         if not sep:
             raise SystemExit(f"argument {item!r} is not of the form key=value")
         named[key] = value
-    valid = {"target", "out", "experiments", "n", "t_end", "t_uncontrolled", "E1", "E2", "E3"}
+    valid = {"target", "out", "experiments", "n", "t_end", "t_uncontrolled", "E1", "E2", "E3", "burgers"}
     if set(named) - valid:
         raise SystemExit(f"unknown arguments {sorted(set(named) - valid)}; figures takes "
                          f"{', '.join(f'{k}=' for k in sorted(valid))}")
@@ -134,7 +134,7 @@ def cmd_figures(args) -> int:
             target=named.get("target", "E2"), out=named.get("out", "runs/figures"), experiments=experiments,
             n=int(named.get("n", 15)), t_end=float(named.get("t_end", 100.0)),
             t_uncontrolled=float(named.get("t_uncontrolled", 3000.0)),
-            policies={t: named[t] for t in ("E1", "E2", "E3") if t in named},
+            policies={t: named[t] for t in ("E1", "E2", "E3", "burgers") if t in named},
             log=lambda *a: print(*a, file=sys.stderr))
     except ValueError as err:
         print(f"ks-torchrl figures: {err}", file=sys.stderr)

@@ -59,7 +59,7 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     distance = torch.cat([d0, traj["next", "distance"][..., 0]], dim=1)
     out = {"distance": distance, "action": traj["action"], "time": torch.arange(steps + 1) * control_dt,
            "state": torch.cat([traj["state"][:, :1], traj["next", "state"]], dim=1),
-           "observation": traj["observation"]}
+           "observation": traj["observation"], "x": env.base_env.solver.grid.x.cpu()}
     if critic is not None:
         out["value"] = critic(traj.select(*critic.in_keys).clone())["state_action_value"][..., 0]
     return out

@@ -141,7 +141,7 @@ def closed_loop(policy_file, controller: str = "ddpg", n: int = 15, t_on: float 
     res["fourier"] = fourier_moduli(res["state"])
     res["summary"] = summarise({k: torch.as_tensor(v) for k, v in res.items() if k in ("distance", "time", "action")},
                                cfg, control_from=t_on)
-    res["target"], res["controller"], res["t_on"] = cfg.env.target, controller, t_on
+    res["target"], res["controller"], res["t_on"], res["system"] = cfg.env.target, controller, t_on, cfg.env.system
     return res
 
 

@@ -76,8 +76,9 @@ def fig_uncontrolled(data, out: Path, window: float = 300.0) -> str:
     return _save(fig, out / "uncontrolled.png")
 
 
-def fig_closed_loop(res, out: Path, n_spacetime: int = 3) -> str:
+def fig_closed_loop(res, out: Path, n_spacetime: int = 3, name: str | None = None) -> str:
     target, t_on = res["target"], res["t_on"]
+    name = name or target
     fig = plt.figure(figsize=(16, 9), layout="constrained")
     vmax = float(np.abs(res["state"][:n_spacetime]).max())
     for i in range(min(n_spacetime, len(res["state"]))):
@@ -88,9 +89,10 @@ def fig_closed_loop(res, out: Path, n_spacetime: int = 3) -> str:
     ax = fig.add_subplot(2, 3, 4, projection="3d")
     for f in res["fourier"]:
         _phase3d(ax, f)
-    _mark_solutions(ax, 0, 1, 2)
+    if res.get("system", "ks") == "ks":
+        _mark_solutions(ax, 0, 1, 2)
+        ax.legend(fontsize=7, loc="upper left")
     ax.set_title(f"phase space, {len(res['fourier'])} experiments")
-    ax.legend(fontsize=7, loc="upper left")
     ax = fig.add_subplot(2, 3, 5)
     _light_and_mean(ax, res["time"], res["distance"], "C0", "mean")
     ax.axvline(t_on, color="k", ls="--", lw=1)
@@ -104,9 +106,9 @@ def fig_closed_loop(res, out: Path, n_spacetime: int = 3) -> str:
         ax.set(xlabel="t", ylabel="Q(o, π(o))", title="critic's value of the policy's action")
     s = res["summary"]
     fig.suptitle(f"π_{target}: {s['successes']}/{s['n']} reach d < 0.1 within 20 time units of the switch-on and stay")
-    fig.savefig(out / f"closed_loop_{target}.png", dpi=110)
+    fig.savefig(out / f"closed_loop_{name}.png", dpi=110)
     plt.close(fig)
-    return str(out / f"closed_loop_{target}.png")
+    return str(out / f"closed_loop_{name}.png")
 
 
 def _phase3d(ax, f, alpha=0.5, lw=0.6):
@@ -115,8 +117,7 @@ def _phase3d(ax, f, alpha=0.5, lw=0.6):
 
 
 def _x(res) -> np.ndarray:
-    n = res["state"].shape[-1]
-    return np.arange(n) * 22.0 / n
+    return np.asarray(res["x"])
 
 
 def fig_transitions(results, out: Path) -> str:
@@ -154,18 +155,18 @@ def fig_robustness(res, out: Path) -> str:
     return str(out / f"robustness_{res['target']}.png")
 
 
-def fig_baselines(results: dict, out: Path) -> str:
+def fig_baselines(results: dict, out: Path, name: str | None = None) -> str:
     fig, ax = plt.subplots(figsize=(8, 5))
-    for name, res in results.items():
+    for controller, res in results.items():
         s = res["summary"]
-        _light_and_mean(ax, res["time"], res["distance"], COLOURS[name], f"{name}: {s['successes']}/{s['n']}")
+        _light_and_mean(ax, res["time"], res["distance"], COLOURS[controller], f"{controller}: {s['successes']}/{s['n']}")
     res = next(iter(results.values()))
     ax.axvline(res["t_on"], color="k", ls="--", lw=1)
     ax.axhline(0.1, color="r", ls=":", lw=1)
     ax.set(yscale="log", xlabel="t", ylabel=f"RMS distance to {res['target']}",
            title=f"{res['target']}: DDPG, LQR, LQG and no control, same {s['n']} initial conditions")
     ax.legend()
-    return _save(fig, out / f"baselines_{res['target']}.png")
+    return _save(fig, out / f"baselines_{name or res['target']}.png")
 
 
 def fig_noise_delay(study: dict, target: str, out: Path) -> str:
@@ -201,9 +202,11 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
     unknown = set(experiments) - set(EXPERIMENTS)
     if unknown:
         raise ValueError(f"unknown experiments {sorted(unknown)}; valid: {', '.join(EXPERIMENTS)}")
+    if target == "burgers":
+        return _burgers_figures(Path(out), n, t_end, (policies or {}).get("burgers", "burgers"), log)
     targets = ("E1", "E2", "E3") if target == "all" else (target,)
     if any(t not in ("E1", "E2", "E3") for t in targets):
-        raise ValueError(f"unknown target {target!r}; valid: E1, E2, E3, all")
+        raise ValueError(f"unknown target {target!r}; valid: E1, E2, E3, all, burgers")
     policies = {t: t for t in ("E1", "E2", "E3")} | dict(policies or {})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -249,6 +252,19 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
             w.writeheader()
             w.writerows(summary["rows"])
         written["summary.csv"] = str(out / "summary.csv")
+    return {"written": written, "summary": summary}
+
+
+def _burgers_figures(out: Path, n, t_end, policy, log) -> dict:
+    """The second system (reaction-Burgers, hold v = 0): closed loop and the baselines."""
+    out.mkdir(parents=True, exist_ok=True)
+    log(f"reaction-Burgers: DDPG, LQR, LQG, no control from {n} settled shocks")
+    results = X.compare(policy, n=n, t_end=t_end)
+    written = {"closed_loop_burgers": fig_closed_loop(results["ddpg"], out, name="burgers"),
+               "baselines_burgers": fig_baselines(results, out, name="burgers")}
+    summary = {"rows": [_row("burgers", c, r["summary"]) for c, r in results.items()]}
+    (out / "summary_burgers.json").write_text(json.dumps(summary, indent=1))
+    written["summary_burgers.json"] = str(out / "summary_burgers.json")
     return {"written": written, "summary": summary}
 
 

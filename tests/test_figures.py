@@ -46,3 +46,10 @@ def test_cli_figures_rejects_unknown_arguments_and_experiments(tmp_path, capsys)
     out = json.loads(capsys.readouterr().out)
     assert out["written"]["uncontrolled"].endswith("uncontrolled.png")
     assert set(EXPERIMENTS) >= {"uncontrolled", "summary"}
+
+
+def test_burgers_figures_from_the_shipped_policy(tmp_path):
+    result = make_figures("burgers", tmp_path, n=2, t_end=3.0, log=lambda *a: None)
+    assert {p.name for p in tmp_path.iterdir()} == {"closed_loop_burgers.png", "baselines_burgers.png",
+                                                    "summary_burgers.json"}
+    assert {r["controller"] for r in result["summary"]["rows"]} == set(X.CONTROLLERS)
