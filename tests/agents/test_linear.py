@@ -123,3 +123,15 @@ def test_switch_on_zeroes_every_output_before_the_start():
     traj = env.rollout(10, SwitchOn(policy, 4))
     assert traj["action"][:, :4].abs().max() == 0 and traj["action"][:, 4:].abs().max() > 0
     assert traj["next", "lqg_estimate"][:, :4].abs().max() == 0
+
+
+def test_lqg_reads_the_newest_frame_behind_a_history():
+    from torchrl.envs import CatFrames, TransformedEnv
+
+    plain = _env("E2", batch=2)
+    policy = LQGPolicy(LinearModel.from_env(plain))
+    stacked = TransformedEnv(_env("E2", batch=2), CatFrames(3, dim=-1, in_keys=["observation"],
+                                                             out_keys=["observation"]))
+    a = plain.append_transform(policy.make_tensordict_primer()).rollout(20, policy)["action"]
+    b = stacked.append_transform(policy.make_tensordict_primer()).rollout(20, policy)["action"]
+    assert torch.allclose(a, b)
