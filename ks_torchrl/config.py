@@ -47,6 +47,7 @@ class NetworkConfig:
     critic_hidden: list = field(default_factory=lambda: [256, 128])
     critic_activations: list = field(default_factory=lambda: ["swish", "swish"])
     critic_keys: list = field(default_factory=lambda: ["observation"])  # add "state" for an asymmetric critic
+    center_actor: bool = False          # actor exactly zero at the target's observation (CenteredAtTarget)
 
 
 @dataclass

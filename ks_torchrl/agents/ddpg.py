@@ -75,7 +75,11 @@ def observation_size(cfg: DictConfig, env) -> int:
 def make_actor_critic(cfg: DictConfig, env):
     n_obs, n_act = observation_size(cfg, env), env.action_spec.shape[-1]
     net = cfg.network
-    actor = make_actor(n_obs, n_act, net.actor_hidden, net.actor_activations, cfg.env.action_bound)
+    center = None
+    if net.center_actor:   # the observation at the target: its sensors, repeated over the frame history
+        base = env.base_env
+        center = base.sensors(base.target).float().repeat(max(1, cfg.env.frame_stack)).cpu()
+    actor = make_actor(n_obs, n_act, net.actor_hidden, net.actor_activations, cfg.env.action_bound, center=center)
     critic_in = sum(env.observation_spec[k].shape[-1] for k in net.critic_keys)
     critic = make_critic(critic_in, n_act, net.critic_hidden, net.critic_activations, in_keys=net.critic_keys)
     return actor.to(cfg.env.device), critic.to(cfg.env.device)

@@ -54,17 +54,43 @@ class ConcatCritic(nn.Module):
         return self.net(torch.cat(inputs, dim=-1))
 
 
+class CenteredAtTarget(nn.Module):
+    r"""Actor :math:`a(o) = b \tanh(f(o) - f(o_T))`: exactly zero at the target's observation :math:`o_T`.
+
+    With a plain actor :math:`b\tanh(f(o))` the target is an equilibrium of the closed loop only
+    if :math:`f(o_T) = 0` holds exactly, which training never achieves: the policy then holds
+    the plant at a nearby forced steady state, at a small distance from the target (measured:
+    0.02-0.08 RMS for the KS targets). Subtracting :math:`f(o_T)` makes the target an exact
+    equilibrium of the closed loop for any weights, as a linear feedback :math:`-K(y - y_T)`
+    is; what is learned is only how to get there and how to stabilise it.
+    """
+
+    def __init__(self, body: nn.Module, bound: float, center: torch.Tensor):
+        super().__init__()
+        self.body, self.out = body, ScaledTanh(bound)
+        self.register_buffer("center", torch.as_tensor(center, dtype=torch.float32))
+
+    def forward(self, o):
+        return self.out(self.body(o) - self.body(self.center))
+
+
 def make_actor_net(n_obs: int, n_act: int, hidden=(128, 64), activations=("swish", "tanh"),
-                   bound: float = 0.5) -> nn.Sequential:
-    r"""The paper's actor :math:`4 \to 128\ (\mathrm{swish}) \to 64\ (\tanh) \to 4`, saturated by :math:`0.5\tanh`."""
+                   bound: float = 0.5, center=None) -> nn.Module:
+    r"""The paper's actor :math:`4 \to 128\ (\mathrm{swish}) \to 64\ (\tanh) \to 4`, saturated by :math:`0.5\tanh`.
+
+    ``center``: the target's observation, for an actor that is exactly zero there
+    (:class:`CenteredAtTarget`).
+    """
     net = mlp(n_obs, hidden, activations, n_act)
+    if center is not None:
+        return CenteredAtTarget(net, bound, center)
     net.append(ScaledTanh(bound))
     return net
 
 
 def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bound=0.5,
-               in_keys=("observation",)) -> TensorDictModule:
-    return TensorDictModule(make_actor_net(n_obs, n_act, hidden, activations, bound),
+               in_keys=("observation",), center=None) -> TensorDictModule:
+    return TensorDictModule(make_actor_net(n_obs, n_act, hidden, activations, bound, center),
                             in_keys=list(in_keys), out_keys=["action"])
 
 
