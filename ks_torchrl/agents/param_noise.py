@@ -26,7 +26,19 @@ from torch.func import functional_call, vmap
 
 
 class ParameterNoiseActor(TensorDictModuleBase):
-    """Perturbed-parameter copy of ``actor_net`` for each plant, with adaptive scale."""
+    """Perturbed-parameter copy of ``actor_net`` for each plant, with adaptive scale.
+
+    Examples:
+        >>> from torchrl.envs import InitTracker, TransformedEnv
+        >>> from ks_torchrl.agents.networks import make_actor_net
+        >>> from ks_torchrl.envs import KuramotoSivashinskyEnv
+        >>> env = TransformedEnv(KuramotoSivashinskyEnv(batch_size=[8]), InitTracker())
+        >>> explorer = ParameterNoiseActor(make_actor_net(4, 4), env.batch_size, target_std=0.2)
+        >>> td = env.rollout(10, explorer)
+        >>> distance = explorer.adapt(td["observation"].transpose(0, 1))  # (steps, plants, 4)
+        >>> bool(explorer.sigma > 0.05)   # grew: the perturbation was below the target std
+        True
+    """
 
     def __init__(self, actor_net: nn.Module, batch_shape, in_key="observation", out_key="action",
                  init_std: float = 0.05, target_std: float = 0.1, target_std_end: float | None = None,

@@ -1,0 +1,28 @@
+"""The ``Examples:`` of the public docstrings run and print what they show."""
+import doctest
+import importlib
+import logging
+
+import pytest
+
+MODULES = ["ks_torchrl.solver.grid", "ks_torchrl.solver.actuation", "ks_torchrl.solver.solver",
+           "ks_torchrl.envs.initial", "ks_torchrl.envs.ks", "ks_torchrl.envs.burgers",
+           "ks_torchrl.transforms.noise", "ks_torchrl.transforms.delay", "ks_torchrl.agents.linear",
+           "ks_torchrl.agents.param_noise"]
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_examples(name, monkeypatch):
+    module = importlib.import_module(name)
+    # torchrl's INFO lines (check_env_specs) go to its own stream handler, not the example's output
+    monkeypatch.setattr(logging.getLogger("torchrl"), "disabled", True)
+    finder = doctest.DocTestFinder(exclude_empty=True)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    globs = {**vars(module)}
+    tests = finder.find(module, globs=globs)
+    examples = sum(len(t.examples) for t in tests)
+    for t in tests:
+        runner.run(t)
+    result = runner.summarize(verbose=False)
+    assert examples > 0, f"no examples found in {name}"
+    assert result.failed == 0, f"{result.failed} of {examples} examples failed in {name}"
