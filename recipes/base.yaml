@@ -5,7 +5,9 @@
 #   - the actor and the critic see the last 3 sensor readings (CatFrames), not only the last;
 #   - reward -0.1 [log(d + 0.01) + 0.5 |a|^2] instead of -d: steep near the target, and
 #     actuation is not free;
-#   - 30 % of training episodes start near the target (smooth perturbation of RMS 0.1).
+#   - 30 % of training episodes start near the target (smooth perturbation of RMS 0.1);
+#   - the actor is centred: exactly zero at the target's observation, so the target is an
+#     exact equilibrium of the closed loop (measured: final distance 1e-7 instead of 0.02-0.08).
 name: base
 seed: 0
 env:
@@ -20,6 +22,7 @@ env:
   frame_stack: 3
 network:
   critic_keys: [observation, state]
+  center_actor: true
 collector:
   frames_per_batch: 160
   total_frames: 320000

@@ -10,3 +10,4 @@ env:
   frame_stack: 1
 network:
   critic_keys: [observation]
+  center_actor: false
