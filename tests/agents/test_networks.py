@@ -25,5 +25,5 @@ def test_target_stays_an_equilibrium_of_the_closed_loop():
     d = env.rollout(40, actor)["next", "distance"]
     # float32 sensors and round-off only: the plant stays on E2 for 10 time units
     assert d.max() < 1e-4 and env_target.abs().max() > 1
-    plain, _ = make_actor_critic(load_config("E2"), env)
+    plain, _ = make_actor_critic(load_config("E2", ["network.center_actor=false"]), env)
     assert env.rollout(40, plain)["next", "distance"].max() > 1e-3
