@@ -57,14 +57,14 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def _split_overrides(items):
-    """``recipe=E2``, ``checkpoint=...``, ``target=..``, ``n=..`` and the rest as recipe overrides."""
+def _split_overrides(items, names=("recipe", "checkpoint", "target", "n", "t_end")):
+    """The ``key=value`` arguments whose key is in ``names``, and the rest (recipe overrides)."""
     named, rest = {}, []
     for item in items:
         key, sep, value = item.partition("=")
         if not sep:
             raise SystemExit(f"argument {item!r} is not of the form key=value")
-        if key in ("recipe", "checkpoint", "target", "n", "t_end"):
+        if key in names:
             named[key] = value
         else:
             rest.append(item)
@@ -118,15 +118,10 @@ def cmd_evaluate(args) -> int:
 def cmd_figures(args) -> int:
     from .figures import EXPERIMENTS, format_summary, make_figures
 
-    named = {}
-    for item in args.overrides:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"argument {item!r} is not of the form key=value")
-        named[key] = value
     valid = {"target", "out", "experiments", "n", "t_end", "t_uncontrolled", "E1", "E2", "E3", "burgers"}
-    if set(named) - valid:
-        raise SystemExit(f"unknown arguments {sorted(set(named) - valid)}; figures takes "
+    named, rest = _split_overrides(args.overrides, valid)
+    if rest:
+        raise SystemExit(f"unknown arguments {rest}; figures takes "
                          f"{', '.join(f'{k}=' for k in sorted(valid))}")
     experiments = named["experiments"].split(",") if "experiments" in named else EXPERIMENTS
     try:

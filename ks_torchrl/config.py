@@ -199,6 +199,12 @@ def load_config(recipe: str = "E2", overrides=(), recipe_dir: Path = RECIPE_DIR)
     return cfg
 
 
+def saved_config(container: dict) -> DictConfig:
+    """A recipe stored in a checkpoint or policy file, merged onto the schema: keys added to the
+    schema after it was saved get their defaults."""
+    return OmegaConf.merge(OmegaConf.structured(TrainConfig), container)
+
+
 def validate(cfg: DictConfig) -> None:
     """Checks the schema cannot express: choices and ranges."""
     def choice(key, value, valid):

@@ -18,7 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from .agents.ddpg import make_actor_critic, make_env
 from .checkpoint import POLICY_FORMAT, load_checked
-from .config import TrainConfig
+from .config import saved_config
 
 
 def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> list:
@@ -88,20 +88,36 @@ class SwitchOn(TensorDictModuleBase):
         return td
 
 
+def summarise(res: dict, ev, control_from: float = 0.0) -> dict:
+    r"""Success statistics of a :func:`run_policy` result under the recipe's ``eval`` settings ``ev``.
+
+    Times are measured from ``control_from`` (the switch-on); ``reached`` counts runs that end
+    below ``success_distance`` whatever the time; ``actuation_energy`` is the mean over control
+    steps of :math:`\sum_i a_i^2`.
+    """
+    time = res["time"]
+    start = int(round(control_from / float(time[1] - time[0])))
+    hits = hit_times(res["distance"][:, start:], time[start:] - time[start], ev.success_distance)
+    success = [h is not None and h <= ev.success_within for h in hits]
+    reached = sorted(h for h in hits if h is not None)
+    action = res["action"][:, start:]
+    final = res["distance"][:, -1]
+    return {
+        "n": len(hits), "successes": int(sum(success)), "success_rate": sum(success) / len(hits),
+        "time_to_target": hits, "reached": len(reached),
+        "time_median": reached[len(reached) // 2] if reached else None,
+        "time_worst": reached[-1] if reached else None,
+        "final_distance": final.tolist(), "final_distance_mean": float(final.mean()),
+        "mean_action_norm": float(action.norm(dim=-1).mean()),
+        "actuation_energy": float(action.pow(2).sum(-1).mean()),
+    }
+
+
 def evaluate_policy(cfg: DictConfig, actor, n: int | None = None, t_end: float | None = None,
                     seed: int = 12345, bank_seed: int | None = None) -> dict:
     ev = cfg.eval
-    n = n or ev.n
-    t_end = t_end or ev.t_end
-    res = run_policy(cfg, actor, n, t_end, seed=seed, bank_seed=bank_seed)
-    hits = hit_times(res["distance"], res["time"], ev.success_distance)
-    success = [h is not None and h <= ev.success_within for h in hits]
-    return {
-        "target": cfg.env.target, "n": n, "t_end": float(res["time"][-1]),
-        "successes": int(sum(success)), "success_rate": sum(success) / n,
-        "time_to_target": hits, "final_distance": res["distance"][:, -1].tolist(),
-        "mean_action_norm": float(res["action"].norm(dim=-1).mean()),
-    }
+    res = run_policy(cfg, actor, n or ev.n, t_end or ev.t_end, seed=seed, bank_seed=bank_seed)
+    return {"target": cfg.env.target, "t_end": float(res["time"][-1]), **summarise(res, ev)}
 
 
 def shipped_policy(name: str):
@@ -118,8 +134,7 @@ def load_policy(path, target: str | None = None):
     if not Path(path).exists() and shipped_policy(str(path)) is not None:
         path = shipped_policy(str(path))
     ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
-    # merged onto the schema: a policy saved before a key existed gets that key's default
-    cfg = OmegaConf.merge(OmegaConf.structured(TrainConfig), ckpt["config"])
+    cfg = saved_config(ckpt["config"])
     if target is not None and target != cfg.env.target:
         OmegaConf.set_readonly(cfg, False)
         cfg.env.target = target
@@ -133,4 +148,4 @@ def load_policy(path, target: str | None = None):
     return cfg, actor.eval(), critic.eval()
 
 
-__all__ = ["SwitchOn", "evaluate_policy", "hit_times", "load_policy", "run_policy"]
+__all__ = ["SwitchOn", "evaluate_policy", "hit_times", "load_policy", "run_policy", "summarise"]

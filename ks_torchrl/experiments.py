@@ -25,8 +25,8 @@ from tensordict.nn import TensorDictModuleBase
 
 from . import solutions
 from .agents.linear import LinearModel, LQGPolicy, LQRPolicy
-from .envs import FixedState, PerturbedState, get_system
-from .evaluate import hit_times, load_policy, run_policy
+from .envs import FixedState, PerturbedState, get_system, spectral
+from .evaluate import load_policy, run_policy, summarise
 from .solver import ks_solver
 
 CONTROLLERS = ("ddpg", "lqr", "lqg", "none")
@@ -46,9 +46,8 @@ class ZeroPolicy(TensorDictModuleBase):
 
 
 def fourier_moduli(v, n_modes: int = 3) -> np.ndarray:
-    """:math:`2|\\hat v_n|/N`, ``n = 1..n_modes``, along the last axis."""
-    v = torch.as_tensor(np.asarray(v), dtype=torch.float64)
-    return (torch.fft.rfft(v, dim=-1)[..., 1:n_modes + 1].abs() * (2.0 / v.shape[-1])).numpy()
+    """The env's ``"fourier"`` amplitudes (:func:`ks_torchrl.envs.spectral.fourier_moduli`) of an array."""
+    return spectral.fourier_moduli(torch.as_tensor(np.asarray(v), dtype=torch.float64), n_modes).numpy()
 
 
 def _with(cfg: DictConfig, **env_overrides) -> DictConfig:
@@ -89,27 +88,6 @@ def _linear_controller(name, plant, action_weight, process_noise, sensor_noise):
     return LQGPolicy(model, action_weight, process_noise, sensor_noise=sensor_noise)
 
 
-def summarise(res: dict, cfg: DictConfig, control_from: float = 0.0) -> dict:
-    """Success statistics of a :func:`run_policy` result (times measured from the switch-on)."""
-    ev = cfg.eval
-    time = res["time"]
-    start = int(round(control_from / float(time[1] - time[0])))
-    hits = hit_times(res["distance"][:, start:], time[start:] - time[start], ev.success_distance)
-    success = [h is not None and h <= ev.success_within for h in hits]
-    reached = sorted(h for h in hits if h is not None)
-    action = res["action"][:, start:]
-    return {
-        "n": len(hits), "successes": int(sum(success)), "success_rate": sum(success) / len(hits),
-        "reached": len(reached), "time_to_target": hits,
-        "time_median": reached[len(reached) // 2] if reached else None,
-        "time_worst": reached[-1] if reached else None,
-        "final_distance": res["distance"][:, -1].tolist(),
-        "final_distance_mean": float(res["distance"][:, -1].mean()),
-        # mean over time of sum_i a_i^2: the actuation energy per unit time
-        "actuation_energy": float(action.pow(2).sum(-1).mean()),
-    }
-
-
 def uncontrolled(t_end: float = 3000.0, seed: int = 0, every: float = 0.5) -> dict:
     """Paper Fig. 3: E0 plus Gaussian noise of amplitude 1e-4, uncontrolled for ``t_end``."""
     solver = ks_solver()
@@ -120,8 +98,7 @@ def uncontrolled(t_end: float = 3000.0, seed: int = 0, every: float = 0.5) -> di
     sols = solutions.load()
     return {"time": np.arange(len(states)) * stride * solver.dt, "x": solver.grid.x.cpu().numpy(),
             "state": states, "fourier": fourier_moduli(states),
-            "solutions": {k: sols[k][0] for k in PHASE_SPACE_NAMES},
-            "solution_fourier": {k: fourier_moduli(sols[k][0]) for k in PHASE_SPACE_NAMES}}
+            "solutions": {k: sols[k][0] for k in PHASE_SPACE_NAMES}}
 
 
 def closed_loop(policy_file, controller: str = "ddpg", n: int = 15, t_on: float = 20.0,
@@ -137,10 +114,9 @@ def closed_loop(policy_file, controller: str = "ddpg", n: int = 15, t_on: float 
     policy = make_controller(controller, cfg, actor)
     res = run_policy(cfg, policy, n, t_on + t_end, seed=seed, initial=initial,
                      critic=critic if controller == "ddpg" else None, control_from=t_on)
+    summary = summarise(res, cfg.eval, control_from=t_on)
     res = {k: v.numpy() if torch.is_tensor(v) else v for k, v in res.items()}
-    res["fourier"] = fourier_moduli(res["state"])
-    res["summary"] = summarise({k: torch.as_tensor(v) for k, v in res.items() if k in ("distance", "time", "action")},
-                               cfg, control_from=t_on)
+    res["fourier"], res["summary"] = fourier_moduli(res["state"]), summary
     res["target"], res["controller"], res["t_on"], res["system"] = cfg.env.target, controller, t_on, cfg.env.system
     return res
 
@@ -180,4 +156,4 @@ def noise_delay_study(policy_file, controllers=("ddpg", "lqr", "lqg"), noise=(0.
 
 
 __all__ = ["CONTROLLERS", "ZeroPolicy", "closed_loop", "compare", "fourier_moduli", "make_controller",
-           "noise_delay_study", "robustness", "summarise", "transition", "uncontrolled"]
+           "noise_delay_study", "robustness", "transition", "uncontrolled"]

@@ -34,12 +34,12 @@ def _spacetime(ax, time, x, state, t_on=None, title="", vmax=None):
     return im
 
 
-def _mark_solutions(ax, i=0, j=1, k=None):
+def _mark_solutions(ax):
+    """E0..TW2 as points in the 3D phase space (their moduli are constant)."""
     sols = solutions.load()
     for name in X.PHASE_SPACE_NAMES:
         f = X.fourier_moduli(sols[name][0])
-        coords = (f[i], f[j]) if k is None else (f[i], f[j], f[k])
-        ax.scatter(*coords, marker=MARKERS[name], s=60, color="k", zorder=5, label=name, edgecolor="w")
+        ax.scatter(f[0], f[1], f[2], marker=MARKERS[name], s=60, color="k", zorder=5, label=name, edgecolor="w")
 
 
 def _light_and_mean(ax, time, rows, colour, label):
@@ -49,7 +49,8 @@ def _light_and_mean(ax, time, rows, colour, label):
 
 
 def _save(fig, path: Path) -> str:
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
@@ -63,10 +64,9 @@ def fig_uncontrolled(data, out: Path, window: float = 300.0) -> str:
                     title=f"uncontrolled KS from E0 + 1e-4 noise (first {window:g} of {data['time'][-1]:g} time units)")
     fig.colorbar(im, ax=ax, label="v")
     ax = fig.add_subplot(2, 2, 3, projection="3d")
-    f = data["fourier"]
-    ax.plot(f[:, 0], f[:, 1], f[:, 2], lw=0.3, alpha=0.5)
-    _mark_solutions(ax, 0, 1, 2)
-    ax.set(xlabel=r"$\hat e_1$", ylabel=r"$\hat e_2$", zlabel=r"$\hat e_3$", title="phase space, whole run")
+    _phase3d(ax, data["fourier"], lw=0.3)
+    _mark_solutions(ax)
+    ax.set_title("phase space, whole run")
     ax.legend(fontsize=8, loc="upper left")
     ax = fig.add_subplot(2, 2, 4)
     for name, v in data["solutions"].items():
@@ -90,7 +90,7 @@ def fig_closed_loop(res, out: Path, n_spacetime: int = 3, name: str | None = Non
     for f in res["fourier"]:
         _phase3d(ax, f)
     if res.get("system", "ks") == "ks":
-        _mark_solutions(ax, 0, 1, 2)
+        _mark_solutions(ax)
         ax.legend(fontsize=7, loc="upper left")
     ax.set_title(f"phase space, {len(res['fourier'])} experiments")
     ax = fig.add_subplot(2, 3, 5)
@@ -106,9 +106,7 @@ def fig_closed_loop(res, out: Path, n_spacetime: int = 3, name: str | None = Non
         ax.set(xlabel="t", ylabel="Q(o, π(o))", title="critic's value of the policy's action")
     s = res["summary"]
     fig.suptitle(f"π_{target}: {s['successes']}/{s['n']} reach d < 0.1 within 20 time units of the switch-on and stay")
-    fig.savefig(out / f"closed_loop_{name}.png", dpi=110)
-    plt.close(fig)
-    return str(out / f"closed_loop_{name}.png")
+    return _save(fig, out / f"closed_loop_{name}.png")
 
 
 def _phase3d(ax, f, alpha=0.5, lw=0.6):
@@ -145,14 +143,12 @@ def fig_robustness(res, out: Path) -> str:
                 title=f"π_{res['target']} from {len(res['distance'])} random states")
     for f in res["fourier"]:
         _phase3d(axes[1], f)
-    _mark_solutions(axes[1], 0, 1, 2)
+    _mark_solutions(axes[1])
     axes[1].legend(fontsize=7, loc="upper left")
     times = [np.nan if t is None else t for t in res["summary"]["time_to_target"]]
     axes[2].bar(np.arange(1, len(times) + 1), times)
     axes[2].set(xlabel="initial condition", ylabel="time to target", title="time to reach d < 0.1 for good")
-    fig.savefig(out / f"robustness_{res['target']}.png", dpi=110)
-    plt.close(fig)
-    return str(out / f"robustness_{res['target']}.png")
+    return _save(fig, out / f"robustness_{res['target']}.png")
 
 
 def fig_baselines(results: dict, out: Path, name: str | None = None) -> str:

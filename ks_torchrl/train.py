@@ -22,7 +22,7 @@ from .agents.ddpg import (VALIDATION_BANK_SEED, make_actor_critic, make_buffer, 
                           make_exploration, make_logger, make_loss, make_optimizer)
 from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, VERSION, CheckpointError, git_commit, load_checked,
                          save_atomic)
-from .config import TrainConfig, load_config
+from .config import load_config, saved_config
 from .evaluate import evaluate_policy, load_policy
 
 
@@ -220,7 +220,7 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
         run_dir = Path(resume)
         ckpt = load_checked(run_dir / "checkpoints" / "latest.pt", TRAINING_FORMAT,
                             required=("config", "loss", "buffer", "frames"))
-        cfg = OmegaConf.merge(OmegaConf.structured(TrainConfig), ckpt["config"])
+        cfg = saved_config(ckpt["config"])
         log(f"resuming {run_dir} at {ckpt['frames']} frames, {ckpt['updates']} updates")
     else:
         run_dir = new_run_dir(cfg)

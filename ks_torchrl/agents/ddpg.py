@@ -117,11 +117,9 @@ def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None
                          device=cfg.env.device, reset_at_each_iter=False)
     w = c.num_workers
     make = [functools.partial(make_env, cfg, batch=cfg.env.num_envs // w, seed=cfg.seed + 1 + i) for i in range(w)]
-    options = {"cat_results": "stack"} if c.backend == "process" else {}
-    if c.backend == "ray":
-        options = {"ray_init_config": dict(c.ray_init) or None,
-                   "remote_configs": {"num_cpus": c.ray_cpus_per_worker}}
-    return Collector(make, policy, backend=c.backend, num_collectors=w, sync=True, backend_options=options or None,
+    options = ({"ray_init_config": dict(c.ray_init) or None, "remote_configs": {"num_cpus": c.ray_cpus_per_worker}}
+               if c.backend == "ray" else {"cat_results": "stack"})
+    return Collector(make, policy, backend=c.backend, num_collectors=w, sync=True, backend_options=options,
                      frames_per_batch=c.frames_per_batch, total_frames=total, device=cfg.env.device,
                      reset_at_each_iter=False)
 

@@ -79,19 +79,24 @@ class Mixture(InitialCondition):
         return out
 
 
-@lru_cache(maxsize=8)
-def _attractor_bank(L, N, dt, scheme, seed, n_trajectories, t_transient, t_sample, every):
-    solver = SpectralSolver(L=L, N=N, dt=dt, scheme=scheme)
+def _settle(solver, seed, n_trajectories, t_transient, t_sample, every, amplitude=0.5) -> torch.Tensor:
+    """States of ``n_trajectories`` free runs from random zero-mean states, every ``every`` after ``t_transient``."""
+    n = solver.grid.N
     gen = torch.Generator().manual_seed(seed)
-    v = 0.5 * torch.randn(n_trajectories, N, dtype=torch.float64, generator=gen)
-    v = solver.advance(v - v.mean(-1, keepdim=True), int(round(t_transient / dt)))
-    steps = int(round(every / dt))
+    v = amplitude * torch.randn(n_trajectories, n, dtype=torch.float64, generator=gen)
+    v = solver.advance((v - v.mean(-1, keepdim=True)).to(solver.device), int(round(t_transient / solver.dt)))
+    steps = int(round(every / solver.dt))
     states = [v]
     for _ in range(int(t_sample / every) - 1):
         v = solver.advance(v, steps)
         states.append(v)
-    bank = torch.cat(states)
+    bank = torch.cat(states).to(torch.float64).cpu()
     return bank - bank.mean(-1, keepdim=True)
+
+
+@lru_cache(maxsize=8)
+def _attractor_bank(L, N, dt, scheme, seed, n_trajectories, t_transient, t_sample, every):
+    return _settle(SpectralSolver(L=L, N=N, dt=dt, scheme=scheme), seed, n_trajectories, t_transient, t_sample, every)
 
 
 class AttractorBank(InitialCondition):
@@ -147,16 +152,8 @@ class SettledStates(InitialCondition):
     @property
     def bank(self) -> torch.Tensor:
         if self._bank is None:
-            s, n = self.solver, self.solver.grid.N
-            gen = torch.Generator().manual_seed(self.seed)
-            v = self.amplitude * torch.randn(self.n_trajectories, n, dtype=torch.float64, generator=gen)
-            v = s.advance((v - v.mean(-1, keepdim=True)).to(s.device), int(round(self.t_transient / s.dt)))
-            states = [v]
-            for _ in range(int(self.t_sample / self.every) - 1):
-                v = s.advance(v, int(round(self.every / s.dt)))
-                states.append(v)
-            bank = torch.cat(states).to(torch.float64).cpu()
-            self._bank = bank - bank.mean(-1, keepdim=True)
+            self._bank = _settle(self.solver, self.seed, self.n_trajectories, self.t_transient, self.t_sample,
+                                 self.every, self.amplitude)
         return self._bank
 
     def sample(self, n, generator):

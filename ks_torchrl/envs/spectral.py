@@ -21,6 +21,11 @@ def _to_float32(x: torch.Tensor) -> torch.Tensor:
     return x.clamp(-_F32_MAX, _F32_MAX).float()
 
 
+def fourier_moduli(state: torch.Tensor, n_modes: int = 3) -> torch.Tensor:
+    r"""Translation-invariant amplitudes :math:`2|\hat v_n|/N`, :math:`n = 1..n_{modes}`, along the last axis."""
+    return torch.fft.rfft(state, dim=-1)[..., 1:n_modes + 1].abs() * (2.0 / state.shape[-1])
+
+
 class SpectralPDEEnv(EnvBase):
     r"""Batched control of :math:`v_t = \mathcal{L}v + \mathcal{P}f(v) + \sum_i a_i \phi_i(x)` on a periodic grid.
 
@@ -121,8 +126,7 @@ class SpectralPDEEnv(EnvBase):
             distance = rms_distance(state, self.target)
         out = {"observation": _to_float32(self.sensors(state)), "distance": _to_float32(distance)}
         if self.include_state:
-            modes = torch.fft.rfft(state, dim=-1)[..., 1:self.n_fourier + 1].abs() * (2.0 / self.solver.grid.N)
-            out.update(state=state, fourier=_to_float32(modes))
+            out.update(state=state, fourier=_to_float32(fourier_moduli(state, self.n_fourier)))
         return out
 
     # -- EnvBase API -----------------------------------------------------------------------------
