@@ -54,6 +54,7 @@ class NetworkConfig:
 class LossConfig:
     algorithm: str = "ddpg"             # ddpg | td3
     gamma: float = 0.99
+    n_steps: int = 1                    # >1: n-step returns (NStepReturns on TorchRL's MultiStep)
     tau: float = 0.005                  # SoftUpdate rate of the target networks
     loss_function: str = "l2"
     td3_policy_noise: float = 0.1
@@ -257,5 +258,7 @@ def validate(cfg: DictConfig) -> None:
                           "noise of each plant and its adaptation live in the training process")
     if not 0 <= cfg.env.near_target_fraction <= 1:
         raise RecipeError(f"env.near_target_fraction={cfg.env.near_target_fraction} must be in [0, 1]")
+    if cfg.loss.n_steps < 1:
+        raise RecipeError(f"loss.n_steps={cfg.loss.n_steps} must be >= 1 (1: one-step TD targets)")
     if not 0 < cfg.loss.gamma < 1:
         raise RecipeError(f"loss.gamma={cfg.loss.gamma} must be in (0, 1)")

@@ -18,6 +18,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from .agents.nstep import NStepReturns
 from .agents.ddpg import (VALIDATION_BANK_SEED, make_actor_critic, make_buffer, make_collector, make_env,
                           make_exploration, make_logger, make_loss, make_optimizer)
 from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, VERSION, CheckpointError, git_commit, load_checked,
@@ -59,6 +60,7 @@ class Trainer:
         self.buffer = make_buffer(cfg)
         self.loss, self.target_update = make_loss(cfg, self.actor, self.critic, self.env)
         self.optimizer = make_optimizer(cfg, self.loss)
+        self.n_step = NStepReturns(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else None
         self.logger = make_logger(cfg, self.run_dir)
         self.frames = self.updates = self.batches = 0
         self.best_score = None  # (successes, -mean final distance) of the best validation so far
@@ -170,16 +172,20 @@ class Trainer:
         for batch in collector:
             if self.frames >= total:
                 break
-            batch = batch.reshape(-1)
             check_finite(batch)
-            self.buffer.extend(batch.exclude("collector", "_ou_prev_noise", "_ou_steps",
-                                             ("next", "_ou_prev_noise"), ("next", "_ou_steps")))
+            metrics = {"reward": float(batch["next", "reward"].mean()),
+                       "distance": float(batch["next", "distance"].mean())}
+            done = batch["next", "done"].reshape(-1)
+            if bool(done.any()):
+                metrics["episode_final_distance"] = float(batch["next", "distance"].reshape(-1)[done].mean())
+            stored = batch if self.n_step is None else self.n_step(batch)   # (plants, time) -> n-step targets
+            self.buffer.extend(stored.reshape(-1).exclude("collector", "_ou_prev_noise", "_ou_steps",
+                                                          ("next", "_ou_prev_noise"), ("next", "_ou_steps")))
+            batch = batch.reshape(-1)
             self.frames += batch.numel()
             self.batches += 1
             if self.ou is not None:
                 self.ou.step(batch.numel())
-            metrics = {"reward": float(batch["next", "reward"].mean()),
-                       "distance": float(batch["next", "distance"].mean())}
             if self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size:
                 metrics.update(self.update())
                 if cfg.collector.num_workers > 0:
@@ -188,9 +194,6 @@ class Trainer:
                 metrics["param_noise_distance"] = self.param_noise.adapt(
                     batch["observation"].reshape(-1, self.param_noise.n_plants, batch["observation"].shape[-1]))
                 metrics["param_noise_sigma"] = float(self.param_noise.sigma)
-            done = batch["next", "done"].reshape(-1)
-            if bool(done.any()):
-                metrics["episode_final_distance"] = float(batch["next", "distance"].reshape(-1)[done].mean())
             if next_val is not None and self.frames >= next_val:
                 metrics.update(self.validate())
                 next_val += every_val
