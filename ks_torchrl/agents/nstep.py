@@ -1,4 +1,4 @@
-"""n-step returns for the replay buffer, on TorchRL's :class:`~torchrl.data.postprocs.MultiStep`.
+r"""n-step returns for the replay buffer, on TorchRL's :class:`~torchrl.data.postprocs.MultiStep`.
 
 A transition :math:`(o_t, a_t)` is stored with the discounted sum of the next ``n`` rewards
 :math:`R_t^{(n)} = \sum_{k<n} \gamma^k r_{t+k}`, the observation ``n`` steps later and
