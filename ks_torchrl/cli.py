@@ -140,6 +140,32 @@ def cmd_figures(args) -> int:
     return 0
 
 
+def cmd_optimal(args) -> int:
+    from .config import RecipeError, load_config
+    from .optimal import open_loop_optimal
+
+    valid = {"target", "recipe", "n", "horizon", "iters", "lr"}
+    named, rest = _split_overrides(args.overrides, valid)
+    if rest:
+        raise SystemExit(f"unknown arguments {rest}; optimal takes {', '.join(f'{k}=' for k in sorted(valid))}")
+    try:
+        cfg = load_config(named.get("recipe", named.get("target", "E2")),
+                          [f"env.target={named['target']}"] if "target" in named else [])
+    except RecipeError as err:
+        print(f"ks-torchrl optimal: {err}", file=sys.stderr)
+        return 2
+    r = open_loop_optimal(cfg, n=int(named.get("n", 15)), horizon=float(named.get("horizon", 20.0)),
+                          iters=int(named.get("iters", 400)), lr=float(named.get("lr", 0.05)),
+                          log=lambda *a: print(*a, file=sys.stderr))
+    times = ", ".join("-" if t is None else f"{t:.2f}" for t in r["time_to_target"])
+    text = (f"target {r['target']}: open-loop optimum over {r['horizon']:g} time units ({r['iters']} iterations, "
+            f"{r['wall_s']:.0f} s): d < {cfg.eval.success_distance} within {cfg.eval.success_within:g} from "
+            f"{r['within']}/{r['n']} starts, reached from {r['reached']}/{r['n']}\n  first times: {times}\n"
+            f"  final distance median {sorted(r['final_distance'])[r['n'] // 2]:.3f}")
+    _print(r, args.json, text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ks-torchrl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -173,6 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("optimal", help="open-loop optimal control from the evaluation starts, through the "
+                       "differentiable solver: target=E1|E2|E3 [n=15] [horizon=20] [iters=400] [lr=0.05]")
+    p.add_argument("overrides", nargs="*")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_optimal)
 
     p = sub.add_parser("figures", help="the paper's figures and the LQR/LQG comparison: target=E1|E2|E3|all "
                                        "[experiments=a,b] [n=15] [t_end=100] [out=runs/figures] [E2=<policy.pt>]")
