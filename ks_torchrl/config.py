@@ -26,6 +26,7 @@ class EnvConfig:
     reward: str = "distance"            # distance | squared_distance | log_distance
     reward_scale: float = 1.0
     action_cost: float = 0.0            # reward -= reward_scale * action_cost * sum(a^2)
+    distance_cost: float = 0.0          # reward -= reward_scale * distance_cost * d (slope far away)
     divergence_threshold: float = 10.0  # RMS distance that ends an episode
     divergence_penalty: float = -100.0
     actuator_normalisation: str = "seed"
@@ -48,6 +49,7 @@ class NetworkConfig:
     critic_activations: list = field(default_factory=lambda: ["swish", "swish"])
     critic_keys: list = field(default_factory=lambda: ["observation"])  # add "state" for an asymmetric critic
     center_actor: bool = False          # actor exactly zero at the target's observation (CenteredAtTarget)
+    actor_key: str = "observation"      # what the actor (the controller) sees: observation (sensors) | state
 
 
 @dataclass
@@ -232,6 +234,7 @@ def validate(cfg: DictConfig) -> None:
     choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3"))
     choice("logger.backend", cfg.logger.backend, ("csv", "wandb", "tensorboard", "none"))
     choice("logger.wandb_mode", cfg.logger.wandb_mode, ("offline", "online", "disabled"))
+    choice("network.actor_key", cfg.network.actor_key, ("observation", "state"))
     for key in cfg.network.critic_keys:
         choice("network.critic_keys", key, ("observation", "state", "fourier"))
     if cfg.loss.algorithm == "td3" and list(cfg.network.critic_keys) != ["observation"]:
@@ -256,6 +259,9 @@ def validate(cfg: DictConfig) -> None:
     if workers > 0 and cfg.exploration.param_noise:
         raise RecipeError(f"collector.num_workers={workers} needs exploration.param_noise=false: the parameter "
                           "noise of each plant and its adaptation live in the training process")
+    for key in ("action_cost", "distance_cost"):
+        if cfg.env[key] < 0:
+            raise RecipeError(f"env.{key}={cfg.env[key]} must be >= 0")
     if not 0 <= cfg.env.near_target_fraction <= 1:
         raise RecipeError(f"env.near_target_fraction={cfg.env.near_target_fraction} must be in [0, 1]")
     if cfg.loss.n_steps < 1:

@@ -191,8 +191,9 @@ class Trainer:
                 if cfg.collector.num_workers > 0:
                     collector.update_policy_weights_()
             if self.param_noise is not None:
+                key = cfg.network.actor_key
                 metrics["param_noise_distance"] = self.param_noise.adapt(
-                    batch["observation"].reshape(-1, self.param_noise.n_plants, batch["observation"].shape[-1]))
+                    batch[key].reshape(-1, self.param_noise.n_plants, batch[key].shape[-1]))
                 metrics["param_noise_sigma"] = float(self.param_noise.sigma)
             if next_val is not None and self.frames >= next_val:
                 metrics.update(self.validate())

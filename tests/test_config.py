@@ -24,6 +24,8 @@ def test_overrides_apply():
     ("loss.algorithm=ppo", "ddpg, td3"),
     ("collector.frames_per_batch=100", "multiple of env.num_envs"),
     ("loss.gamma=1.5", "loss.gamma"),
+    ("env.distance_cost=-1", "env.distance_cost=-1"),
+    ("loss.n_steps=0", "loss.n_steps=0"),
     ("nokey", "key=value"),
 ])
 def test_bad_overrides_fail_naming_the_key(override, match):

@@ -16,7 +16,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
 from ..envs import Mixture, PerturbedState, get_system
-from ..envs.rewards import REWARDS, WithActionCost
+from ..envs.rewards import REWARDS, WithActionCost, WithDistanceCost
 from ..transforms import ObservationDelay, SensorNoise
 from .networks import make_actor, make_critic
 from .param_noise import ParameterNoiseActor
@@ -36,6 +36,8 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
     reward = REWARDS[e.reward](scale)
     if e.action_cost > 0:
         reward = WithActionCost(reward, scale * e.action_cost)
+    if e.distance_cost > 0:
+        reward = WithDistanceCost(reward, scale * e.distance_cost)
     system = get_system(e.system)
     if initial is None:
         if bank_seed is None:
@@ -46,7 +48,8 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
             near = PerturbedState(system.target_state(e.target), amplitude=e.near_target_rms, max_mode=8)
             initial = Mixture([bank, near], [1 - e.near_target_fraction, e.near_target_fraction])
     if include_state is None:
-        include_state = "state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
+        include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
+                         or cfg.network.actor_key == "state")
     base = system.env_class(
         target=e.target, batch_size=(batch or e.num_envs,), device=e.device, scheme=e.scheme,
         dtype=getattr(torch, e.dtype), control_interval=e.control_interval, horizon=horizon or e.horizon,
@@ -69,17 +72,20 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
 
 
 def observation_size(cfg: DictConfig, env) -> int:
-    return env.observation_spec["observation"].shape[-1]
+    """Inputs of the actor: the sensor history, or the full state with ``network.actor_key=state``."""
+    return env.observation_spec[cfg.network.actor_key].shape[-1]
 
 
 def make_actor_critic(cfg: DictConfig, env):
     n_obs, n_act = observation_size(cfg, env), env.action_spec.shape[-1]
     net = cfg.network
     center = None
-    if net.center_actor:   # the observation at the target: its sensors, repeated over the frame history
+    if net.center_actor:   # the actor's input at the target: its sensors over the frame history, or the state
         base = env.base_env
-        center = base.sensors(base.target).float().repeat(max(1, cfg.env.frame_stack)).cpu()
-    actor = make_actor(n_obs, n_act, net.actor_hidden, net.actor_activations, cfg.env.action_bound, center=center)
+        center = (base.target.float().cpu() if net.actor_key == "state"
+                  else base.sensors(base.target).float().repeat(max(1, cfg.env.frame_stack)).cpu())
+    actor = make_actor(n_obs, n_act, net.actor_hidden, net.actor_activations, cfg.env.action_bound,
+                       in_keys=[net.actor_key], center=center)
     critic_in = sum(env.observation_spec[k].shape[-1] for k in net.critic_keys)
     critic = make_critic(critic_in, n_act, net.critic_hidden, net.critic_activations, in_keys=net.critic_keys)
     return actor.to(cfg.env.device), critic.to(cfg.env.device)
@@ -91,7 +97,7 @@ def make_exploration(cfg: DictConfig, actor, env):
     modules = []
     if x.param_noise:
         modules.append(ParameterNoiseActor(
-            actor.module, env.batch_size, init_std=x.param_init_std, target_std=x.param_target_std,
+            actor.module, env.batch_size, in_key=cfg.network.actor_key, init_std=x.param_init_std, target_std=x.param_target_std,
             target_std_end=x.param_target_std_end, anneal_steps=x.param_anneal_batches,
             adapt_factor=x.param_adapt_factor, resample_every=x.param_resample_every, seed=cfg.seed))
     else:

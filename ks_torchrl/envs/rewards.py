@@ -65,5 +65,23 @@ class WithActionCost:
         return r - self.cost * action.pow(2).sum(-1, keepdim=True).to(r.dtype)
 
 
+class WithDistanceCost:
+    r"""``base(state, action, distance) - weight * d``: a constant slope far from the target.
+
+    :math:`-\log(d + \epsilon)` flattens far away (slope :math:`1/d`: 0.5 at the attractor's
+    :math:`d \approx 2` from E3, against 10 at :math:`d = 0.1`); adding :math:`-w d` keeps a
+    slope of at least :math:`w` everywhere.
+    """
+
+    def __init__(self, base, weight: float):
+        if not weight >= 0:
+            raise ValueError(f"distance weight must be >= 0, got {weight!r}")
+        self.base = base
+        self.weight = float(weight)
+
+    def __call__(self, state, action, distance):
+        return self.base(state, action, distance) - self.weight * distance
+
+
 REWARDS = {"distance": NegativeDistance, "squared_distance": NegativeSquaredDistance,
            "log_distance": NegativeLogDistance}

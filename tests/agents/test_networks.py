@@ -27,3 +27,15 @@ def test_target_stays_an_equilibrium_of_the_closed_loop():
     assert d.max() < 1e-4 and env_target.abs().max() > 1
     plain, _ = make_actor_critic(load_config("E2", ["network.center_actor=false"]), env)
     assert env.rollout(40, plain)["next", "distance"].max() > 1e-3
+
+
+def test_full_state_actor_reads_the_state_and_is_centred_on_the_target_state():
+    """``network.actor_key=state``: the controller sees the 64 grid values (a full-information
+    reference for the sensor-based actor), centred so that the target stays an equilibrium."""
+    cfg = load_config("E2", ["network.actor_key=state", "network.center_actor=true"])
+    target = make_env(cfg, batch=1).base_env.target.clone()
+    env = make_env(cfg, batch=2, train=False, divergence_threshold=1e6, initial=FixedState(target))
+    assert "state" in env.observation_spec.keys()
+    actor, _ = make_actor_critic(cfg, env)
+    assert actor.in_keys == ["state"] and actor.module.body[0].in_features == 64
+    assert env.rollout(40, actor)["next", "distance"].max() < 1e-4

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from ks_torchrl.envs.rewards import (NegativeDistance, NegativeLogDistance, NegativeSquaredDistance,
-                                     WithActionCost, rms_distance)
+                                     WithActionCost, WithDistanceCost, rms_distance)
 
 
 def test_rms_distance_is_the_l2_norm_independent_of_n():
@@ -30,3 +30,13 @@ def test_action_cost_penalises_actuation():
     assert float(r[0]) == pytest.approx(-0.3) and float(r[1]) == pytest.approx(-0.3 - 0.5 * 1.0)
     with pytest.raises(ValueError, match="cost"):
         WithActionCost(NegativeDistance(), -1.0)
+
+
+def test_distance_cost_keeps_a_slope_far_from_the_target():
+    d = torch.tensor([[1.5], [2.5]])
+    log = NegativeLogDistance(eps=0.01)
+    r = WithDistanceCost(log, 1.0)(None, None, d)
+    slope_log = float(log(None, None, d)[0] - log(None, None, d)[1])
+    assert float(r[0] - r[1]) == pytest.approx(slope_log + 1.0)   # one more unit of reward per unit of d
+    with pytest.raises(ValueError, match="weight"):
+        WithDistanceCost(log, -1.0)
