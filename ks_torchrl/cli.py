@@ -145,12 +145,10 @@ def cmd_optimal(args) -> int:
     from .optimal import open_loop_optimal
 
     valid = {"target", "recipe", "n", "horizon", "iters", "lr"}
-    named, rest = _split_overrides(args.overrides, valid)
-    if rest:
-        raise SystemExit(f"unknown arguments {rest}; optimal takes {', '.join(f'{k}=' for k in sorted(valid))}")
+    named, rest = _split_overrides(args.overrides, valid)   # the rest: recipe overrides (env.action_bound=1)
     try:
         cfg = load_config(named.get("recipe", named.get("target", "E2")),
-                          [f"env.target={named['target']}"] if "target" in named else [])
+                          ([f"env.target={named['target']}"] if "target" in named else []) + rest)
     except RecipeError as err:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
@@ -201,7 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("optimal", help="open-loop optimal control from the evaluation starts, through the "
-                       "differentiable solver: target=E1|E2|E3 [n=15] [horizon=20] [iters=400] [lr=0.05]")
+                       "differentiable solver: target=E1|E2|E3 [n=15] [horizon=20] [iters=400] [lr=0.05] [recipe key=value ...]")
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_optimal)

@@ -24,3 +24,4 @@ def test_cli_reports_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["target"] == "E3" and out["n"] == 2 and len(out["objective"]) == 2
     assert main(["optimal", "target=E9", "n=1"]) == 2
+    assert main(["optimal", "target=E2", "env.nonsense=1"]) == 2   # recipe overrides are checked
