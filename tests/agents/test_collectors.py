@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from ks_torchrl.agents.ddpg import make_actor_critic, make_collector, make_env, make_exploration
+from ks_torchrl.agents.nstep import NStepReturns
 from ks_torchrl.config import RecipeError, load_config
 
 
@@ -21,6 +22,10 @@ def test_workers_collect_and_follow_weight_updates():
         # plants of different workers start from different states
         obs0 = first["observation"].reshape(2, -1, *first["observation"].shape[-first.ndim + 1:][-1:])
         assert not torch.equal(obs0[0], obs0[1])
+        # time is the last batch dimension, as n-step returns need: 3 steps on is 3 frames on
+        out = NStepReturns(0.99, 3)(first)
+        assert out["steps_to_next_obs"].max() == 3
+        torch.testing.assert_close(out["next", "observation"][..., 0, :], first["observation"][..., 3, :])
         with torch.no_grad():
             for p in actor.parameters():
                 p.zero_()
