@@ -2,12 +2,14 @@
 # Deviations from the paper's stated settings, each measured (README, "Training"):
 #   - the critic sees the full state besides the sensors (asymmetric actor-critic); the actor,
 #     i.e. the controller, still sees only the 4 sensors;
-#   - the actor and the critic see the last 3 sensor readings (CatFrames), not only the last;
+#   - the actor and the critic see the last 8 sensor readings (CatFrames, 2 time units), not only the last;
 #   - reward -0.1 [log(d + 0.01) + 0.5 |a|^2] instead of -d: steep near the target, and
 #     actuation is not free;
 #   - 30 % of training episodes start near the target (smooth perturbation of RMS 0.1);
 #   - the actor is centred: exactly zero at the target's observation, so the target is an
-#     exact equilibrium of the closed loop (measured: final distance 1e-7 instead of 0.02-0.08).
+#     exact equilibrium of the closed loop (measured: final distance 1e-7 instead of 0.02-0.08);
+#   - 5-step returns (loss.n_steps) instead of one-step TD targets (measured, E3: 4/15 instead
+#     of 1/15, median time 26 instead of 35 with the 8-frame history).
 name: base
 seed: 0
 env:
@@ -19,7 +21,9 @@ env:
   near_target_fraction: 0.3
   near_target_rms: 0.1
   action_cost: 0.5
-  frame_stack: 3
+  frame_stack: 8
+loss:
+  n_steps: 5
 network:
   critic_keys: [observation, state]
   center_actor: true
@@ -31,4 +35,5 @@ optim:
   batch_size: 200
   updates_per_batch: 40
 eval:
-  every_frames: 16000
+  every_frames: 8000
+  validation_n: 16

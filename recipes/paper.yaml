@@ -1,5 +1,5 @@
 # The paper's settings as written, for the record: sensors-only critic, no observation history,
-# reward -d with no action cost, every episode from the attractor. Target by override: env.target=E1|E2|E3.
+# reward -d with no action cost, one-step TD targets, every episode from the attractor. Target by override: env.target=E1|E2|E3.
 base: base
 name: paper
 env:
@@ -8,6 +8,8 @@ env:
   action_cost: 0.0
   near_target_fraction: 0.0
   frame_stack: 1
+loss:
+  n_steps: 1
 network:
   critic_keys: [observation]
   center_actor: false
