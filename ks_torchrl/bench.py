@@ -211,7 +211,8 @@ def train_throughput(n_updates: int = 200, compile_modes=(False, True)) -> list[
             t0 = time.perf_counter()
             frames = 0
             for batch in collector:
-                trainer.buffer.extend(batch.reshape(-1).exclude("collector"))
+                stored = batch if trainer.n_step is None else trainer.n_step(batch)   # as the trainer stores it
+                trainer.buffer.extend(stored.reshape(-1).exclude("collector"))
                 frames += batch.numel()
             collect_fps = frames / (time.perf_counter() - t0)
             collector.shutdown()
