@@ -34,7 +34,7 @@ def test_bad_overrides_fail_naming_the_key(override, match):
 
 
 def test_unknown_recipe_lists_recipes():
-    with pytest.raises(RecipeError, match="E1, E2, E3"):
+    with pytest.raises(RecipeError, match="valid recipes: E1, E1_peak, E2, E3, base"):
         load_config("E7")
 
 
