@@ -199,7 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("optimal", help="open-loop optimal control from the evaluation starts, through the "
-                       "differentiable solver: target=E1|E2|E3 [n=15] [horizon=20] [iters=400] [lr=0.05] [recipe key=value ...]")
+                       "differentiable solver: target=E1|E2|E3 [n=15] [horizon=20] [iters=400] [lr=0.05] "
+                       "[recipe key=value ...]")
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_optimal)

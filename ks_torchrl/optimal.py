@@ -61,7 +61,7 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
     env.reset()
     base = env.base_env
     solver, actuators, target = base.solver, base.actuators, base.target
-    v0 = base._state.detach().clone()
+    v0 = base._state.detach().clone()   # the solver's own dtype; the TensorDict's "state" is float32
     dt = base.control_dt
     K = int(math.ceil(horizon / dt))
     theta = torch.zeros(n, K, actuators.n_actuators, dtype=solver.dtype, device=v0.device, requires_grad=True)

@@ -97,8 +97,8 @@ def make_exploration(cfg: DictConfig, actor, env):
     modules = []
     if x.param_noise:
         modules.append(ParameterNoiseActor(
-            actor.module, env.batch_size, in_key=cfg.network.actor_key, init_std=x.param_init_std, target_std=x.param_target_std,
-            target_std_end=x.param_target_std_end, anneal_steps=x.param_anneal_batches,
+            actor.module, env.batch_size, in_key=cfg.network.actor_key, init_std=x.param_init_std,
+            target_std=x.param_target_std, target_std_end=x.param_target_std_end, anneal_steps=x.param_anneal_batches,
             adapt_factor=x.param_adapt_factor, resample_every=x.param_resample_every, seed=cfg.seed))
     else:
         modules.append(actor)
