@@ -152,9 +152,13 @@ def cmd_optimal(args) -> int:
     except RecipeError as err:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
-    r = open_loop_optimal(cfg, n=int(named.get("n", 15)), horizon=float(named.get("horizon", 20.0)),
-                          iters=int(named.get("iters", 400)), lr=float(named.get("lr", 0.05)),
-                          log=lambda *a: print(*a, file=sys.stderr))
+    try:
+        r = open_loop_optimal(cfg, n=int(named.get("n", 15)), horizon=float(named.get("horizon", 20.0)),
+                              iters=int(named.get("iters", 400)), lr=float(named.get("lr", 0.05)),
+                              log=lambda *a: print(*a, file=sys.stderr))
+    except ValueError as err:
+        print(f"ks-torchrl optimal: {err}", file=sys.stderr)
+        return 2
     times = ", ".join("-" if t is None else f"{t:.2f}" for t in r["time_to_target"])
     text = (f"target {r['target']}: open-loop optimum over {r['horizon']:g} time units ({r['iters']} iterations, "
             f"{r['wall_s']:.0f} s): d < {cfg.eval.success_distance} within {cfg.eval.success_within:g} from "

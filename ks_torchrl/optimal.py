@@ -56,6 +56,9 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
         >>> r["objective"][-1] < r["objective"][0]
         True
     """
+    for name, value in (("n", n), ("iters", iters), ("horizon", horizon)):
+        if not value > 0:
+            raise ValueError(f"open_loop_optimal: {name}={value!r} must be positive")
     env = make_env(cfg, batch=n, train=False, initial=initial, seed=seed, include_state=True,
                    divergence_threshold=1e6)
     env.reset()

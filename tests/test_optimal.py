@@ -1,6 +1,8 @@
 """Open-loop optimal control through the solver: it must do what zero actuation cannot."""
 import json
 
+import pytest
+
 from ks_torchrl.cli import main
 from ks_torchrl.config import load_config
 from ks_torchrl.envs import PerturbedState, get_system
@@ -25,3 +27,12 @@ def test_cli_reports_json(capsys):
     assert out["target"] == "E3" and out["n"] == 2 and len(out["objective"]) == 2
     assert main(["optimal", "target=E9", "n=1"]) == 2
     assert main(["optimal", "target=E2", "env.nonsense=1"]) == 2   # recipe overrides are checked
+    assert main(["optimal", "target=E2", "iters=0"]) == 2
+    assert "iters=0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad", [{"iters": 0}, {"n": 0}, {"horizon": -1.0}])
+def test_bad_arguments_are_named(bad):
+    key = next(iter(bad))
+    with pytest.raises(ValueError, match=f"{key}="):
+        open_loop_optimal(load_config("E2"), **bad)
