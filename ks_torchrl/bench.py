@@ -154,79 +154,96 @@ def format_env(rows: list[dict]) -> str:
 SUITES["env"] = (env_throughput, format_env)
 
 
-def plain_ddpg_updates_per_s(n_updates: int = 300, batch: int = 200, buffer_size: int = 20000) -> float:
-    """A minimal plain-torch DDPG update (same networks, uniform replay from tensors), the reference."""
+def plain_ddpg_updates_per_s(cfg=None, buffer_size: int = 20000) -> float:
+    """The same DDPG update in plain torch, the reference: the recipe's actor and critic modules
+    (``nn.Module`` bodies of the TorchRL modules the trainer builds, target centring included),
+    its batch and input sizes, uniform replay from preallocated tensors, one Adam, foreach soft
+    update. No TensorDict, no loss module, no prioritized sampling."""
     import copy
 
-    from .agents.networks import make_actor_net, mlp
+    from .agents.ddpg import make_actor_critic, make_env
+    from .config import load_config
 
+    cfg = cfg if cfg is not None else load_config("E2")
     torch.manual_seed(0)
-    actor = make_actor_net(4, 4)
-    critic = mlp(8, [256, 128], ["swish", "swish"], 1)
+    env = make_env(cfg, batch=1)
+    actor_module, critic_module = make_actor_critic(cfg, env)
+    actor, critic = actor_module.module, critic_module.module        # the nn.Modules inside
+    n_obs = env.observation_spec[cfg.network.actor_key].shape[-1]
+    n_critic = sum(env.observation_spec[k].shape[-1] for k in cfg.network.critic_keys)
+    batch, gamma_n = cfg.optim.batch_size, cfg.loss.gamma ** cfg.loss.n_steps
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
-    opt = torch.optim.Adam([{"params": actor.parameters(), "lr": 1e-3}, {"params": critic.parameters(), "lr": 1e-3}])
-    obs, act = torch.randn(buffer_size, 4), 0.5 * torch.rand(buffer_size, 4)
-    rew, nxt, done = -torch.rand(buffer_size, 1), torch.randn(buffer_size, 4), torch.zeros(buffer_size, 1)
+    for p in list(actor_t.parameters()) + list(critic_t.parameters()):
+        p.requires_grad_(False)
+    opt = torch.optim.Adam([{"params": actor.parameters(), "lr": cfg.optim.actor_lr},
+                            {"params": critic.parameters(), "lr": cfg.optim.critic_lr}], fused=True)
+    obs, crit_in, act = torch.randn(buffer_size, n_obs), torch.randn(buffer_size, n_critic), 0.5 * torch.rand(buffer_size, 4)
+    rew, nxt, nxt_crit = -torch.rand(buffer_size, 1), torch.randn(buffer_size, n_obs), torch.randn(buffer_size, n_critic)
+    done = torch.zeros(buffer_size, 1)
     params, targets = list(actor.parameters()) + list(critic.parameters()), \
         list(actor_t.parameters()) + list(critic_t.parameters())
+    critic_params = list(critic.parameters())
 
     def update():
         idx = torch.randint(0, buffer_size, (batch,))
-        o, a, r, o2, d = obs[idx], act[idx], rew[idx], nxt[idx], done[idx]
+        o, c, a, r, o2, c2, d = obs[idx], crit_in[idx], act[idx], rew[idx], nxt[idx], nxt_crit[idx], done[idx]
         with torch.no_grad():
-            y = r + 0.99 * (1 - d) * critic_t(torch.cat([o2, actor_t(o2)], -1))
-        q = critic(torch.cat([o, a], -1))
-        critic_loss = (q - y).pow(2).mean()
-        for p in critic.parameters():
+            y = r + gamma_n * (1 - d) * critic_t(c2, actor_t(o2))
+        critic_loss = (critic(c, a) - y).pow(2).mean()
+        for p in critic_params:
             p.requires_grad_(False)
-        actor_loss = -critic(torch.cat([o, actor(o)], -1)).mean()
-        for p in critic.parameters():
+        actor_loss = -critic(c, actor(o)).mean()
+        for p in critic_params:
             p.requires_grad_(True)
         opt.zero_grad(set_to_none=True)
         (critic_loss + actor_loss).backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
         opt.step()
         with torch.no_grad():
-            torch._foreach_lerp_(targets, params, 0.005)
+            torch._foreach_lerp_(targets, params, cfg.loss.tau)
 
     return _best_rate(update, 1, min_time=1.5)
 
 
-def train_throughput(n_updates: int = 200, compile_modes=(False, True)) -> list[dict]:
-    """Gradient updates/s of the TorchRL training loop (DDPGLoss, prioritized replay, SoftUpdate)
-    with the default recipe's networks and batch, and env frames/s of its collection, against the
-    plain-torch loop above."""
+def train_throughput(recipes=("E2", "paper"), compile_modes=(False, True)) -> list[dict]:
+    """Gradient updates/s of the trainer's update (prioritized sample, DDPGLoss, backward, clip,
+    Adam, priority update, soft update) for each recipe's networks and batch, eager and compiled,
+    against the plain-torch loop of the same networks (:func:`plain_ddpg_updates_per_s`), and env
+    frames/s of its collection."""
     from .agents.ddpg import make_collector
     from .config import load_config
     from .train import Trainer
     import tempfile
 
-    plain = plain_ddpg_updates_per_s()
     rows = []
-    for compiled in compile_modes:
-        cfg = load_config("E2", [f"compile={str(compiled).lower()}", "logger.backend=none", "optim.updates_per_batch=1",
-                                 "collector.frames_per_batch=1600", "collector.total_frames=3200"])
-        with tempfile.TemporaryDirectory() as tmp:
-            trainer = Trainer(cfg, tmp)
-            collector = make_collector(cfg, trainer.env, trainer.explorer, total_frames=3200)
-            t0 = time.perf_counter()
-            frames = 0
-            for batch in collector:
-                stored = batch if trainer.n_step is None else trainer.n_step(batch)   # as the trainer stores it
-                trainer.buffer.extend(stored.reshape(-1).exclude("collector"))
-                frames += batch.numel()
-            collect_fps = frames / (time.perf_counter() - t0)
-            collector.shutdown()
-            for _ in range(20 if not compiled else 60):  # warm-up (compilation)
-                trainer.update()
-            rate = _best_rate(trainer.update, 1, min_time=1.5)
-        rows.append({"compile": compiled, "updates_per_s": rate, "plain_updates_per_s": plain,
-                     "torchrl_over_plain_time": plain / rate, "collect_frames_per_s": collect_fps,
-                     "batch_size": cfg.optim.batch_size})
+    for recipe in recipes:
+        plain = plain_ddpg_updates_per_s(load_config(recipe))
+        for compiled in compile_modes:
+            cfg = load_config(recipe, [f"compile={str(compiled).lower()}", "logger.backend=none",
+                                       "optim.updates_per_batch=1", "collector.frames_per_batch=1600",
+                                       "collector.total_frames=3200"])
+            with tempfile.TemporaryDirectory() as tmp:
+                trainer = Trainer(cfg, tmp)
+                collector = make_collector(cfg, trainer.env, trainer.explorer, total_frames=3200)
+                t0 = time.perf_counter()
+                frames = 0
+                for batch in collector:
+                    stored = batch if trainer.n_step is None else trainer.n_step(batch)   # as the trainer stores it
+                    trainer.buffer.extend(stored.reshape(-1).select(*trainer.stored_keys))
+                    frames += batch.numel()
+                collect_fps = frames / (time.perf_counter() - t0)
+                collector.shutdown()
+                for _ in range(20 if not compiled else 60):  # warm-up (compilation)
+                    trainer.update()
+                rate = _best_rate(trainer.update, 1, min_time=1.5)
+            rows.append({"recipe": recipe, "compile": compiled, "updates_per_s": rate, "plain_updates_per_s": plain,
+                         "torchrl_over_plain_time": plain / rate, "collect_frames_per_s": collect_fps,
+                         "batch_size": cfg.optim.batch_size})
     return rows
 
 
 def format_train(rows: list[dict]) -> str:
-    return table(rows, [("compile", "compile", ""), ("updates/s", "updates_per_s", ".1f"),
+    return table(rows, [("recipe", "recipe", ""), ("compile", "compile", ""), ("updates/s", "updates_per_s", ".1f"),
                         ("plain updates/s", "plain_updates_per_s", ".1f"),
                         ("torchrl/plain time", "torchrl_over_plain_time", ".2f"),
                         ("collect frames/s", "collect_frames_per_s", ".0f")])

@@ -9,6 +9,7 @@ only), ``policy_best.pt`` (the best on the validation bank) and ``eval.json``.
 """
 from __future__ import annotations
 
+import copy
 import json
 import sys
 import time
@@ -19,8 +20,8 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from .agents.nstep import NStepReturns
-from .agents.ddpg import (VALIDATION_BANK_SEED, make_actor_critic, make_buffer, make_collector, make_env,
-                          make_exploration, make_logger, make_loss, make_optimizer)
+from .agents.ddpg import (VALIDATION_BANK_SEED, buffer_capacity, make_actor_critic, make_buffer, make_collector,
+                          make_env, make_exploration, make_logger, make_loss, make_optimizer, stored_keys)
 from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, VERSION, CheckpointError, git_commit, load_checked,
                          save_atomic)
 from .config import load_config, saved_config
@@ -42,6 +43,51 @@ def check_finite(batch) -> None:
     bad = [k for k, v in batch.items(True, True) if v.is_floating_point() and not torch.isfinite(v).all()]
     if bad:
         raise FloatingPointError(f"non-finite values in collected keys {bad}; the batch was not stored")
+
+
+def _map_rows(tree, fn):
+    if isinstance(tree, dict):   # a shallow copy keeps the mapping's type and attributes (batch size)
+        out = copy.copy(tree)
+        for k, v in tree.items():
+            out[k] = _map_rows(v, fn)
+        return out
+    return fn(tree) if isinstance(tree, torch.Tensor) else tree
+
+
+def filled_rows(buffer_state: dict) -> dict:
+    """A replay buffer's state dict with its storage cut to the rows written so far.
+
+    The storage is preallocated to its capacity on the first write; a checkpoint needs only the
+    filled rows (``len(buffer)`` of them; the ring has not wrapped while the capacity is at most
+    the run's frames). :func:`padded_rows` restores the capacity on load.
+    """
+    storage = buffer_state["_storage"]
+    n = int(storage["_len"])
+    if not isinstance(storage.get("_storage"), dict):
+        return buffer_state
+    cut = copy.copy(storage)
+    cut["_storage"] = _map_rows(storage["_storage"], lambda t: t[:n].clone())
+    out = copy.copy(buffer_state)
+    out["_storage"] = cut
+    return out
+
+
+def padded_rows(buffer_state: dict, capacity: int) -> dict:
+    """Inverse of :func:`filled_rows`: zero rows appended up to ``capacity``."""
+    storage = buffer_state["_storage"]
+    if not isinstance(storage.get("_storage"), dict) or not storage["_storage"]:
+        return buffer_state
+
+    def pad(t):
+        if t.shape[0] >= capacity:
+            return t
+        return torch.cat([t, t.new_zeros((capacity - t.shape[0], *t.shape[1:]))])
+
+    padded = copy.copy(storage)
+    padded["_storage"] = _map_rows(storage["_storage"], pad)
+    out = copy.copy(buffer_state)
+    out["_storage"] = padded
+    return out
 
 
 class Trainer:
@@ -67,9 +113,11 @@ class Trainer:
         self.commit = git_commit()  # of the code that starts the run
         self.param_noise = self.explorer[0] if cfg.exploration.param_noise else None
         self.ou = self.explorer[-1] if cfg.exploration.ou_sigma > 0 else None
-        # ``compile=true`` compiles the loss module's forward (the TensorDict and parameter
-        # bookkeeping of DDPGLoss is most of its cost); the optimizer step stays eager, which
-        # measured faster than compiling the whole update on this CPU.
+        self.stored_keys = stored_keys(self.loss, cfg.loss.n_steps)   # what a buffer row holds: what the loss reads
+        # ``compile=true`` compiles the loss module's forward and its backward (one graph each:
+        # the TensorDict and parameter bookkeeping of DDPGLoss is traced away). The fused Adam
+        # step, the foreach gradient clip and the foreach soft update stay eager: they are one
+        # kernel each already, and the optimizer breaks the graph (measured, README "Speed").
         self._loss_forward = torch.compile(self.loss) if cfg.compile else self.loss
         self._grad_params = [p for g in self.optimizer.param_groups for p in g["params"]]
 
@@ -87,17 +135,33 @@ class Trainer:
     def update(self) -> dict:
         critic_losses, actor_losses = [], []
         every = self.cfg.loss.td3_actor_every if self.cfg.loss.algorithm == "td3" else 1
-        for _ in range(self.cfg.optim.updates_per_batch):
-            sample = self.buffer.sample()
-            c, a = self._update_step(sample, self.updates % every == 0)
-            if self.cfg.buffer.prioritized:
-                self.buffer.update_tensordict_priority(sample)
-            self.target_update.step()
-            self.updates += 1
-            critic_losses.append(c)
-            actor_losses.append(a)
+        with self._compiled_stance():
+            for _ in range(self.cfg.optim.updates_per_batch):
+                sample = self.buffer.sample()
+                c, a = self._update_step(sample, self.updates % every == 0)
+                if self.cfg.buffer.prioritized:
+                    self.buffer.update_tensordict_priority(sample)
+                self.target_update.step()
+                self.updates += 1
+                critic_losses.append(c)
+                actor_losses.append(a)
         return {"loss_critic": float(torch.stack(critic_losses).mean()),
                 "loss_actor": float(torch.stack(actor_losses).mean())}
+
+    def _compiled_stance(self):
+        """After the first compiled updates, skip the re-evaluation of Dynamo's guards.
+
+        Every update calls the compiled loss on a sample of the same keys, shapes and dtypes, with
+        the same modules, so the guards (about 260 us a call over the TensorDict and the
+        parameters, measured) can only pass; ``skip_guard_eval_unsafe`` still tells apart the
+        compiled entries that exist. Eager runs, and the first updates of a compiled run, keep
+        the default stance.
+        """
+        import contextlib
+
+        if not self.cfg.compile or self.updates < 2 * self.cfg.optim.updates_per_batch:
+            return contextlib.nullcontext()
+        return torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
 
     # -- checkpoints -------------------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -108,7 +172,7 @@ class Trainer:
             "batches": self.batches, "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
             "loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(),
             "explorer": self.explorer.state_dict(), "param_noise_rng": pn.generator.get_state() if pn else None,
-            "buffer": self.buffer.state_dict(), "torch_rng": torch.get_rng_state(),
+            "buffer": filled_rows(self.buffer.state_dict()), "torch_rng": torch.get_rng_state(),
             "env_rng": self.env.base_env.rng.get_state(), "best_score": self.best_score,
         }
 
@@ -119,7 +183,7 @@ class Trainer:
             self.critic.load_state_dict(ckpt["critic"])
             self.optimizer.load_state_dict(ckpt["optimizer"])
             self.explorer.load_state_dict(ckpt["explorer"])
-            self.buffer.load_state_dict(ckpt["buffer"])
+            self.buffer.load_state_dict(padded_rows(ckpt["buffer"], buffer_capacity(self.cfg)))
         except (RuntimeError, KeyError, ValueError) as err:
             raise CheckpointError(f"checkpoint does not fit this recipe's parts: {err}") from None
         if self.param_noise is not None and ckpt["param_noise_rng"] is not None:
@@ -179,8 +243,7 @@ class Trainer:
             if bool(done.any()):
                 metrics["episode_final_distance"] = float(batch["next", "distance"].reshape(-1)[done].mean())
             stored = batch if self.n_step is None else self.n_step(batch)   # (plants, time) -> n-step targets
-            self.buffer.extend(stored.reshape(-1).exclude("collector", "_ou_prev_noise", "_ou_steps",
-                                                          ("next", "_ou_prev_noise"), ("next", "_ou_steps")))
+            self.buffer.extend(stored.reshape(-1).select(*self.stored_keys))
             batch = batch.reshape(-1)
             self.frames += batch.numel()
             self.batches += 1

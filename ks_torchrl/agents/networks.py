@@ -71,7 +71,11 @@ class CenteredAtTarget(nn.Module):
         self.register_buffer("center", torch.as_tensor(center, dtype=torch.float32))
 
     def forward(self, o):
-        return self.out(self.body(o) - self.body(self.center))
+        # one pass of the body over the batch and the target's observation together (one
+        # matrix product per layer instead of two)
+        flat = o.reshape(-1, o.shape[-1])
+        y = self.body(torch.cat([flat, self.center.to(flat.dtype).expand(1, -1)]))
+        return self.out(y[:-1] - y[-1:]).reshape(*o.shape[:-1], -1)
 
 
 def make_actor_net(n_obs: int, n_act: int, hidden=(128, 64), activations=("swish", "tanh"),

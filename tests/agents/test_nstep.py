@@ -75,8 +75,9 @@ def test_trainer_stores_n_step_targets(tmp_path):
     stored = trainer.buffer[:]
     steps = stored["steps_to_next_obs"]
     assert steps.max() == 4 and steps.min() >= 1
-    # reward of a 4-step window is the discounted sum of the per-step rewards it covers
-    assert "original_reward" in stored["next"].keys()
+    # a row holds what the loss and its n-step estimator read, and nothing else
+    assert set(stored.keys(True, True)) - {"index"} == set(trainer.stored_keys)
+    assert {"steps_to_next_obs", ("next", "reward"), ("next", "state"), "state"} <= set(trainer.stored_keys)
 
 
 def test_n_steps_below_one_is_refused():
