@@ -58,29 +58,39 @@ def numpy_sirk3_steps_per_s(n_steps: int = 200, L: float = 22.0, N: int = 64, dt
     return _best_rate(run, n_steps)
 
 
+#: Solver configurations of ``bench solver``: (backend, compile).
+SOLVER_CONFIGS = (("fft", False), ("dense", False), ("dense", True))
+
+
 def solver_throughput(batches=(1, 16, 256, 4096), dtypes=("float64", "float32"),
-                      devices=None, scheme: str = "sirk3") -> list[dict]:
-    """Env-solver-steps per second (batch size x steps / s) of :class:`SpectralSolver`."""
+                      devices=None, scheme: str = "sirk3", configs=SOLVER_CONFIGS, n_steps: int = 20) -> list[dict]:
+    """Env-solver-steps per second (batch size x steps / s) of :class:`SpectralSolver` for each
+    backend (FFT, dense matrices; eager or compiled), against a NumPy single-trajectory loop.
+
+    Each call advances ``n_steps`` steps with a held forcing, as the env does over its control
+    intervals (the compiled path runs blocks of ``compile_steps = 5``, the env's interval).
+    """
     devices = devices or (["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
     baseline = numpy_sirk3_steps_per_s()
     rows = []
     for device in devices:
         for dtype_name in dtypes:
             dtype = getattr(torch, dtype_name)
-            solver = ks_solver(scheme=scheme, dtype=dtype, device=device)
-            for batch in batches:
-                v = 0.1 * torch.randn(batch, 64, dtype=dtype, device=device)
-                n_steps = 20
+            for backend, compiled in configs:
+                solver = ks_solver(scheme=scheme, dtype=dtype, device=device, backend=backend, compile=compiled)
+                for batch in batches:
+                    v = 0.1 * torch.randn(batch, 64, dtype=dtype, device=device)
+                    g = 0.1 * torch.randn(batch, 64, dtype=dtype, device=device)
 
-                def run():
-                    solver.advance(v, n_steps)
-                    if device == "cuda":
-                        torch.cuda.synchronize()
+                    def run():
+                        solver.advance(v, n_steps, g)
+                        if device == "cuda":
+                            torch.cuda.synchronize()
 
-                rate = _best_rate(run, batch * n_steps)
-                rows.append({"batch": batch, "dtype": dtype_name, "device": device, "scheme": scheme,
-                             "steps_per_s": rate, "baseline_steps_per_s": baseline,
-                             "speedup_vs_numpy": rate / baseline})
+                    rate = _best_rate(run, batch * n_steps)
+                    rows.append({"batch": batch, "dtype": dtype_name, "device": device, "scheme": scheme,
+                                 "backend": backend, "compile": compiled, "steps_per_s": rate,
+                                 "baseline_steps_per_s": baseline, "speedup_vs_numpy": rate / baseline})
     return rows
 
 
@@ -100,8 +110,8 @@ def machine() -> dict:
 
 
 def format_solver(rows: list[dict]) -> str:
-    return table(rows, [("device", "device", ""), ("dtype", "dtype", ""), ("batch", "batch", "d"),
-                        ("steps/s", "steps_per_s", ".3e"), ("numpy 1-traj", "baseline_steps_per_s", ".3e"),
+    return table(rows, [("device", "device", ""), ("dtype", "dtype", ""), ("backend", "backend", ""),
+                        ("compile", "compile", ""), ("batch", "batch", "d"), ("steps/s", "steps_per_s", ".3e"), ("numpy 1-traj", "baseline_steps_per_s", ".3e"),
                         ("ratio", "speedup_vs_numpy", ".1f")])
 
 

@@ -31,6 +31,27 @@ def test_smoke_recipe_end_to_end(tmp_path):
         "target", "n", "successes", "success_rate", "time_to_target", "final_distance", "mean_action_norm"}
 
 
+def _leaves(tree):
+    if isinstance(tree, dict):
+        for v in tree.values():
+            yield from _leaves(v)
+    elif isinstance(tree, torch.Tensor):
+        yield tree
+
+
+def test_checkpoint_holds_only_the_filled_rows(tmp_path):
+    # buffer.size is far above what the run collects: the buffer is sized to the run, and the
+    # checkpoint stores the rows written so far, not the capacity
+    train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "buffer.size=1000000",
+                    "collector.total_frames=400", "checkpoint_every=200"], log=lambda *a: None)
+    path = tmp_path / "smoke" / "checkpoints" / "latest.pt"
+    ckpt = load_checked(path, TRAINING_FORMAT)
+    rows = list(_leaves(ckpt["buffer"]["_storage"]["_storage"]))
+    assert rows and all(t.shape[0] == 400 for t in rows)
+    row_bytes = sum(t.nelement() * t.element_size() for t in rows)
+    assert path.stat().st_size < row_bytes + 2_000_000   # rows, networks, optimizer, sum trees
+
+
 def test_evaluate_cli_on_policy(tmp_path, capsys):
     train("smoke", [f"run_dir={tmp_path}", "logger.backend=none"], log=lambda *a: None)
     assert main(["evaluate", f"checkpoint={tmp_path / 'smoke' / 'policy.pt'}", "n=2", "t_end=2", "--json"]) == 0

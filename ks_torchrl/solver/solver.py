@@ -40,9 +40,14 @@ class SpectralSolver:
 
     def __init__(self, pde: SemilinearPDE | None = None, L: float = 22.0, N: int = 64,
                  dt: float = 0.05, scheme: str | Scheme = "sirk3", dealias: bool = False,
-                 conserve_mean: bool = True, dtype=torch.float64, device=None):
+                 conserve_mean: bool = True, dtype=torch.float64, device=None, backend: str = "fft",
+                 compile: bool = False, compile_steps: int = 5):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; valid: {list(BACKENDS)}")
+        if not (isinstance(compile_steps, int) and compile_steps >= 1):
+            raise ValueError(f"compile_steps must be a positive integer, got {compile_steps!r}")
         if isinstance(scheme, str):
             if scheme not in SCHEMES:
                 raise ValueError(f"unknown scheme {scheme!r}; valid: {sorted(SCHEMES)}")
@@ -62,6 +67,11 @@ class SpectralSolver:
         self.linear_symbol = lam.to(self.device, self.grid.complex_dtype)
         self.nonlinear_symbol = p.to(self.device, self.grid.complex_dtype)
         self.plan = scheme.compile(lam, p, self.dt).to(self.device, self.grid.complex_dtype)
+        self.backend = backend
+        self.compile = bool(compile)
+        self.compile_steps = compile_steps
+        self._dense = _DensePlan(self) if backend == "dense" else None
+        self._compiled_block = None
 
     # -- forcing ---------------------------------------------------------------------------
     def _forcing_hat(self, g):
@@ -109,13 +119,29 @@ class SpectralSolver:
         return self.advance(v, 1, g)
 
     def advance(self, v: torch.Tensor, n_steps: int, g: torch.Tensor | None = None) -> torch.Tensor:
-        """``n_steps`` steps with ``g`` held; one ``rfft`` in, one ``irfft`` out."""
+        """``n_steps`` steps with ``g`` held; one ``rfft`` in, one ``irfft`` out (``backend="fft"``),
+        or matrix products only (``backend="dense"``)."""
         self._check_state(v)
+        if self._dense is not None:
+            return self._advance_dense(v.to(self.dtype), int(n_steps), g)
         forcing_terms = self._forcing_terms(g)
         x_hat = torch.fft.rfft(v.to(self.dtype), dim=-1)
         for _ in range(int(n_steps)):
             x_hat = self._step_hat(x_hat, forcing_terms)
         return torch.fft.irfft(x_hat, n=self.grid.N, dim=-1)
+
+    def _advance_dense(self, v, n_steps: int, g):
+        forcing = self._dense.forcing_terms(g, v)
+        k = self.compile_steps
+        if self.compile and n_steps >= k:
+            if self._compiled_block is None:
+                # Inductor's C++ wrapper calls the kernels without a Python frame per kernel: at
+                # batch 1-16 the Python launches are most of the cost of a step (README "Speed").
+                self._compiled_block = torch.compile(self._dense.steps, options={"cpp_wrapper": True})
+            for _ in range(n_steps // k):
+                v = self._compiled_block(v, forcing, k)
+            n_steps %= k
+        return self._dense.steps(v, forcing, n_steps)
 
     def trajectory(self, v: torch.Tensor, n_steps: int, every: int = 1,
                    g: torch.Tensor | None = None) -> torch.Tensor:
@@ -160,6 +186,71 @@ class SpectralSolver:
         p_m = grid.operator_matrix(self.nonlinear_symbol.to(torch.complex128)).T
         fprime = self.pde.pointwise_derivative(v.to(torch.float64).to(self.device))
         return lin_m + p_m * fprime[None, :]
+
+
+class _DensePlan:
+    r"""A solver's stage plan as dense real :math:`N \times N` matrices acting on physical states.
+
+    Every coefficient of a plan is a diagonal (per-wavenumber) operator :math:`c`, so in physical
+    space it is the circulant matrix :math:`M_c` with :math:`v M_c = \mathrm{irfft}(c\,
+    \mathrm{rfft}(v))`, and a stage is ``U_i = x X_i + sum_j f(U_j) C_ij + g G_i``: matrix
+    products and the pointwise nonlinearity, no FFT. The products cost :math:`O(N^2)` per plant
+    against the FFT's :math:`O(N \log N)`, but at :math:`N = 64` one small GEMM is cheaper than
+    an FFT call and the whole step becomes a handful of kernels that ``torch.compile`` can run
+    without Python in between (measured in ``ks-torchrl bench solver``). Written here because
+    no library offers a spectral stepper as dense operators; the matrices are built from the
+    same plan as the FFT path, with ``torch.fft``, so both agree to round-off (tested).
+    """
+
+    def __init__(self, solver: "SpectralSolver"):
+        n, dtype, device = solver.grid.N, solver.dtype, solver.device
+        eye = torch.eye(n, dtype=torch.float64, device=device)
+        eye_hat = torch.fft.rfft(eye, dim=-1)
+
+        def matrix(coef):
+            return torch.fft.irfft(coef.to(torch.complex128) * eye_hat, n=n, dim=-1).to(dtype)
+
+        stages = solver.plan.stages
+        self.pointwise = solver.pde.pointwise
+        self.n = n
+        self.has_x = [st.x_coef is not None for st in stages]
+        xs = [matrix(st.x_coef) for st in stages if st.x_coef is not None]
+        self.x_all = torch.cat(xs, dim=1) if xs else None           # (N, N * stages with x)
+        self.f_terms = [[(j, matrix(c)) for j, c in st.f_terms] for st in stages]
+        mean_free = torch.ones(n // 2 + 1, dtype=torch.complex128, device=device)
+        if solver.conserve_mean:
+            mean_free[0] = 0.0
+        self.g_mats = [None if st.g_coef is None else matrix(st.g_coef * mean_free) for st in stages]
+
+    def forcing_terms(self, g, v):
+        """Per stage, the forcing's contribution ``g G_i`` (constant over the steps of a call)."""
+        if g is None:
+            return [None] * len(self.g_mats)
+        g = torch.as_tensor(g, dtype=self.x_all.dtype if self.x_all is not None else v.dtype, device=v.device)
+        return [None if m is None else g @ m for m in self.g_mats]
+
+    def steps(self, v, forcing, n_steps: int):
+        n = self.n
+        for _ in range(n_steps):
+            xx = v @ self.x_all if self.x_all is not None else None
+            values, f_cache, col = [v], {}, 0
+            for i, terms in enumerate(self.f_terms):
+                out = forcing[i]
+                if self.has_x[i]:
+                    part = xx[..., col * n:(col + 1) * n]
+                    col += 1
+                    out = part if out is None else out + part
+                for j, mat in terms:
+                    if j not in f_cache:
+                        f_cache[j] = self.pointwise(values[j])
+                    prod = f_cache[j] @ mat
+                    out = prod if out is None else out + prod
+                values.append(out)
+            v = values[-1]
+        return v
+
+
+BACKENDS = ("fft", "dense")
 
 
 def ks_solver(**kwargs) -> SpectralSolver:

@@ -143,3 +143,43 @@ def test_paper_scheme_damps_stiff_modes_slowly():
     assert abs(ratio("sirk3") - (1 + a / 2) / (1 - a / 2)) < 1e-9
     assert ratio("sirk3") < -0.98
     assert abs(ratio("etdrk4") - math.exp(a)) < 1e-12
+
+
+@pytest.mark.parametrize("scheme", ["sirk3", "ars443", "etdrk4"])
+@pytest.mark.parametrize("conserve_mean", [True, False])
+def test_dense_backend_agrees_with_fft(scheme, conserve_mean):
+    v = chaotic_state((5,))
+    g = GaussianActuators(SpectralGrid()).forcing(0.5 * (2 * torch.rand(5, 4, dtype=torch.float64) - 1))
+    fft = SpectralSolver(scheme=scheme, conserve_mean=conserve_mean)
+    dense = SpectralSolver(scheme=scheme, conserve_mean=conserve_mean, backend="dense")
+    for n in (1, 7):
+        torch.testing.assert_close(dense.advance(v, n, g), fft.advance(v, n, g), rtol=0, atol=1e-12)
+    torch.testing.assert_close(dense.advance(v, 200), fft.advance(v, 200), rtol=0, atol=1e-9)  # chaotic: 10 time units
+
+
+def test_dense_backend_gradient_matches_fft():
+    v = chaotic_state((3,))
+    grads = []
+    for backend in ("fft", "dense"):
+        a = torch.zeros(3, 4, dtype=torch.float64, requires_grad=True)
+        solver = SpectralSolver(backend=backend)
+        out = solver.advance(v, 20, GaussianActuators(solver.grid).forcing(a))
+        out.pow(2).sum().backward()
+        grads.append(a.grad)
+    assert float(grads[0].abs().max()) > 1e-3
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-9, atol=1e-12)
+
+
+def test_compiled_dense_advance_agrees_with_fft():
+    v = chaotic_state((4,))
+    g = 0.1 * torch.randn(4, 64, dtype=torch.float64)
+    compiled = SpectralSolver(backend="dense", compile=True, compile_steps=5)
+    # 12 = two compiled blocks of 5 and two eager steps
+    torch.testing.assert_close(compiled.advance(v, 12, g), SpectralSolver().advance(v, 12, g), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("kwargs, match", [({"backend": "matrix"}, "unknown backend 'matrix'"),
+                                           ({"compile_steps": 0}, "compile_steps must be a positive integer, got 0")])
+def test_bad_backend_options_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SpectralSolver(**kwargs)
