@@ -13,3 +13,7 @@ loss:
 network:
   critic_keys: [observation]
   center_actor: false
+optim:
+  updates_per_batch: 40   # the update budget of the runs reported for this recipe
+eval:
+  every_frames: 8000

@@ -1,6 +1,7 @@
 # A tiny run for tests: every part of the pipeline in a few seconds.
 base: base
 name: smoke
+compile: false        # compilation takes longer than the whole smoke run
 env:
   target: E2
   num_envs: 4
