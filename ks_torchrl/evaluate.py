@@ -88,6 +88,23 @@ class SwitchOn(TensorDictModuleBase):
         return td
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    r"""Wilson score interval of a success rate (95 % by default): for ``successes`` out of ``n``,
+    :math:`\frac{\hat p + z^2/2n \pm z\sqrt{\hat p(1-\hat p)/n + z^2/4n^2}}{1 + z^2/n}`.
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0 or n successes.
+    """
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n!r}")
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be in [0, {n}], got {successes!r}")
+    p = successes / n
+    centre = p + z * z / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    denom = 1 + z * z / n
+    return max(0.0, (centre - half) / denom), min(1.0, (centre + half) / denom)
+
+
 def summarise(res: dict, ev, control_from: float = 0.0) -> dict:
     r"""Success statistics of a :func:`run_policy` result under the recipe's ``eval`` settings ``ev``.
 
@@ -104,6 +121,7 @@ def summarise(res: dict, ev, control_from: float = 0.0) -> dict:
     final = res["distance"][:, -1]
     return {
         "n": len(hits), "successes": int(sum(success)), "success_rate": sum(success) / len(hits),
+        "success_rate_ci95": list(wilson_interval(int(sum(success)), len(hits))),
         "time_to_target": hits, "reached": len(reached),
         "time_median": reached[len(reached) // 2] if reached else None,
         "time_worst": reached[-1] if reached else None,
@@ -148,4 +166,4 @@ def load_policy(path, target: str | None = None):
     return cfg, actor.eval(), critic.eval()
 
 
-__all__ = ["SwitchOn", "evaluate_policy", "hit_times", "load_policy", "run_policy", "summarise"]
+__all__ = ["SwitchOn", "evaluate_policy", "hit_times", "load_policy", "run_policy", "summarise", "wilson_interval"]
