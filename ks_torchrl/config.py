@@ -34,6 +34,8 @@ class EnvConfig:
     near_target_fraction: float = 0.0   # fraction of training resets near the target (curriculum)
     near_target_rms: float = 0.3
     scheme: str = "sirk3"
+    solver_backend: str = "fft"         # fft | dense (dense matrices: faster at small batches, N = 64)
+    compile_solver: bool = False        # torch.compile blocks of solver steps (CUDA graphs on CUDA)
     dtype: str = "float64"
     device: str = "cpu"
     sensor_noise: float = 0.0
@@ -133,6 +135,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 0                    # torch threads; 0 keeps torch's default
     compile: bool = False
+    cudagraphs: bool = False            # CUDA graph of the update (tensordict's CudaGraphModule); a pass-through on CPU
     checkpoint_every: int = 40000       # frames
     run_dir: str = "runs"
     resume: str = ""
@@ -222,6 +225,7 @@ def validate(cfg: DictConfig) -> None:
     choice("env.actuator_normalisation", cfg.env.actuator_normalisation, ("seed", "peak", "area"))
     choice("env.dtype", cfg.env.dtype, ("float32", "float64"))
     choice("env.scheme", cfg.env.scheme, ("sirk3", "ars443", "etdrk4"))
+    choice("env.solver_backend", cfg.env.solver_backend, ("fft", "dense"))
     device = cfg.env.device
     if not (device == "cpu" or device.startswith("cuda")):
         raise RecipeError(f"env.device={device!r} is not valid; valid values: cpu, cuda, cuda:<index>")

@@ -10,6 +10,7 @@ only), ``policy_best.pt`` (the best on the validation bank) and ``eval.json``.
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import sys
 import time
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
 from tqdm import tqdm
 
 from .agents.nstep import NStepReturns
@@ -120,9 +122,20 @@ class Trainer:
         # kernel each already, and the optimizer breaks the graph (measured, README "Speed").
         self._loss_forward = torch.compile(self.loss) if cfg.compile else self.loss
         self._grad_params = [p for g in self.optimizer.param_groups for p in g["params"]]
+        # ``cudagraphs=true``: the whole update (loss, backward, clip, Adam) is replayed as one CUDA
+        # graph, as in TorchRL's sota-implementations (tensordict's ``CudaGraphModule``, one per
+        # actor-update flag; Adam is built ``capturable``). Without CUDA the module passes through.
+        self._graphs = None
+        if cfg.cudagraphs:
+            from tensordict.nn import CudaGraphModule
+
+            self._graphs = {flag: CudaGraphModule(functools.partial(self._graphed_update, actor_on=flag),
+                                                  in_keys=[], out_keys=[], warmup=5, device=cfg.env.device)
+                            for flag in (True, False)}
 
     # -- one gradient update ---------------------------------------------------------------
-    def _update_step(self, sample, actor_on: bool):
+    def _update_core(self, sample, actor_on: bool):
+        """Loss, backward, gradient clip and Adam step on one sample: the critic and actor losses."""
         out = self._loss_forward(sample)
         critic_loss = out["loss_qvalue"] if "loss_qvalue" in out.keys() else out["loss_value"]
         total = critic_loss + (out["loss_actor"] if actor_on else 0.0 * out["loss_actor"])
@@ -131,6 +144,18 @@ class Trainer:
         torch.nn.utils.clip_grad_norm_(self._grad_params, self.cfg.optim.grad_clip)
         self.optimizer.step()
         return critic_loss.detach(), out["loss_actor"].detach()
+
+    def _graphed_update(self, sample, actor_on: bool) -> TensorDict:
+        critic, actor = self._update_core(sample, actor_on)
+        return TensorDict(critic=critic, actor=actor, td_error=sample.get("td_error").detach())
+
+    def _update_step(self, sample, actor_on: bool):
+        if self._graphs is None:
+            return self._update_core(sample, actor_on)
+        # the graph works on its own copy of the sample: hand the TD errors back for the priorities
+        out = self._graphs[actor_on](sample).clone()
+        sample.set("td_error", out["td_error"])
+        return out["critic"], out["actor"]
 
     def update(self) -> dict:
         critic_losses, actor_losses = [], []

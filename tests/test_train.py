@@ -140,3 +140,39 @@ def test_smoke_training_on_cuda(tmp_path):
 
     result = train("smoke", ["env.device=cuda", f"run_dir={tmp_path}"], log=lambda *a: None)
     assert result["frames"] >= 400 and result["n"] == 3
+
+
+def test_cudagraphs_update_path_matches_the_plain_update(tmp_path):
+    # Without CUDA, CudaGraphModule passes through: the graphed update must then do exactly what
+    # the plain one does from the same state and sample (same parameters after the step, same TD
+    # errors handed back for the priorities).
+    import warnings
+
+    from ks_torchrl.config import load_config
+    from ks_torchrl.train import Trainer
+
+    trainers = []
+    for graphs in (False, True):
+        cfg = load_config("smoke", [f"cudagraphs={str(graphs).lower()}", "logger.backend=none",
+                                    "collector.total_frames=160", "eval.every_frames=0"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            trainers.append(Trainer(cfg, tmp_path / f"run{graphs}", log=lambda *a: None))
+    plain, graphed = trainers
+    plain.train()
+    import io
+
+    saved = io.BytesIO()   # through bytes, as a checkpoint file: no tensor shared between the two
+    torch.save(plain.state_dict(), saved)
+    saved.seek(0)
+    graphed.load_state_dict(torch.load(saved, weights_only=False))
+    sample = plain.buffer.sample()
+    other = sample.clone().exclude("td_error")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        losses = [t._update_step(s, True) for t, s in ((plain, sample), (graphed, other))]
+    torch.testing.assert_close(losses[0], losses[1])
+    torch.testing.assert_close(other["td_error"], sample["td_error"])
+    assert float(sample["td_error"].abs().max()) > 0
+    for a, b in zip(plain.actor.parameters(), graphed.actor.parameters()):
+        torch.testing.assert_close(a, b)

@@ -56,7 +56,7 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         initial=initial, reward=reward, actuator_normalisation=e.actuator_normalisation,
         action_bound=e.action_bound, include_state=include_state,
         divergence_threshold=e.divergence_threshold if divergence_threshold is None else divergence_threshold,
-        divergence_penalty=e.divergence_penalty)
+        divergence_penalty=e.divergence_penalty, solver_backend=e.solver_backend, compile_solver=e.compile_solver)
     transforms = [InitTracker(), StepCounter(), RewardSum()]
     if include_state and e.dtype == "float64":
         transforms.append(DoubleToFloat(in_keys=["state"]))  # networks are float32
@@ -200,9 +200,11 @@ def make_optimizer(cfg: DictConfig, loss) -> torch.optim.Optimizer:
     actor_params = list(loss.actor_network_params.flatten_keys().values(True, True))
     critic_key = "qvalue_network_params" if hasattr(loss, "qvalue_network_params") else "value_network_params"
     critic_params = list(getattr(loss, critic_key).flatten_keys().values(True, True))
+    kwargs = {"capturable": True, "foreach": True} if cfg.cudagraphs and torch.cuda.is_available() \
+        else _fast_adam_kwargs()   # a CUDA graph needs an optimizer whose step stays on the device
     return torch.optim.Adam([{"params": actor_params, "lr": o.actor_lr},
                              {"params": critic_params, "lr": o.critic_lr}], weight_decay=o.weight_decay,
-                            **_fast_adam_kwargs())
+                            **kwargs)
 
 
 def make_logger(cfg: DictConfig, run_dir):

@@ -53,6 +53,10 @@ class KuramotoSivashinskyEnv(SpectralPDEEnv):
     (with 1 step, 0.05, it would be 2000 and the discount horizon of gamma = 0.99 would span only
     5 time units). Recipes change it with ``control_interval``.
 
+    **Solver.** ``solver_backend="dense"`` steps with dense matrices instead of FFTs and
+    ``compile_solver=True`` compiles blocks of steps (a CUDA graph on CUDA); see
+    :class:`~ks_torchrl.solver.SpectralSolver`.
+
     **Reward.** ``reward="distance"`` (default): :math:`r = -d`, :math:`d = \|v - v_T\|_2 / \sqrt N`
     the RMS distance over the grid; ``"squared_distance"``: :math:`-d^2`; or any callable
     ``(state, action, distance) -> (*batch, 1)``.
@@ -72,12 +76,14 @@ class KuramotoSivashinskyEnv(SpectralPDEEnv):
                  reward="distance", actuator_positions=None, actuator_sigma: float = 0.4,
                  actuator_normalisation: str = "seed", sensor_positions=None, action_bound: float = 0.5,
                  divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
-                 out_of_range: str = "clip", dealias: bool = False, include_state: bool = True):
+                 out_of_range: str = "clip", dealias: bool = False, include_state: bool = True,
+                 solver_backend: str = "fft", compile_solver: bool = False):
         if isinstance(reward, str):
             if reward not in REWARDS:
                 raise ValueError(f"unknown reward {reward!r}; valid: {sorted(REWARDS)} or a callable")
             reward = REWARDS[reward]()
-        solver = ks_solver(L=L, N=N, dt=dt, scheme=scheme, dtype=dtype, device=device, dealias=dealias)
+        solver = ks_solver(L=L, N=N, dt=dt, scheme=scheme, dtype=dtype, device=device, dealias=dealias,
+                           backend=solver_backend, compile=compile_solver)
         self.target_name = target if isinstance(target, str) else None
         super().__init__(
             solver=solver,

@@ -24,6 +24,14 @@ class SpectralSolver:
     :math:`\bar v` is conserved exactly for any actuation; with ``False`` the forcing is
     applied as given and :math:`d\bar v/dt = \bar g`.
 
+    **Backends.** ``backend="fft"`` (default) evaluates each nonlinear term with an
+    ``irfft``/``rfft`` pair. ``backend="dense"`` runs the same stage plan as dense real
+    :math:`N \times N` circulant matrices in physical space (:class:`_DensePlan`): matrix
+    products only, faster for small batches at :math:`N = 64`, the same result to round-off.
+    ``compile=True`` (dense backend) compiles blocks of ``compile_steps`` steps with
+    ``torch.compile`` (the C++ wrapper on CPU, a CUDA graph on CUDA); the first call of each
+    batch shape pays the compilation.
+
     **Dealiasing.** ``dealias=True`` applies Orszag's 2/3 rule to the nonlinear term (modes
     with :math:`|n| \ge N/3` of :math:`\widehat{f(v)}` are zeroed). Off by default, as in the
     paper and in Cvitanović et al. (2010) for :math:`L = 22, N = 64`, where the spectrum has
@@ -70,6 +78,9 @@ class SpectralSolver:
         self.backend = backend
         self.compile = bool(compile)
         self.compile_steps = compile_steps
+        if compile and backend != "dense":
+            raise ValueError(f"compile=True needs backend='dense' (the FFT stages do not compile to a gain), "
+                             f"got backend={backend!r}")
         self._dense = _DensePlan(self) if backend == "dense" else None
         self._compiled_block = None
 
@@ -134,12 +145,19 @@ class SpectralSolver:
         forcing = self._dense.forcing_terms(g, v)
         k = self.compile_steps
         if self.compile and n_steps >= k:
+            cuda = self.device.type == "cuda"
             if self._compiled_block is None:
-                # Inductor's C++ wrapper calls the kernels without a Python frame per kernel: at
-                # batch 1-16 the Python launches are most of the cost of a step (README "Speed").
-                self._compiled_block = torch.compile(self._dense.steps, options={"cpp_wrapper": True})
+                # CPU: Inductor's C++ wrapper calls the kernels without a Python frame per kernel (at
+                # batch 1-16 the Python launches are most of the cost of a step, README
+                # "Performance"). CUDA: "reduce-overhead" replays the block as a CUDA graph.
+                self._compiled_block = (torch.compile(self._dense.steps, mode="reduce-overhead") if cuda else
+                                        torch.compile(self._dense.steps, options={"cpp_wrapper": True}))
             for _ in range(n_steps // k):
+                if cuda:
+                    torch.compiler.cudagraph_mark_step_begin()
                 v = self._compiled_block(v, forcing, k)
+                if cuda:   # a CUDA graph's output is overwritten by its next replay
+                    v = v.clone()
             n_steps %= k
         return self._dense.steps(v, forcing, n_steps)
 

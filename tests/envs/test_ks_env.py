@@ -176,3 +176,17 @@ def test_target_by_name_and_bad_names():
         make(reward="cosine")
     with pytest.raises(ValueError, match="control_interval"):
         make(control_interval=0)
+
+
+def test_dense_solver_env_steps_as_the_fft_env():
+    actions = 0.5 * (2 * torch.rand(6, 8, 4) - 1)
+    states = []
+    for backend in ("fft", "dense"):
+        env = make(batch_size=(8,), solver_backend=backend)
+        td = env.reset()
+        start = td["state"].clone()
+        for a in actions:
+            td = env.step(td.set("action", a))["next"]
+        states.append(td["state"])
+    assert float((states[0] - start).abs().max()) > 1e-3   # the plants moved
+    torch.testing.assert_close(states[1], states[0], rtol=0, atol=1e-11)

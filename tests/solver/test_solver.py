@@ -183,3 +183,19 @@ def test_compiled_dense_advance_agrees_with_fft():
 def test_bad_backend_options_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
         SpectralSolver(**kwargs)
+
+
+def test_compile_without_dense_backend_is_refused():
+    with pytest.raises(ValueError, match="compile=True needs backend='dense'"):
+        SpectralSolver(compile=True)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_compiled_dense_on_cuda_agrees_with_cpu():
+    v = chaotic_state((16,))
+    g = 0.1 * torch.randn(16, 64, dtype=torch.float64)
+    gpu = SpectralSolver(backend="dense", compile=True, device="cuda")
+    out = gpu.advance(v.cuda(), 20, g.cuda())
+    again = gpu.advance(v.cuda(), 20, g.cuda())   # replays the captured graph
+    torch.testing.assert_close(out.cpu(), SpectralSolver().advance(v, 20, g), rtol=0, atol=1e-11)
+    torch.testing.assert_close(again, out)
