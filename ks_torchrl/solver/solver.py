@@ -49,7 +49,7 @@ class SpectralSolver:
     def __init__(self, pde: SemilinearPDE | None = None, L: float = 22.0, N: int = 64,
                  dt: float = 0.05, scheme: str | Scheme = "sirk3", dealias: bool = False,
                  conserve_mean: bool = True, dtype=torch.float64, device=None, backend: str = "fft",
-                 compile: bool = False, compile_steps: int = 5):
+                 compile: bool = False, compile_steps: int = 20):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
         if backend not in BACKENDS:
@@ -142,20 +142,36 @@ class SpectralSolver:
         return torch.fft.irfft(x_hat, n=self.grid.N, dim=-1)
 
     def _advance_dense(self, v, n_steps: int, g):
+        threads = torch.get_num_threads()
+        # a few plants: one CPU thread (the kernels and GEMMs are too small to share; measured
+        # 1.1-1.5x faster at batch 1-16 than two threads)
+        single = self.device.type == "cpu" and threads > 1 and v.numel() <= SINGLE_THREAD_ROWS * self.grid.N
+        if single:
+            torch.set_num_threads(1)
+        try:
+            return self._advance_dense_steps(v, n_steps, g)
+        finally:
+            if single:
+                torch.set_num_threads(threads)
+
+    def _advance_dense_steps(self, v, n_steps: int, g):
         forcing = self._dense.forcing_terms(g, v)
-        k = self.compile_steps
-        if self.compile and n_steps >= k:
+        k = min(self.compile_steps, n_steps)   # one compiled block per distinct length up to compile_steps
+        if self.compile and n_steps >= k > 0:
             cuda = self.device.type == "cuda"
             if self._compiled_block is None:
                 # CPU: Inductor's C++ wrapper calls the kernels without a Python frame per kernel (at
                 # batch 1-16 the Python launches are most of the cost of a step, README
                 # "Performance"). CUDA: "reduce-overhead" replays the block as a CUDA graph.
-                self._compiled_block = (torch.compile(self._dense.steps, mode="reduce-overhead") if cuda else
-                                        torch.compile(self._dense.steps, options={"cpp_wrapper": True}))
+                # Static shapes: a graph per batch shape (the generic one measured 1.6x slower).
+                self._compiled_block = (torch.compile(dense_steps, mode="reduce-overhead", dynamic=False) if cuda
+                                        else torch.compile(dense_steps, options={"cpp_wrapper": True}, dynamic=False))
+            d = self._dense
+            args = (d.x_all, d.f_mats, tuple(forcing), d.layout, d.pointwise)
             for _ in range(n_steps // k):
                 if cuda:
                     torch.compiler.cudagraph_mark_step_begin()
-                v = self._compiled_block(v, forcing, k)
+                v = self._compiled_block(v, *args, k)
                 if cuda:   # a CUDA graph's output is overwritten by its next replay
                     v = v.clone()
             n_steps %= k
@@ -231,10 +247,10 @@ class _DensePlan:
         stages = solver.plan.stages
         self.pointwise = solver.pde.pointwise
         self.n = n
-        self.has_x = [st.x_coef is not None for st in stages]
         xs = [matrix(st.x_coef) for st in stages if st.x_coef is not None]
         self.x_all = torch.cat(xs, dim=1) if xs else None           # (N, N * stages with x)
-        self.f_terms = [[(j, matrix(c)) for j, c in st.f_terms] for st in stages]
+        self.layout = tuple((st.x_coef is not None, tuple(j for j, _ in st.f_terms)) for st in stages)
+        self.f_mats = tuple(tuple(matrix(c) for _, c in st.f_terms) for st in stages)
         mean_free = torch.ones(n // 2 + 1, dtype=torch.complex128, device=device)
         if solver.conserve_mean:
             mean_free[0] = 0.0
@@ -248,27 +264,39 @@ class _DensePlan:
         return [None if m is None else g @ m for m in self.g_mats]
 
     def steps(self, v, forcing, n_steps: int):
-        n = self.n
-        for _ in range(n_steps):
-            xx = v @ self.x_all if self.x_all is not None else None
-            values, f_cache, col = [v], {}, 0
-            for i, terms in enumerate(self.f_terms):
-                out = forcing[i]
-                if self.has_x[i]:
-                    part = xx[..., col * n:(col + 1) * n]
-                    col += 1
-                    out = part if out is None else out + part
-                for j, mat in terms:
-                    if j not in f_cache:
-                        f_cache[j] = self.pointwise(values[j])
-                    prod = f_cache[j] @ mat
-                    out = prod if out is None else out + prod
-                values.append(out)
-            v = values[-1]
-        return v
+        return dense_steps(v, self.x_all, self.f_mats, tuple(forcing), self.layout, self.pointwise, n_steps)
+
+
+def dense_steps(v, x_all, f_mats, forcing, layout, pointwise, n_steps: int):
+    """``n_steps`` steps of a :class:`_DensePlan`, as a function of tensors and constants only.
+
+    ``layout`` holds, per stage, whether it has a state term and the stages its nonlinear terms
+    read; ``f_mats`` the matching matrices. Written without attribute look-ups so that the
+    guards of its compiled version are cheap (they are checked on every call).
+    """
+    n = v.shape[-1]
+    for _ in range(n_steps):
+        xx = v @ x_all if x_all is not None else None
+        values, f_cache, col = [v], {}, 0
+        for (has_x, sources), mats, g_term in zip(layout, f_mats, forcing):
+            out = g_term
+            if has_x:
+                part = xx[..., col * n:(col + 1) * n]
+                col += 1
+                out = part if out is None else out + part
+            for j, mat in zip(sources, mats):
+                if j not in f_cache:
+                    f_cache[j] = pointwise(values[j])
+                prod = f_cache[j] @ mat
+                out = prod if out is None else out + prod
+            values.append(out)
+        v = values[-1]
+    return v
 
 
 BACKENDS = ("fft", "dense")
+#: Up to this many plants the compiled dense path runs on one CPU thread.
+SINGLE_THREAD_ROWS = 64
 
 
 def ks_solver(**kwargs) -> SpectralSolver:
