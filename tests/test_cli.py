@@ -27,9 +27,9 @@ def test_lyapunov_json(capsys):
 
 
 def test_bench_rows_have_documented_keys():
-    rows = bench.solver_throughput(batches=(4,), dtypes=("float64",))
-    assert set(rows[0]) >= {"batch", "dtype", "device", "steps_per_s", "baseline_steps_per_s"}
-    assert rows[0]["steps_per_s"] > 0
+    rows = bench.solver_throughput(batches=(4,), dtypes=("float64",), configs=(("fft", False), ("dense", False)))
+    assert set(rows[0]) >= {"batch", "dtype", "device", "backend", "compile", "steps_per_s", "baseline_steps_per_s"}
+    assert [r["backend"] for r in rows] == ["fft", "dense"] and all(r["steps_per_s"] > 0 for r in rows)
 
 
 def test_unknown_bench_suite_is_named():

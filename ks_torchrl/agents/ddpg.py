@@ -50,13 +50,16 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
     if include_state is None:
         include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
                          or cfg.network.actor_key == "state")
+    # solver options reach the env only when set, so registered envs without them keep working
+    solver_options = {k: e[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False))
+                      if e[k] != default}
     base = system.env_class(
         target=e.target, batch_size=(batch or e.num_envs,), device=e.device, scheme=e.scheme,
         dtype=getattr(torch, e.dtype), control_interval=e.control_interval, horizon=horizon or e.horizon,
         initial=initial, reward=reward, actuator_normalisation=e.actuator_normalisation,
         action_bound=e.action_bound, include_state=include_state,
         divergence_threshold=e.divergence_threshold if divergence_threshold is None else divergence_threshold,
-        divergence_penalty=e.divergence_penalty, solver_backend=e.solver_backend, compile_solver=e.compile_solver)
+        divergence_penalty=e.divergence_penalty, **solver_options)
     transforms = [InitTracker(), StepCounter(), RewardSum()]
     if include_state and e.dtype == "float64":
         transforms.append(DoubleToFloat(in_keys=["state"]))  # networks are float32
