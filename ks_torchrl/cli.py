@@ -95,6 +95,16 @@ def _eval_text(r: dict) -> str:
             f"{sum(r['final_distance']) / r['n']:.3f}; mean |a| {r['mean_action_norm']:.3f}")
 
 
+def _number(named: dict, key: str, kind):
+    """``named[key]`` as ``kind`` (None when absent); a bad value is a ValueError naming it."""
+    if key not in named:
+        return None
+    try:
+        return kind(named[key])
+    except ValueError:
+        raise ValueError(f"{key}={named[key]!r} is not {'an integer' if kind is int else 'a number'}") from None
+
+
 def cmd_evaluate(args) -> int:
     from .checkpoint import CheckpointError
     from .evaluate import evaluate_policy, load_policy
@@ -105,12 +115,13 @@ def cmd_evaluate(args) -> int:
     if "checkpoint" not in named:
         raise SystemExit("evaluate needs checkpoint=<policy.pt, checkpoints/latest.pt, or E1|E2|E3 for a shipped policy>")
     try:
+        n = _number(named, "n", int)
+        t_end = _number(named, "t_end", float)
         cfg, actor, _ = load_policy(named["checkpoint"], named.get("target"))
-    except CheckpointError as err:
+        result = evaluate_policy(cfg, actor, n=n, t_end=t_end)
+    except (CheckpointError, ValueError) as err:
         print(f"ks-torchrl evaluate: {err}", file=sys.stderr)
         return 2
-    result = evaluate_policy(cfg, actor, n=int(named.get("n", cfg.eval.n)),
-                             t_end=float(named.get("t_end", cfg.eval.t_end)))
     _print(result, args.json, _eval_text(result))
     return 0
 

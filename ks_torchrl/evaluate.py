@@ -134,7 +134,13 @@ def summarise(res: dict, ev, control_from: float = 0.0) -> dict:
 def evaluate_policy(cfg: DictConfig, actor, n: int | None = None, t_end: float | None = None,
                     seed: int = 12345, bank_seed: int | None = None) -> dict:
     ev = cfg.eval
-    res = run_policy(cfg, actor, n or ev.n, t_end or ev.t_end, seed=seed, bank_seed=bank_seed)
+    n = ev.n if n is None else n
+    t_end = ev.t_end if t_end is None else t_end
+    if not (isinstance(n, int) and n > 0):
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    if not t_end > 0:
+        raise ValueError(f"t_end must be positive, got {t_end!r}")
+    res = run_policy(cfg, actor, n, t_end, seed=seed, bank_seed=bank_seed)
     return {"target": cfg.env.target, "t_end": float(res["time"][-1]), **summarise(res, ev)}
 
 
@@ -153,6 +159,12 @@ def load_policy(path, target: str | None = None):
         path = shipped_policy(str(path))
     ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
     cfg = saved_config(ckpt["config"])
+    if target is not None:
+        from .envs.systems import get_system
+
+        valid = get_system(cfg.env.system).targets
+        if target not in valid:
+            raise ValueError(f"unknown target {target!r} for system {cfg.env.system!r}; valid: {', '.join(valid)}")
     if target is not None and target != cfg.env.target:
         OmegaConf.set_readonly(cfg, False)
         cfg.env.target = target

@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from ks_torchrl import bench
 from ks_torchrl.cli import main
 
@@ -42,3 +44,14 @@ def test_public_api_resolves():
 
     missing = [name for name in ks_torchrl.__all__ if not hasattr(ks_torchrl, name)]
     assert not missing
+
+
+@pytest.mark.parametrize("arg, message", [("n=0", "n must be a positive integer, got 0"),
+                                          ("n=-3", "n must be a positive integer, got -3"),
+                                          ("n=two", "n='two' is not an integer"),
+                                          ("t_end=-1", "t_end must be positive, got -1.0"),
+                                          ("target=E7", "unknown target 'E7'")])
+def test_evaluate_bad_input_is_one_line(arg, message, capsys):
+    assert main(["evaluate", "checkpoint=E2", arg]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
