@@ -222,7 +222,7 @@ def validate(cfg: DictConfig) -> None:
     choice("env.system", cfg.env.system, sorted(SYSTEMS))
     choice("env.target", cfg.env.target, SYSTEMS[cfg.env.system].targets)
     choice("env.reward", cfg.env.reward, ("distance", "squared_distance", "log_distance"))
-    choice("env.actuator_normalisation", cfg.env.actuator_normalisation, ("seed", "peak", "area"))
+    choice("env.actuator_normalisation", cfg.env.actuator_normalisation, ("seed", "peak", "area", "variance"))
     choice("env.dtype", cfg.env.dtype, ("float32", "float64"))
     choice("env.scheme", cfg.env.scheme, ("sirk3", "ars443", "etdrk4"))
     choice("env.solver_backend", cfg.env.solver_backend, ("fft", "dense"))

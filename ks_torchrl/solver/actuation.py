@@ -16,7 +16,14 @@ NORMALISATIONS = {
     "peak": lambda sigma: 1.0,
     # Unit area on the line, (2 pi sigma^2)^(-1/2).
     "area": lambda sigma: (2 * math.pi * sigma**2) ** -0.5,
+    # The paper's words, "sigma the variance": the unit-area Gaussian of variance sigma,
+    # (2 pi sigma)^(-1/2) exp(-(x - x_i)^2 / (2 sigma)) (the paper's prefactor; the exponent read
+    # with the variance), i.e. "area" with standard deviation sqrt(sigma).
+    "variance": lambda sigma: (2 * math.pi * sigma) ** -0.5,
 }
+
+#: Variance of each Gaussian shape for a given ``sigma``, by normalisation (sigma^2 unless said).
+_VARIANCE = {"variance": lambda sigma: sigma}
 
 
 class GaussianActuators:
@@ -25,7 +32,10 @@ class GaussianActuators:
     :math:`d(x, x_i)` is the distance wrapped around the period (in :math:`[-L/2, L/2)`), so a
     shape centred at 0 is continuous across the boundary. ``normalisation`` picks :math:`c`:
     ``"seed"`` (default) is the paper's :math:`(2\pi\sigma)^{-1/2}`, ``"peak"`` gives
-    :math:`c = 1`, ``"area"`` the unit-area :math:`(2\pi\sigma^2)^{-1/2}`. Defaults: the paper's
+    :math:`c = 1`, ``"area"`` the unit-area :math:`(2\pi\sigma^2)^{-1/2}`; ``"variance"`` reads
+    :math:`\sigma` as the variance, as the paper's text does: the unit-area
+    :math:`(2\pi\sigma)^{-1/2}\exp(-d^2/2\sigma)` (standard deviation :math:`\sqrt\sigma`,
+    1.58x the area of ``"seed"`` at :math:`\sigma = 0.4`). Defaults: the paper's
     4 actuators at :math:`0, L/4, L/2, 3L/4` with :math:`\sigma = 0.4`.
 
     Examples:
@@ -52,7 +62,8 @@ class GaussianActuators:
         self.normalisation = normalisation
         x = grid.x.to(torch.float64).cpu()
         d = torch.remainder(x[None, :] - self.positions[:, None] + L / 2, L) - L / 2
-        shapes = NORMALISATIONS[normalisation](sigma) * torch.exp(-(d**2) / (2 * sigma**2))
+        variance = _VARIANCE.get(normalisation, lambda s: s**2)(sigma)
+        shapes = NORMALISATIONS[normalisation](sigma) * torch.exp(-(d**2) / (2 * variance))
         self.shapes = shapes.to(grid.device, grid.dtype)
 
     @property

@@ -115,6 +115,16 @@ class TestActuatorsAndSensors:
         act = GaussianActuators(self.grid, sigma=0.4, normalisation="area")
         assert torch.allclose(act.shapes.sum(-1) * self.grid.dx, torch.ones(4, dtype=torch.float64), atol=1e-8)
 
+    def test_variance_reading_is_the_unit_area_gaussian_of_that_variance(self):
+        act = GaussianActuators(self.grid, sigma=0.4, normalisation="variance")
+        assert torch.allclose(act.shapes.sum(-1) * self.grid.dx, torch.ones(4, dtype=torch.float64), atol=1e-8)
+        # the prefactor is the paper's (2 pi sigma)^(-1/2); the width is sqrt(0.4), not 0.4
+        assert abs(float(act.shapes[0, 0]) - (2 * math.pi * 0.4) ** -0.5) < 1e-12
+        same = GaussianActuators(self.grid, sigma=math.sqrt(0.4), normalisation="area")
+        torch.testing.assert_close(act.shapes, same.shapes, rtol=0, atol=1e-14)
+        area_seed = GaussianActuators(self.grid).shapes.sum(-1) * self.grid.dx
+        assert torch.allclose(1.0 / area_seed, torch.full((4,), 1.58, dtype=torch.float64), atol=0.01)
+
     def test_sensors_exact_off_grid(self):
         q = 2 * math.pi / 22
         v = torch.sin(3 * q * self.grid.x) + 0.5 * torch.cos(q * self.grid.x)
