@@ -129,7 +129,8 @@ def cmd_evaluate(args) -> int:
 def cmd_figures(args) -> int:
     from .figures import EXPERIMENTS, format_summary, make_figures
 
-    valid = {"target", "out", "experiments", "n", "t_end", "t_uncontrolled", "E1", "E2", "E3", "burgers"}
+    valid = {"target", "out", "experiments", "n", "t_end", "t_uncontrolled", "E1", "E2", "E3", "burgers",
+             "ecdf_n", "references"}
     named, rest = _split_overrides(args.overrides, valid)
     if rest:
         raise SystemExit(f"unknown arguments {rest}; figures takes "
@@ -141,6 +142,7 @@ def cmd_figures(args) -> int:
             n=int(named.get("n", 15)), t_end=float(named.get("t_end", 100.0)),
             t_uncontrolled=float(named.get("t_uncontrolled", 3000.0)),
             policies={t: named[t] for t in ("E1", "E2", "E3", "burgers") if t in named},
+            ecdf_n=int(named.get("ecdf_n", 128)), references=named.get("references", "docs/optimal"),
             log=lambda *a: print(*a, file=sys.stderr))
     except ValueError as err:
         print(f"ks-torchrl figures: {err}", file=sys.stderr)

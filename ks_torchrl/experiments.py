@@ -16,7 +16,8 @@ wave too (its moduli are constant).
 from __future__ import annotations
 
 import functools
-
+import json
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -141,6 +142,26 @@ def robustness(policy_file, n: int = 10, t_end: float = 100.0, rms: float = 1.0,
 def compare(policy_file, controllers=CONTROLLERS, n: int = 15, t_on: float = 20.0, t_end: float = 100.0) -> dict:
     """Every controller on the same initial conditions; ``{controller: closed_loop result}``."""
     return {c: closed_loop(policy_file, c, n=n, t_on=t_on, t_end=t_end) for c in controllers}
+
+
+def time_to_target_study(policy_file, controllers=("ddpg", "lqr", "lqg"), n: int = 128, t_end: float = 100.0,
+                         reference=None) -> dict:
+    """Per-start times to target of each controller from the same ``n`` evaluation starts, control
+    on from t = 0 (the protocol of ``ks-torchrl evaluate``): ``{controller: summary}``.
+
+    ``reference``: the JSON of ``ks-torchrl optimal`` from the same starts (same target and
+    ``n``), added as controller ``"reference"`` (its first-hit times; open loop, full knowledge).
+    """
+    out = {c: closed_loop(policy_file, c, n=n, t_on=0.0, t_end=t_end)["summary"] for c in controllers}
+    if reference is not None:
+        ref = json.loads(Path(reference).read_text())
+        target = load_policy(policy_file)[0].env.target
+        if ref.get("n") != n or ref.get("target") != target:
+            raise ValueError(f"reference {reference} is for target {ref.get('target')!r} with n={ref.get('n')}, "
+                             f"not {target!r} with n={n}: the starts would differ")
+        out["reference"] = {"n": n, "time_to_target": ref["time_to_target"],
+                            "successes": int(ref["within"]), "horizon": ref.get("horizon")}
+    return out
 
 
 def noise_delay_study(policy_file, controllers=("ddpg", "lqr", "lqg"), noise=(0.0, 0.01, 0.05, 0.1, 0.2),

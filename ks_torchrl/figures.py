@@ -19,10 +19,11 @@ import numpy as np  # noqa: E402
 from . import experiments as X  # noqa: E402
 from . import solutions  # noqa: E402
 
-EXPERIMENTS = ("uncontrolled", "closed_loop", "transitions", "robustness", "baselines", "noise_delay", "summary")
+EXPERIMENTS = ("uncontrolled", "closed_loop", "transitions", "robustness", "baselines", "noise_delay", "time_ecdf",
+               "summary")
 TRANSITIONS = (("E3", "E1"), ("E1", "E2"), ("E2", "E3"))
 MARKERS = {"E0": "o", "E1": "s", "E2": "D", "E3": "^", "TW1": "v", "TW2": "P"}
-COLOURS = {"ddpg": "C0", "lqr": "C1", "lqg": "C2", "none": "0.4"}
+COLOURS = {"ddpg": "C0", "lqr": "C1", "lqg": "C2", "none": "0.4", "reference": "k"}
 
 
 def _spacetime(ax, time, x, state, t_on=None, title="", vmax=None):
@@ -178,6 +179,28 @@ def fig_noise_delay(study: dict, target: str, out: Path) -> str:
     return _save(fig, out / f"noise_delay_{target}.png")
 
 
+def fig_time_ecdf(study: dict, target: str, out: Path, t_end: float = 100.0, within: float = 20.0) -> str:
+    """Distribution of the per-start time to target: for each controller, the share of the starts
+    reached (and held) by time t. Starts never reached stay above the curve's end."""
+    from .evaluate import wilson_interval
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for name, s in study.items():
+        times = np.sort([t for t in s["time_to_target"] if t is not None])
+        n = len(s["time_to_target"])
+        k = int(sum(t <= within for t in times))
+        lo, hi = wilson_interval(k, n)
+        label = f"{name}: {k}/{n} within {within:g} [{100 * lo:.0f}-{100 * hi:.0f} %]"
+        ax.step(np.concatenate([[0.0], times, [t_end]]), np.concatenate([[0.0], np.arange(1, len(times) + 1),
+                [len(times)]]) / n, where="post", color=COLOURS.get(name, None), label=label,
+                ls="--" if name == "reference" else "-")
+    ax.axvline(within, color="r", ls=":", lw=1)
+    ax.set(xlim=(0, t_end), ylim=(0, 1.02), xlabel="time to target (d < 0.1 from then on)",
+           ylabel="share of starts", title=f"{target}: time to target from the same {n} evaluation starts")
+    ax.legend(loc="lower right")
+    return _save(fig, out / f"time_ecdf_{target}.png")
+
+
 def _row(target, name, s):
     return {"target": target, "controller": name, "successes": s["successes"], "n": s["n"],
             "reached": s["reached"], "time_median": s["time_median"], "time_worst": s["time_worst"],
@@ -187,13 +210,16 @@ def _row(target, name, s):
 
 def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS, n: int = 15,
                  t_end: float = 100.0, t_uncontrolled: float = 3000.0, policies=None, log=print,
-                 noise_levels=(0.0, 0.01, 0.05, 0.1, 0.2), delay_levels=(0, 1, 2, 3, 4)) -> dict:
+                 noise_levels=(0.0, 0.01, 0.05, 0.1, 0.2), delay_levels=(0, 1, 2, 3, 4), ecdf_n: int = 128,
+                 references=None) -> dict:
     """Run ``experiments`` and write their figures and summaries under ``out``; returns what was written.
 
     ``target`` picks the policy of the per-target experiments (closed loop, baselines, noise and
     delay); ``"all"`` runs them for E1, E2 and E3 (noise and delay for E2 only, as the paper's
     future-work question is asked of π_E2). ``policies`` maps targets to policy files
-    (default: the shipped policies).
+    (default: the shipped policies). ``time_ecdf`` runs DDPG, LQR and LQG from ``ecdf_n``
+    evaluation starts; ``references`` is a folder of ``ks-torchrl optimal`` JSON files named
+    ``<target>_n<ecdf_n>.json`` whose runs join the figure as the full-knowledge reference.
     """
     unknown = set(experiments) - set(EXPERIMENTS)
     if unknown:
@@ -225,6 +251,14 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
             written[f"noise_delay_{t}"] = fig_noise_delay(study, t, out)
             summary[f"noise_delay_{t}"] = {k: {c: v if c == "levels" else [_row(t, c, s) for s in v]
                                                for c, v in d.items()} for k, d in study.items()}
+        if "time_ecdf" in experiments:
+            ref = Path(references) / f"{t}_n{ecdf_n}.json" if references else None
+            ref = ref if ref is not None and ref.is_file() else None
+            log(f"time to target {t}: DDPG, LQR, LQG from {ecdf_n} starts" + (f", reference {ref}" if ref else ""))
+            study = X.time_to_target_study(policies[t], n=ecdf_n, t_end=t_end, reference=ref)
+            written[f"time_ecdf_{t}"] = fig_time_ecdf(study, t, out, t_end=t_end)
+            summary[f"time_to_target_{t}"] = {c: {"successes": s["successes"], "n": s["n"],
+                                                  "time_to_target": s["time_to_target"]} for c, s in study.items()}
     if "transitions" in experiments:
         log("transitions " + ", ".join(f"{a} -> {b}" for a, b in TRANSITIONS))
         results = [X.transition(a, policies[b], t_end=t_end) for a, b in TRANSITIONS]

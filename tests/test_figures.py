@@ -12,9 +12,9 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 def test_make_figures_writes_every_figure_and_the_summary(tmp_path):
     result = make_figures("E2", tmp_path, n=2, t_end=3.0, t_uncontrolled=10.0, log=lambda *a: None,
-                          noise_levels=(0.0, 0.1), delay_levels=(0, 2))
+                          noise_levels=(0.0, 0.1), delay_levels=(0, 2), ecdf_n=3)
     names = {"uncontrolled.png", "closed_loop_E2.png", "baselines_E2.png", "noise_delay_E2.png",
-             "transitions.png", "robustness_E3.png", "summary.json", "summary.csv"}
+             "time_ecdf_E2.png", "transitions.png", "robustness_E3.png", "summary.json", "summary.csv"}
     assert {p.name for p in tmp_path.iterdir()} == names
     for name in names - {"summary.json", "summary.csv"}:
         data = (tmp_path / name).read_bytes()
@@ -53,3 +53,15 @@ def test_burgers_figures_from_the_shipped_policy(tmp_path):
     assert {p.name for p in tmp_path.iterdir()} == {"closed_loop_burgers.png", "baselines_burgers.png",
                                                     "summary_burgers.json"}
     assert {r["controller"] for r in result["summary"]["rows"]} == set(X.CONTROLLERS)
+
+
+def test_time_to_target_study_shares_starts_and_checks_its_reference(tmp_path):
+    study = X.time_to_target_study("E2", controllers=("ddpg", "lqr"), n=3, t_end=30.0)
+    assert set(study) == {"ddpg", "lqr"} and all(len(s["time_to_target"]) == 3 for s in study.values())
+    ref = tmp_path / "E2_n3.json"
+    ref.write_text(json.dumps({"target": "E2", "n": 5, "within": 1, "time_to_target": [1.0] * 5}))
+    with pytest.raises(ValueError, match="n=5, not 'E2' with n=3"):
+        X.time_to_target_study("E2", controllers=("lqr",), n=3, t_end=1.0, reference=ref)
+    ref.write_text(json.dumps({"target": "E2", "n": 3, "within": 2, "time_to_target": [5.0, 15.0, None]}))
+    out = X.time_to_target_study("E2", controllers=("lqr",), n=3, t_end=1.0, reference=ref)
+    assert out["reference"]["successes"] == 2 and out["reference"]["time_to_target"][2] is None
