@@ -90,9 +90,16 @@ def _eval_text(r: dict) -> str:
     times = [t for t in r["time_to_target"] if t is not None]
     worst = f"{max(times):.1f}" if times else "-"
     median = f"{sorted(times)[len(times) // 2]:.1f}" if times else "-"
-    return (f"target {r['target']}: {r['successes']}/{r['n']} successes over {r['t_end']:.0f} time units; "
+    ci = r.get("success_rate_ci95")
+    ci = f" [95 % CI {100 * ci[0]:.0f}-{100 * ci[1]:.0f} %]" if ci else ""
+    return (f"target {r['target']}: {r['successes']}/{r['n']} successes{ci} over {r['t_end']:.0f} time units; "
+            f"{r.get('reached', len(times))}/{r['n']} reached and held; "
             f"time to target median {median}, worst {worst}; mean final distance "
             f"{sum(r['final_distance']) / r['n']:.3f}; mean |a| {r['mean_action_norm']:.3f}")
+
+
+#: Starts of ``ks-torchrl evaluate`` when ``n`` is not given (a shipped policy's recipe may say 15).
+DEFAULT_EVAL_N = 128
 
 
 def _number(named: dict, key: str, kind):
@@ -116,6 +123,7 @@ def cmd_evaluate(args) -> int:
         raise SystemExit("evaluate needs checkpoint=<policy.pt, checkpoints/latest.pt, or E1|E2|E3 for a shipped policy>")
     try:
         n = _number(named, "n", int)
+        n = DEFAULT_EVAL_N if n is None else n
         t_end = _number(named, "t_end", float)
         cfg, actor, _ = load_policy(named["checkpoint"], named.get("target"))
         result = evaluate_policy(cfg, actor, n=n, t_end=t_end)
@@ -210,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("evaluate", help="evaluate a policy: checkpoint=<path> [target=E2] [n=15] [t_end=100]")
+    p = sub.add_parser("evaluate", help="evaluate a policy: checkpoint=<path> [target=E2] [n=128] [t_end=100]")
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)

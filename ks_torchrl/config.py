@@ -120,7 +120,7 @@ class LoggerConfig:
 
 @dataclass
 class EvalConfig:
-    n: int = 15
+    n: int = 128                        # evaluation starts at the end of training (95 % interval about +-8 points)
     t_end: float = 100.0
     success_distance: float = 0.1
     success_within: float = 20.0
