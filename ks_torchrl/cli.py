@@ -161,11 +161,28 @@ def cmd_figures(args) -> int:
     return 0
 
 
-def cmd_optimal(args) -> int:
-    from .config import RecipeError, load_config
-    from .optimal import open_loop_optimal
+def _warm_start_controller(cfg, name: str):
+    """``(cfg, policy)`` of the controller a warm start replays: ``lqr``/``lqg`` on ``cfg``'s plant,
+    or a policy file or shipped target name, which must have been trained on that plant."""
+    from .evaluate import load_policy
+    from .experiments import make_controller
 
-    valid = {"target", "recipe", "n", "horizon", "iters", "lr"}
+    if name in ("lqr", "lqg"):
+        return cfg, make_controller(name, cfg)
+    pcfg, actor, _ = load_policy(name)
+    for key in ("system", "target", "actuator_normalisation", "action_bound", "control_interval"):
+        if pcfg.env[key] != cfg.env[key]:
+            raise ValueError(f"warm_start={name}: its env.{key}={pcfg.env[key]!r} differs from this run's "
+                             f"{cfg.env[key]!r}")
+    return pcfg, actor
+
+
+def cmd_optimal(args) -> int:
+    from .checkpoint import CheckpointError
+    from .config import RecipeError, load_config
+    from .optimal import closed_loop_actions, open_loop_optimal, per_start_ratios
+
+    valid = {"target", "recipe", "n", "horizon", "iters", "lr", "warm_start", "objective", "tau"}
     named, rest = _split_overrides(args.overrides, valid)   # the rest: recipe overrides (env.action_bound=1)
     try:
         cfg = load_config(named.get("recipe", named.get("target", "E2")),
@@ -174,17 +191,34 @@ def cmd_optimal(args) -> int:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
     try:
-        r = open_loop_optimal(cfg, n=int(named.get("n", 15)), horizon=float(named.get("horizon", 20.0)),
-                              iters=int(named.get("iters", 400)), lr=float(named.get("lr", 0.05)),
+        n, horizon = _number(named, "n", int) or 15, _number(named, "horizon", float) or 20.0
+        controller = _warm_start_controller(cfg, named["warm_start"]) if "warm_start" in named else None
+        warm = closed_loop_actions(controller[0], controller[1], n, horizon)["action"] if controller else None
+        r = open_loop_optimal(cfg, n=n, horizon=horizon, iters=int(named.get("iters", 400)),
+                              lr=float(named.get("lr", 0.05)), warm_start=warm,
+                              objective=named.get("objective", "log_distance"), tau=float(named.get("tau", 0.25)),
                               log=lambda *a: print(*a, file=sys.stderr))
-    except ValueError as err:
+    except (ValueError, CheckpointError) as err:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
+    if controller is not None:   # the controller's own (held) times on the same starts, and the ratios
+        from .evaluate import evaluate_policy
+
+        own = evaluate_policy(controller[0], controller[1], n=n)
+        r["controller"] = {"name": named["warm_start"], "successes": own["successes"],
+                           "time_to_target": own["time_to_target"],
+                           **per_start_ratios(own["time_to_target"], r["time_to_target"])}
     times = ", ".join("-" if t is None else f"{t:.2f}" for t in r["time_to_target"])
     text = (f"target {r['target']}: open-loop optimum over {r['horizon']:g} time units ({r['iters']} iterations, "
             f"{r['wall_s']:.0f} s): d < {cfg.eval.success_distance} within {cfg.eval.success_within:g} from "
             f"{r['within']}/{r['n']} starts, reached from {r['reached']}/{r['n']}\n  first times: {times}\n"
             f"  final distance median {sorted(r['final_distance'])[r['n'] // 2]:.3f}")
+    if "controller" in r:
+        c = r["controller"]
+        med = "-" if c["ratio_median"] is None else f"{c['ratio_median']:.2f}"
+        p90 = "-" if c["ratio_p90"] is None else f"{c['ratio_p90']:.2f}"
+        text += (f"\n  {c['name']}: {c['successes']}/{r['n']} within {cfg.eval.success_within:g}; time / reference "
+                 f"median {med}, 90th percentile {p90} over {c['both_reached']} starts reached by both")
     _print(r, args.json, text)
     return 0
 
@@ -225,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("optimal", help="open-loop optimal control from the evaluation starts, through the "
                        "differentiable solver: target=E1|E2|E3 [n=15] [horizon=20] [iters=400] [lr=0.05] "
+                       "[warm_start=E2|<policy.pt>|lqr|lqg] [objective=log_distance|soft_time] [tau=0.25] "
                        "[recipe key=value ...]")
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")

@@ -39,13 +39,50 @@ def first_hit_times(distance: torch.Tensor, dt: float, threshold: float) -> list
     return out
 
 
+OBJECTIVES = ("log_distance", "soft_time")
+
+
+def closed_loop_actions(cfg: DictConfig, policy, n: int, horizon: float, seed: int = 12345) -> dict:
+    """A controller's own actions over ``horizon`` from the same ``n`` starts as
+    :func:`open_loop_optimal` (and :func:`~ks_torchrl.evaluate.evaluate_policy`): ``action``
+    ``(n, K, n_actuators)`` and its first-hit times ``time_to_target``, to warm-start the
+    optimiser so that its reference is at least as good as the controller on every start."""
+    from .evaluate import run_policy
+
+    res = run_policy(cfg, policy, n, horizon, seed=seed)
+    dt = float(res["time"][1] - res["time"][0])
+    return {"action": res["action"].double(),
+            "time_to_target": first_hit_times(res["distance"][:, 1:], dt, cfg.eval.success_distance)}
+
+
+def per_start_ratios(times, reference) -> dict:
+    """Start by start, ``times / reference`` where both are reached: median, 90th percentile,
+    the number of such starts and of those where ``times`` is shorter."""
+    pairs = [(t, r) for t, r in zip(times, reference) if t is not None and r is not None and r > 0]
+    if not pairs:
+        return {"both_reached": 0, "ratio_median": None, "ratio_p90": None, "faster": 0}
+    ratios = sorted(t / r for t, r in pairs)
+    q = lambda p: ratios[min(len(ratios) - 1, int(math.ceil(p * len(ratios))) - 1)]   # noqa: E731
+    return {"both_reached": len(pairs), "ratio_median": q(0.5), "ratio_p90": q(0.9),
+            "faster": sum(t < r for t, r in pairs)}
+
+
 def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters: int = 400,
-                      lr: float = 0.05, seed: int = 12345, initial=None, log=None) -> dict:
-    """Optimise open-loop actuation from ``n`` evaluation starts of ``cfg``'s system and target.
+                      lr: float = 0.05, seed: int = 12345, initial=None, log=None, warm_start=None,
+                      objective: str = "log_distance", tau: float = 0.25) -> dict:
+    r"""Optimise open-loop actuation from ``n`` evaluation starts of ``cfg``'s system and target.
 
     Returns per start the earliest time :math:`d < 0.1` was reached in any iterate
     (``time_to_target``, ``None`` if never), and the final distance, the minimum distance and
     the actuation of the last iterate, with the objective's history.
+
+    ``warm_start``: actions ``(n, K', n_actuators)`` to start from instead of zero (a
+    controller's, from :func:`closed_loop_actions`; padded with zeros or cut to the horizon).
+    Since the first iterate replays them, every start's time is then at most the controller's.
+    ``objective="soft_time"`` aims at minimum time: the mean over the horizon of
+    :math:`\sigma((\log d - \log d_s)/	au)`, a smooth count of the control steps spent above the
+    success distance :math:`d_s`, plus a tenth of the log-distance objective for a gradient far
+    from the target.
 
     Examples:
         >>> from ks_torchrl.config import load_config
@@ -56,9 +93,11 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
         >>> r["objective"][-1] < r["objective"][0]
         True
     """
-    for name, value in (("n", n), ("iters", iters), ("horizon", horizon)):
+    for name, value in (("n", n), ("iters", iters), ("horizon", horizon), ("tau", tau)):
         if not value > 0:
             raise ValueError(f"open_loop_optimal: {name}={value!r} must be positive")
+    if objective not in OBJECTIVES:
+        raise ValueError(f"open_loop_optimal: unknown objective {objective!r}; valid: {', '.join(OBJECTIVES)}")
     env = make_env(cfg, batch=n, train=False, initial=initial, seed=seed, include_state=True,
                    divergence_threshold=1e6)
     env.reset()
@@ -67,7 +106,17 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
     v0 = base._state.detach().clone()   # the solver's own dtype; the TensorDict's "state" is float32
     dt = base.control_dt
     K = int(math.ceil(horizon / dt))
-    theta = torch.zeros(n, K, actuators.n_actuators, dtype=solver.dtype, device=v0.device, requires_grad=True)
+    theta = torch.zeros(n, K, actuators.n_actuators, dtype=solver.dtype, device=v0.device)
+    if warm_start is not None:
+        a = torch.as_tensor(warm_start, dtype=solver.dtype, device=v0.device)
+        if a.dim() != 3 or a.shape[0] != n or a.shape[2] != actuators.n_actuators:
+            raise ValueError(f"open_loop_optimal: warm_start must have shape ({n}, K, {actuators.n_actuators}), "
+                             f"got {tuple(a.shape)}")
+        k = min(K, a.shape[1])
+        ratio = (a[:, :k] / base.action_bound).clamp(-1 + 1e-6, 1 - 1e-6)
+        theta[:, :k] = torch.atanh(ratio)
+    theta.requires_grad_(True)
+    log_ds = math.log(cfg.eval.success_distance)
     opt = torch.optim.Adam([theta], lr=lr)
     best = [None] * n
     history = []
@@ -79,11 +128,15 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
             v = solver.advance(v, base.control_interval, actuators.forcing(action[:, k]))
             distances.append((v - target).pow(2).mean(-1).sqrt())
         d = torch.stack(distances, 1)
-        objective = torch.log(d + 1e-3).mean()
+        log_d = torch.log(d + 1e-3)
+        if objective == "soft_time":
+            loss = torch.sigmoid((torch.log(d) - log_ds) / tau).mean() + 0.1 * log_d.mean()
+        else:
+            loss = log_d.mean()
         opt.zero_grad()
-        objective.backward()
+        loss.backward()
         opt.step()
-        history.append(float(objective.detach()))
+        history.append(float(loss.detach()))
         hits = first_hit_times(d.detach(), dt, cfg.eval.success_distance)
         best = [h if b is None else (b if h is None else min(b, h)) for b, h in zip(best, hits)]
         if log is not None and (it % 50 == 0 or it == iters - 1):
@@ -91,11 +144,12 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
                 f"{_time.perf_counter() - t0:.0f} s")
     d = d.detach()
     within = [b is not None and b <= cfg.eval.success_within for b in best]
-    return {"target": cfg.env.target, "n": n, "horizon": K * dt, "iters": iters, "lr": lr,
+    return {"target": cfg.env.target, "n": n, "horizon": K * dt, "iters": iters, "lr": lr, "objective_name": objective,
+            "warm_start": warm_start is not None,
             "within": int(sum(within)), "reached": int(sum(b is not None for b in best)),
             "time_to_target": best, "final_distance": d[:, -1].tolist(), "min_distance": d.min(1).values.tolist(),
             "mean_action_norm": float(action.detach().norm(dim=-1).mean()), "objective": history,
             "wall_s": _time.perf_counter() - t0}
 
 
-__all__ = ["first_hit_times", "open_loop_optimal"]
+__all__ = ["OBJECTIVES", "closed_loop_actions", "first_hit_times", "open_loop_optimal", "per_start_ratios"]

@@ -36,3 +36,36 @@ def test_bad_arguments_are_named(bad):
     key = next(iter(bad))
     with pytest.raises(ValueError, match=f"{key}="):
         open_loop_optimal(load_config("E2"), **bad)
+
+
+def test_warm_start_from_a_policy_is_never_worse_than_the_policy():
+    from ks_torchrl.evaluate import load_policy
+    from ks_torchrl.optimal import closed_loop_actions, per_start_ratios
+
+    pcfg, actor, _ = load_policy("E2")
+    own = closed_loop_actions(pcfg, actor, n=4, horizon=25.0)
+    assert own["action"].shape == (4, 100, 4) and any(t is not None for t in own["time_to_target"])
+    # zero iterations of learning: the first iterate replays the policy's actions exactly
+    replay = open_loop_optimal(pcfg, n=4, horizon=25.0, iters=1, lr=0.0, warm_start=own["action"])
+    assert replay["time_to_target"] == own["time_to_target"]
+    better = open_loop_optimal(pcfg, n=4, horizon=25.0, iters=15, warm_start=own["action"], objective="soft_time")
+    for mine, ref in zip(own["time_to_target"], better["time_to_target"]):
+        assert mine is None or (ref is not None and ref <= mine)
+    r = per_start_ratios(own["time_to_target"], better["time_to_target"])
+    assert r["both_reached"] >= 1 and r["ratio_median"] >= 1.0
+
+
+def test_per_start_ratios_by_hand():
+    from ks_torchrl.optimal import per_start_ratios
+
+    r = per_start_ratios([10.0, 30.0, None, 8.0], [5.0, 20.0, 4.0, 16.0])
+    assert r == {"both_reached": 3, "ratio_median": 1.5, "ratio_p90": 2.0, "faster": 1}
+
+
+def test_bad_warm_start_and_objective_are_named():
+    cfg = load_config("E2")
+    with pytest.raises(ValueError, match="unknown objective 'fastest'"):
+        open_loop_optimal(cfg, n=2, objective="fastest")
+    with pytest.raises(ValueError, match=r"warm_start must have shape \(2, K, 4\)"):
+        open_loop_optimal(cfg, n=2, warm_start=[[0.0]])
+    assert main(["optimal", "target=E2", "n=2", "iters=1", "warm_start=E2", "env.actuator_normalisation=variance"]) == 2
