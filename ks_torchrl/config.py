@@ -56,7 +56,7 @@ class NetworkConfig:
 
 @dataclass
 class LossConfig:
-    algorithm: str = "ddpg"             # ddpg | td3
+    algorithm: str = "ddpg"             # ddpg | td3 | apg (analytic policy gradient, no critic)
     gamma: float = 0.99
     n_steps: int = 1                    # >1: n-step returns (NStepReturns on TorchRL's MultiStep)
     tau: float = 0.005                  # SoftUpdate rate of the target networks
@@ -64,6 +64,16 @@ class LossConfig:
     td3_policy_noise: float = 0.1
     td3_noise_clip: float = 0.25
     td3_actor_every: int = 2
+
+
+@dataclass
+class ApgConfig:
+    """``loss.algorithm=apg``: the actor trained through the differentiable closed loop (agents/apg.py)."""
+    iterations: int = 300
+    batch: int = 64                     # starts per iteration (training bank)
+    horizon: float = 20.0               # time units of each differentiable rollout
+    lr: float = 1e-3
+    validate_every: int = 25            # iterations (0: none)
 
 
 @dataclass
@@ -143,6 +153,7 @@ class TrainConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
+    apg: ApgConfig = field(default_factory=ApgConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -235,7 +246,11 @@ def validate(cfg: DictConfig) -> None:
         if not torch.cuda.is_available():
             raise RecipeError(f"env.device={device!r} but CUDA is not available on this machine")
     choice("collector.backend", cfg.collector.backend, ("process", "ray"))
-    choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3"))
+    choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3", "apg"))
+    if cfg.loss.algorithm == "apg":
+        for key in ("iterations", "batch", "horizon", "lr"):
+            if not cfg.apg[key] > 0:
+                raise RecipeError(f"apg.{key}={cfg.apg[key]} must be positive")
     choice("logger.backend", cfg.logger.backend, ("csv", "wandb", "tensorboard", "none"))
     choice("logger.wandb_mode", cfg.logger.wandb_mode, ("offline", "online", "disabled"))
     choice("network.actor_key", cfg.network.actor_key, ("observation", "state"))

@@ -317,6 +317,8 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
     else:
         run_dir = new_run_dir(cfg)
         OmegaConf.save(cfg, run_dir / "config.yaml")
+    if cfg.loss.algorithm == "apg":
+        return _train_apg(cfg, run_dir, ckpt, log)
     trainer = Trainer(cfg, run_dir, log=log)
     if ckpt is not None:
         trainer.load_state_dict(ckpt)
@@ -337,4 +339,23 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
     (run_dir / "eval.json").write_text(json.dumps(result, indent=1))
     trainer.log_scalars({"eval/success_rate": result["success_rate"],
                          "eval/final_distance": sum(result["final_distance"]) / result["n"]})
+    return result
+
+
+def _train_apg(cfg: DictConfig, run_dir: Path, ckpt, log) -> dict:
+    """``loss.algorithm=apg``: :class:`~ks_torchrl.agents.apg.APGTrainer`, then the same evaluation."""
+    from .agents.apg import APGTrainer
+
+    if ckpt is not None:
+        raise CheckpointError("loss.algorithm=apg runs do not resume (they keep no training checkpoint)")
+    trainer = APGTrainer(cfg, run_dir, log=log)
+    stats = trainer.train()
+    log(f"trained {stats['iterations']} APG iterations in {stats['wall_s']:.0f} s; policy in {run_dir / 'policy.pt'}")
+    result = evaluate_policy(cfg, trainer.actor)
+    result.update(frames=0, updates=stats["iterations"], train_wall_s=stats["wall_s"], run_dir=str(run_dir),
+                  policy="policy.pt")
+    best = run_dir / "policy_best.pt"
+    if best.exists():
+        result["best_validated"] = evaluate_policy(cfg, load_policy(best)[1])
+    (run_dir / "eval.json").write_text(json.dumps(result, indent=1))
     return result

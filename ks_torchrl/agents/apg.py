@@ -1,0 +1,147 @@
+r"""Analytic policy gradient (APG): the recipe's actor trained by backpropagation through the
+differentiable closed loop, a sensor-feedback reference for DDPG.
+
+The actor is the one DDPG trains (same network, same inputs: the frame history of the 4
+sensors, centred on the target's readings), and so is the plant (the recipe's env: solver,
+actuators, sensors, training bank with its near-target share). Each iteration draws ``apg.batch``
+starts, closes the loop for ``apg.horizon`` time units,
+
+.. math:: o_k = \mathrm{sensors}(v_k),\quad a_k = \pi_\theta(o_{k-F+1}, \dots, o_k),\quad
+          v_{k+1} = \Phi(v_k, a_k),
+
+and descends
+
+.. math:: J(\theta) = \frac1K \sum_{k=1}^{K} \Big[\log\big(d(t_k) + 10^{-3}\big) + c\,|a_{k-1}|^2\Big]
+
+(the reward of the recipes without its scale: ``log_distance`` with ``env.action_cost`` c), with
+the gradient of the whole trajectory from ``torch.autograd`` through the solver (truncated
+backpropagation through time over the horizon). What it tells: a policy of the same inputs
+trained with the model's exact gradients; the gap between it and DDPG on the same starts is
+what DDPG's learning leaves, the gap between it and the full-state reference what the sensors
+leave.
+
+Written here because TorchRL has no trainer that differentiates through an env (its
+objectives are model-free); the loop is CleanRL-style, read top to bottom. The history
+reproduces TorchRL's ``CatFrames`` (oldest first, padded with the first reading at a start), so
+the trained actor runs unchanged in the env and in ``ks-torchrl evaluate``. Sensor noise and
+observation delay are not modelled here: recipes with them are refused.
+"""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from ..envs.rewards import rms_distance
+from .ddpg import VALIDATION_BANK_SEED, make_actor_critic, make_env
+
+
+class APGTrainer:
+    """Builds the env and the actor from a recipe (``loss.algorithm=apg``) and runs :meth:`train`.
+
+    Examples:
+        >>> from ks_torchrl.config import load_config
+        >>> import tempfile
+        >>> cfg = load_config("smoke", ["loss.algorithm=apg", "apg.iterations=2", "apg.batch=2",
+        ...                             "apg.horizon=1.0", "logger.backend=none"])
+        >>> stats = APGTrainer(cfg, tempfile.mkdtemp(), log=lambda *a: None).train()
+        >>> stats["iterations"]
+        2
+    """
+
+    def __init__(self, cfg: DictConfig, run_dir, log=print):
+        e = cfg.env
+        if e.sensor_noise > 0 or e.observation_delay > 0:
+            raise ValueError(f"loss.algorithm=apg does not model sensor noise or delay (env.sensor_noise="
+                             f"{e.sensor_noise}, env.observation_delay={e.observation_delay})")
+        if cfg.network.actor_key != "observation":
+            raise ValueError(f"loss.algorithm=apg trains the sensor actor; network.actor_key="
+                             f"{cfg.network.actor_key!r} is not supported")
+        self.cfg, self.run_dir, self.log = cfg, Path(run_dir), log
+        if cfg.threads > 0:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.env = make_env(cfg, batch=cfg.apg.batch)          # its sampler: the training bank
+        self.actor, self.critic = make_actor_critic(cfg, self.env)
+        self.optimizer = torch.optim.Adam(self.actor.parameters(), lr=cfg.apg.lr)
+        self.iterations = 0
+        self.best_score = None
+        self.history = []
+
+    # -- the differentiable closed loop ---------------------------------------------------------
+    def closed_loop(self, v: torch.Tensor):
+        """Distances ``(B, K)`` and actions ``(B, K, n_act)`` of the loop from states ``v``, with gradients."""
+        base, cfg = self.env.base_env, self.cfg
+        frames = max(1, cfg.env.frame_stack)
+        steps = int(math.ceil(cfg.apg.horizon / base.control_dt))
+        net = self.actor.module
+        reading = base.sensors(v).float()
+        history = [reading] * frames
+        distances, actions = [], []
+        for _ in range(steps):
+            a = net(torch.cat(history[-frames:], dim=-1))
+            v = base.solver.advance(v, base.control_interval, base.actuators.forcing(a.to(base.solver.dtype)))
+            distances.append(rms_distance(v, base.target)[..., 0])
+            actions.append(a)
+            history.append(base.sensors(v).float())
+        return torch.stack(distances, 1), torch.stack(actions, 1)
+
+    def objective(self, distance, action):
+        cost = self.cfg.env.action_cost * action.pow(2).sum(-1)
+        return (torch.log(distance + 1e-3) + cost.to(distance.dtype)).mean()
+
+    def step(self) -> dict:
+        base = self.env.base_env
+        v0 = base.initial.sample(self.cfg.apg.batch, base.rng).to(base.device, base.solver.dtype)
+        distance, action = self.closed_loop(v0.reshape(-1, base.solver.grid.N))
+        loss = self.objective(distance, action)
+        self.optimizer.zero_grad(set_to_none=True)
+        if not torch.isfinite(loss):   # a diverged trajectory: no step, nothing learned from NaNs
+            return {"loss": float("nan"), "skipped": 1}
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.optim.grad_clip)
+        self.optimizer.step()
+        self.iterations += 1
+        return {"loss": float(loss.detach()), "final_distance": float(distance[:, -1].detach().mean()),
+                "skipped": 0}
+
+    # -- the loop, with validation and the same files as the DDPG trainer ---------------------
+    def validate(self) -> dict:
+        from ..evaluate import evaluate_policy
+
+        res = evaluate_policy(self.cfg, self.actor, n=self.cfg.eval.validation_n, bank_seed=VALIDATION_BANK_SEED,
+                              seed=777)
+        score = (res["successes"], -res["final_distance_mean"])
+        if self.best_score is None or score > tuple(self.best_score):
+            self.best_score = score
+            self.save_policy("policy_best.pt")
+        return {"val/successes": res["successes"], "val/final_distance": res["final_distance_mean"]}
+
+    def save_policy(self, name: str = "policy.pt") -> Path:
+        from ..checkpoint import POLICY_FORMAT, VERSION, git_commit, save_atomic
+
+        path = self.run_dir / name
+        save_atomic({"format": POLICY_FORMAT, "version": VERSION, "commit": git_commit(),
+                     "config": OmegaConf.to_container(self.cfg), "frames": 0, "updates": self.iterations,
+                     "actor": self.actor.state_dict(), "critic": self.critic.state_dict()}, path)
+        return path
+
+    def train(self) -> dict:
+        a = self.cfg.apg
+        t0 = time.perf_counter()
+        for it in range(a.iterations):
+            stats = self.step()
+            self.history.append(stats["loss"])
+            if a.validate_every > 0 and (it + 1) % a.validate_every == 0:
+                stats.update(self.validate())
+            if it % 10 == 0 or it == a.iterations - 1:
+                self.log(f"apg iteration {it}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
+        self.save_policy()
+        return {"iterations": self.iterations, "frames": 0, "updates": self.iterations,
+                "wall_s": time.perf_counter() - t0, "loss": self.history}
+
+
+__all__ = ["APGTrainer"]

@@ -1,0 +1,58 @@
+"""The analytic-policy-gradient trainer: its closed loop is the env's, and it learns through it."""
+import pytest
+import torch
+
+from ks_torchrl.agents.apg import APGTrainer
+from ks_torchrl.config import RecipeError, load_config
+from ks_torchrl.envs import FixedState, PerturbedState, get_system
+from ks_torchrl.evaluate import run_policy
+
+
+def _trainer(tmp_path, *extra):
+    cfg = load_config("smoke", ["loss.algorithm=apg", "logger.backend=none", "apg.batch=4", "apg.horizon=5.0",
+                                "apg.validate_every=0", *extra])
+    return APGTrainer(cfg, tmp_path, log=lambda *a: None)
+
+
+def test_closed_loop_is_the_envs_closed_loop(tmp_path):
+    # the differentiable loop (sensor history as CatFrames builds it) and the env driven by the same
+    # actor give the same distances from the same start
+    trainer = _trainer(tmp_path)
+    start = get_system("ks").initial_bank(1, "sirk3").sample(1, torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        distance, _ = trainer.closed_loop(start.reshape(1, -1))
+    env_run = run_policy(trainer.cfg, trainer.actor, 1, 5.0, initial=FixedState(start.reshape(-1)))
+    torch.testing.assert_close(distance.float(), env_run["distance"][:, 1:], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("broken", [False, True])
+def test_apg_learns_only_with_the_gradient_through_the_loop(tmp_path, broken, monkeypatch):
+    trainer = _trainer(tmp_path, "apg.lr=1e-2", "seed=1", "apg.horizon=10.0")
+    near = PerturbedState(get_system("ks").target_state("E2"), amplitude=0.3, max_mode=8)
+    trainer.env.base_env.initial = near
+    if broken:   # cut the gradient between control steps: the actor only sees one-step effects
+        solver = trainer.env.base_env.solver
+        advance = solver.advance
+        monkeypatch.setattr(solver, "advance", lambda v, n, g=None: advance(v.detach(), n, g))
+    fixed = near.sample(8, torch.Generator().manual_seed(0)).reshape(8, -1)
+
+    def score():
+        with torch.no_grad():
+            return float(trainer.objective(*trainer.closed_loop(fixed)))
+
+    before = score()
+    for _ in range(40):
+        trainer.step()
+    gain = before - score()
+    if broken:
+        assert gain < 0.1, gain   # measured: 0.03
+    else:
+        assert gain > 0.2, gain   # measured: 0.37 (mean log distance) in 40 iterations
+
+
+def test_apg_recipe_checks():
+    with pytest.raises(RecipeError, match="apg.batch=0 must be positive"):
+        load_config("smoke", ["loss.algorithm=apg", "apg.batch=0"])
+    cfg = load_config("smoke", ["loss.algorithm=apg", "env.sensor_noise=0.05"])
+    with pytest.raises(ValueError, match="does not model sensor noise"):
+        APGTrainer(cfg, "unused")
