@@ -119,7 +119,7 @@ class Trainer:
         # ``compile=true`` compiles the loss module's forward and its backward (one graph each:
         # the TensorDict and parameter bookkeeping of DDPGLoss is traced away). The fused Adam
         # step, the foreach gradient clip and the foreach soft update stay eager: they are one
-        # kernel each already, and the optimizer breaks the graph (measured, README "Speed").
+        # kernel each already, and the optimizer breaks the graph (measured, README "Performance").
         self._loss_forward = torch.compile(self.loss) if cfg.compile else self.loss
         self._grad_params = [p for g in self.optimizer.param_groups for p in g["params"]]
         # ``cudagraphs=true``: the whole update (loss, backward, clip, Adam) is replayed as one CUDA

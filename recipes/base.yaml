@@ -10,7 +10,7 @@
 #     exact equilibrium of the closed loop (measured: final distance 1e-7 instead of 0.02-0.08);
 #   - 5-step returns (loss.n_steps) instead of one-step TD targets (measured, E3: 4/15 instead
 #     of 1/15, median time 26 instead of 35 with the 8-frame history).
-# Speed (README "Speed", measured on 128 evaluation starts): the loss is compiled, and 25
+# Speed (README "Time to a controller", measured on 128 evaluation starts): the loss is compiled, and 25
 # updates per batch of 160 frames (49.5k updates over the run, was 40 and 79k) with validation
 # every 32k frames (was 8k) train E2 to the same within-20 share in under half the time.
 name: base
