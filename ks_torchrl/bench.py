@@ -68,7 +68,7 @@ def solver_throughput(batches=(1, 16, 256, 4096), dtypes=("float64", "float32"),
     backend (FFT, dense matrices; eager or compiled), against a NumPy single-trajectory loop.
 
     Each call advances ``n_steps`` steps with a held forcing, as the env does over its control
-    intervals (the compiled path runs blocks of ``compile_steps = 5``, the env's interval).
+    intervals (the compiled path runs them as one block: ``compile_steps`` is 20).
     """
     devices = devices or (["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
     baseline = numpy_sirk3_steps_per_s()
@@ -111,7 +111,8 @@ def machine() -> dict:
 
 def format_solver(rows: list[dict]) -> str:
     return table(rows, [("device", "device", ""), ("dtype", "dtype", ""), ("backend", "backend", ""),
-                        ("compile", "compile", ""), ("batch", "batch", "d"), ("steps/s", "steps_per_s", ".3e"), ("numpy 1-traj", "baseline_steps_per_s", ".3e"),
+                        ("compile", "compile", ""), ("batch", "batch", "d"), ("steps/s", "steps_per_s", ".3e"),
+                        ("numpy 1-traj", "baseline_steps_per_s", ".3e"),
                         ("ratio", "speedup_vs_numpy", ".1f")])
 
 

@@ -35,6 +35,17 @@ def save_atomic(obj: dict, path: Path) -> None:
             os.unlink(tmp)
 
 
+def save_policy_file(path, cfg, actor, critic, commit: str, frames: int, updates: int) -> Path:
+    """A policy file (``POLICY_FORMAT``): the recipe, counters, actor and critic weights."""
+    from omegaconf import OmegaConf
+
+    path = Path(path)
+    save_atomic({"format": POLICY_FORMAT, "version": VERSION, "commit": commit,
+                 "config": OmegaConf.to_container(cfg), "frames": frames, "updates": updates,
+                 "actor": actor.state_dict(), "critic": critic.state_dict()}, path)
+    return path
+
+
 def load_checked(path, expected_format: str, required=()) -> dict:
     path = Path(path)
     if not path.is_file():

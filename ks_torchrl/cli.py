@@ -191,7 +191,8 @@ def cmd_optimal(args) -> int:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
     try:
-        n, horizon = _number(named, "n", int) or 15, _number(named, "horizon", float) or 20.0
+        n, horizon = _number(named, "n", int), _number(named, "horizon", float)
+        n, horizon = 15 if n is None else n, 20.0 if horizon is None else horizon
         controller = _warm_start_controller(cfg, named["warm_start"]) if "warm_start" in named else None
         warm = closed_loop_actions(controller[0], controller[1], n, horizon)["action"] if controller else None
         r = open_loop_optimal(cfg, n=n, horizon=horizon, iters=int(named.get("iters", 400)),

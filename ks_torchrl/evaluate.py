@@ -144,6 +144,14 @@ def evaluate_policy(cfg: DictConfig, actor, n: int | None = None, t_end: float |
     return {"target": cfg.env.target, "t_end": float(res["time"][-1]), **summarise(res, ev)}
 
 
+def validation_score(cfg: DictConfig, actor, bank_seed: int) -> tuple:
+    """The deterministic policy on ``eval.validation_n`` starts of the validation bank:
+    ``(score, metrics)`` with ``score = (successes, -mean final distance)``, higher is better."""
+    res = evaluate_policy(cfg, actor, n=cfg.eval.validation_n, bank_seed=bank_seed, seed=777)
+    return (res["successes"], -res["final_distance_mean"]), \
+        {"val/successes": res["successes"], "val/final_distance": res["final_distance_mean"]}
+
+
 def shipped_policy(name: str):
     """Path of the policy shipped for target ``name`` (E1, E2, E3), or ``None``."""
     from importlib import resources
@@ -178,4 +186,5 @@ def load_policy(path, target: str | None = None):
     return cfg, actor.eval(), critic.eval()
 
 
-__all__ = ["SwitchOn", "evaluate_policy", "hit_times", "load_policy", "run_policy", "summarise", "wilson_interval"]
+__all__ = ["SwitchOn", "evaluate_policy", "hit_times", "load_policy", "run_policy", "summarise", "validation_score",
+           "wilson_interval"]

@@ -24,10 +24,10 @@ from tqdm import tqdm
 from .agents.nstep import NStepReturns
 from .agents.ddpg import (VALIDATION_BANK_SEED, buffer_capacity, make_actor_critic, make_buffer, make_collector,
                           make_env, make_exploration, make_logger, make_loss, make_optimizer, stored_keys)
-from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, VERSION, CheckpointError, git_commit, load_checked,
-                         save_atomic)
+from .checkpoint import (TRAINING_FORMAT, VERSION, CheckpointError, git_commit, load_checked, save_atomic,
+                         save_policy_file)
 from .config import load_config, saved_config
-from .evaluate import evaluate_policy, load_policy
+from .evaluate import evaluate_policy, load_policy, validation_score
 
 
 def new_run_dir(cfg: DictConfig) -> Path:
@@ -56,6 +56,18 @@ def _map_rows(tree, fn):
     return fn(tree) if isinstance(tree, torch.Tensor) else tree
 
 
+def _map_storage(buffer_state: dict, fn) -> dict:
+    """``buffer_state`` with ``fn`` applied to every tensor of its storage (the rest shared)."""
+    storage = buffer_state["_storage"]
+    if not isinstance(storage.get("_storage"), dict) or not storage["_storage"]:
+        return buffer_state
+    mapped = copy.copy(storage)
+    mapped["_storage"] = _map_rows(storage["_storage"], fn)
+    out = copy.copy(buffer_state)
+    out["_storage"] = mapped
+    return out
+
+
 def filled_rows(buffer_state: dict) -> dict:
     """A replay buffer's state dict with its storage cut to the rows written so far.
 
@@ -63,33 +75,18 @@ def filled_rows(buffer_state: dict) -> dict:
     filled rows (``len(buffer)`` of them; the ring has not wrapped while the capacity is at most
     the run's frames). :func:`padded_rows` restores the capacity on load.
     """
-    storage = buffer_state["_storage"]
-    n = int(storage["_len"])
-    if not isinstance(storage.get("_storage"), dict):
-        return buffer_state
-    cut = copy.copy(storage)
-    cut["_storage"] = _map_rows(storage["_storage"], lambda t: t[:n].clone())
-    out = copy.copy(buffer_state)
-    out["_storage"] = cut
-    return out
+    n = int(buffer_state["_storage"]["_len"])
+    return _map_storage(buffer_state, lambda t: t[:n].clone())
 
 
 def padded_rows(buffer_state: dict, capacity: int) -> dict:
     """Inverse of :func:`filled_rows`: zero rows appended up to ``capacity``."""
-    storage = buffer_state["_storage"]
-    if not isinstance(storage.get("_storage"), dict) or not storage["_storage"]:
-        return buffer_state
-
     def pad(t):
         if t.shape[0] >= capacity:
             return t
         return torch.cat([t, t.new_zeros((capacity - t.shape[0], *t.shape[1:]))])
 
-    padded = copy.copy(storage)
-    padded["_storage"] = _map_rows(storage["_storage"], pad)
-    out = copy.copy(buffer_state)
-    out["_storage"] = padded
-    return out
+    return _map_storage(buffer_state, pad)
 
 
 class Trainer:
@@ -225,20 +222,15 @@ class Trainer:
 
     def validate(self) -> dict:
         """Deterministic policy on the validation bank; keeps the best policy as ``policy_best.pt``."""
-        ev = self.cfg.eval
-        res = evaluate_policy(self.cfg, self.actor, n=ev.validation_n, bank_seed=VALIDATION_BANK_SEED, seed=777)
-        score = (res["successes"], -sum(res["final_distance"]) / res["n"])
+        score, metrics = validation_score(self.cfg, self.actor, VALIDATION_BANK_SEED)
         if self.best_score is None or tuple(score) > tuple(self.best_score):
             self.best_score = score
             self.save_policy("policy_best.pt")
-        return {"val/successes": res["successes"], "val/final_distance": -score[1]}
+        return metrics
 
     def save_policy(self, name: str = "policy.pt") -> Path:
-        path = self.run_dir / name
-        save_atomic({"format": POLICY_FORMAT, "version": VERSION, "commit": self.commit,
-                     "config": OmegaConf.to_container(self.cfg), "frames": self.frames, "updates": self.updates,
-                     "actor": self.actor.state_dict(), "critic": self.critic.state_dict()}, path)
-        return path
+        return save_policy_file(self.run_dir / name, self.cfg, self.actor, self.critic, self.commit,
+                                self.frames, self.updates)
 
     # -- the loop ----------------------------------------------------------------------------
     def log_scalars(self, metrics: dict) -> None:
@@ -327,7 +319,15 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
     stats = trainer.train()
     log(f"trained {stats['frames']} frames, {stats['updates']} updates in {stats['wall_s']:.0f} s; "
         f"policy in {run_dir / 'policy.pt'}")
-    result = evaluate_policy(cfg, trainer.actor)
+    result = evaluate_run(cfg, trainer.actor, run_dir, stats, log)
+    trainer.log_scalars({"eval/success_rate": result["success_rate"],
+                         "eval/final_distance": sum(result["final_distance"]) / result["n"]})
+    return result
+
+
+def evaluate_run(cfg: DictConfig, actor, run_dir: Path, stats: dict, log) -> dict:
+    """The end of a run: the final and the best validated policy on the evaluation bank, in ``eval.json``."""
+    result = evaluate_policy(cfg, actor)
     result.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"],
                   run_dir=str(run_dir), policy="policy.pt")
     best = run_dir / "policy_best.pt"
@@ -337,8 +337,6 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
             f"{best_result['successes']}/{best_result['n']}")
         result["best_validated"] = best_result
     (run_dir / "eval.json").write_text(json.dumps(result, indent=1))
-    trainer.log_scalars({"eval/success_rate": result["success_rate"],
-                         "eval/final_distance": sum(result["final_distance"]) / result["n"]})
     return result
 
 
@@ -351,11 +349,4 @@ def _train_apg(cfg: DictConfig, run_dir: Path, ckpt, log) -> dict:
     trainer = APGTrainer(cfg, run_dir, log=log)
     stats = trainer.train()
     log(f"trained {stats['iterations']} APG iterations in {stats['wall_s']:.0f} s; policy in {run_dir / 'policy.pt'}")
-    result = evaluate_policy(cfg, trainer.actor)
-    result.update(frames=0, updates=stats["iterations"], train_wall_s=stats["wall_s"], run_dir=str(run_dir),
-                  policy="policy.pt")
-    best = run_dir / "policy_best.pt"
-    if best.exists():
-        result["best_validated"] = evaluate_policy(cfg, load_policy(best)[1])
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=1))
-    return result
+    return evaluate_run(cfg, trainer.actor, run_dir, stats, log)

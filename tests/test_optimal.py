@@ -29,6 +29,8 @@ def test_cli_reports_json(capsys):
     assert main(["optimal", "target=E2", "env.nonsense=1"]) == 2   # recipe overrides are checked
     assert main(["optimal", "target=E2", "iters=0"]) == 2
     assert "iters=0" in capsys.readouterr().err
+    assert main(["optimal", "target=E2", "n=0"]) == 2   # not silently the default
+    assert "n=0" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("bad", [{"iters": 0}, {"n": 0}, {"horizon": -1.0}])

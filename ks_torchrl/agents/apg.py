@@ -33,8 +33,9 @@ import time
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
+from ..checkpoint import git_commit, save_policy_file
 from ..envs.rewards import rms_distance
 from .ddpg import VALIDATION_BANK_SEED, make_actor_critic, make_env
 
@@ -68,6 +69,7 @@ class APGTrainer:
         self.actor, self.critic = make_actor_critic(cfg, self.env)
         self.optimizer = torch.optim.Adam(self.actor.parameters(), lr=cfg.apg.lr)
         self.iterations = 0
+        self.commit = git_commit()   # of the code that starts the run
         self.best_score = None
         self.history = []
 
@@ -110,24 +112,17 @@ class APGTrainer:
 
     # -- the loop, with validation and the same files as the DDPG trainer ---------------------
     def validate(self) -> dict:
-        from ..evaluate import evaluate_policy
+        from ..evaluate import validation_score
 
-        res = evaluate_policy(self.cfg, self.actor, n=self.cfg.eval.validation_n, bank_seed=VALIDATION_BANK_SEED,
-                              seed=777)
-        score = (res["successes"], -res["final_distance_mean"])
+        score, metrics = validation_score(self.cfg, self.actor, VALIDATION_BANK_SEED)
         if self.best_score is None or score > tuple(self.best_score):
             self.best_score = score
             self.save_policy("policy_best.pt")
-        return {"val/successes": res["successes"], "val/final_distance": res["final_distance_mean"]}
+        return metrics
 
     def save_policy(self, name: str = "policy.pt") -> Path:
-        from ..checkpoint import POLICY_FORMAT, VERSION, git_commit, save_atomic
-
-        path = self.run_dir / name
-        save_atomic({"format": POLICY_FORMAT, "version": VERSION, "commit": git_commit(),
-                     "config": OmegaConf.to_container(self.cfg), "frames": 0, "updates": self.iterations,
-                     "actor": self.actor.state_dict(), "critic": self.critic.state_dict()}, path)
-        return path
+        return save_policy_file(self.run_dir / name, self.cfg, self.actor, self.critic, self.commit, 0,
+                                self.iterations)
 
     def train(self) -> dict:
         a = self.cfg.apg

@@ -246,7 +246,7 @@ class _DensePlan:
 
         stages = solver.plan.stages
         self.pointwise = solver.pde.pointwise
-        self.n = n
+        self.dtype = dtype
         xs = [matrix(st.x_coef) for st in stages if st.x_coef is not None]
         self.x_all = torch.cat(xs, dim=1) if xs else None           # (N, N * stages with x)
         self.layout = tuple((st.x_coef is not None, tuple(j for j, _ in st.f_terms)) for st in stages)
@@ -260,7 +260,7 @@ class _DensePlan:
         """Per stage, the forcing's contribution ``g G_i`` (constant over the steps of a call)."""
         if g is None:
             return [None] * len(self.g_mats)
-        g = torch.as_tensor(g, dtype=self.x_all.dtype if self.x_all is not None else v.dtype, device=v.device)
+        g = torch.as_tensor(g, dtype=self.dtype, device=v.device)
         return [None if m is None else g @ m for m in self.g_mats]
 
     def steps(self, v, forcing, n_steps: int):
