@@ -114,19 +114,21 @@ def _number(named: dict, key: str, kind):
 
 def cmd_evaluate(args) -> int:
     from .checkpoint import CheckpointError
-    from .evaluate import evaluate_policy, load_policy
+    from .evaluate import bank_seed_of, evaluate_policy, load_policy
 
-    named, rest = _split_overrides(args.overrides)
+    named, rest = _split_overrides(args.overrides, ("checkpoint", "target", "n", "t_end", "bank"))
     if rest:
-        raise SystemExit(f"unknown arguments {rest}; evaluate takes checkpoint=, target=, n=, t_end=")
+        raise SystemExit(f"unknown arguments {rest}; evaluate takes checkpoint=, target=, n=, t_end=, bank=")
     if "checkpoint" not in named:
         raise SystemExit("evaluate needs checkpoint=<policy.pt, checkpoints/latest.pt, or E1|E2|E3 for a shipped policy>")
     try:
         n = _number(named, "n", int)
         n = DEFAULT_EVAL_N if n is None else n
         t_end = _number(named, "t_end", float)
+        bank = named.get("bank", "evaluation")
+        seed = bank_seed_of(bank)
         cfg, actor, _ = load_policy(named["checkpoint"], named.get("target"))
-        result = evaluate_policy(cfg, actor, n=n, t_end=t_end)
+        result = {**evaluate_policy(cfg, actor, n=n, t_end=t_end, bank_seed=seed), "bank": bank}
     except (CheckpointError, ValueError) as err:
         print(f"ks-torchrl evaluate: {err}", file=sys.stderr)
         return 2
@@ -253,7 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("evaluate", help="evaluate a policy: checkpoint=<path> [target=E2] [n=128] [t_end=100]")
+    p = sub.add_parser("evaluate", help="evaluate a policy: checkpoint=<path> [target=E2] [n=128] [t_end=100] "
+                       "[bank=evaluation|validation|fresh]")
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)

@@ -16,9 +16,22 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 
-from .agents.ddpg import make_actor_critic, make_env
+from .agents.ddpg import EVAL_BANK_SEED, FRESH_BANK_SEED, VALIDATION_BANK_SEED, make_actor_critic, make_env
 from .checkpoint import POLICY_FORMAT, load_checked
 from .config import saved_config
+
+
+#: Attractor banks a policy can be evaluated on (``ks-torchrl evaluate bank=``): the evaluation bank
+#: (the reported figures), the validation bank (model and recipe selection) and a fresh bank that no
+#: training, validation or evaluation run draws from.
+BANKS = {"evaluation": EVAL_BANK_SEED, "validation": VALIDATION_BANK_SEED, "fresh": FRESH_BANK_SEED}
+
+
+def bank_seed_of(name: str) -> int:
+    """Seed of the attractor bank called ``name`` (a key of :data:`BANKS`)."""
+    if name not in BANKS:
+        raise ValueError(f"unknown bank {name!r}; valid banks: {', '.join(BANKS)}")
+    return BANKS[name]
 
 
 def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> list:

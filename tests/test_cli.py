@@ -50,8 +50,28 @@ def test_public_api_resolves():
                                           ("n=-3", "n must be a positive integer, got -3"),
                                           ("n=two", "n='two' is not an integer"),
                                           ("t_end=-1", "t_end must be positive, got -1.0"),
-                                          ("target=E7", "unknown target 'E7'")])
+                                          ("target=E7", "unknown target 'E7'"),
+                                          ("bank=training", "unknown bank 'training'; valid banks: evaluation, "
+                                                            "validation, fresh")])
 def test_evaluate_bad_input_is_one_line(arg, message, capsys):
     assert main(["evaluate", "checkpoint=E2", arg]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+def test_evaluate_banks_are_different_starts(capsys):
+    """bank= picks the attractor bank: the same policy from the validation or the fresh bank starts
+    from other states than from the evaluation bank (its first distances differ)."""
+    import torch
+
+    from ks_torchrl.evaluate import BANKS
+    from ks_torchrl.envs.systems import get_system
+
+    banks = {name: get_system("ks").initial_bank(seed, "sirk3").bank for name, seed in BANKS.items()}
+    assert len(set(BANKS.values())) == 3
+    for a in banks:
+        for b in banks:
+            if a < b:  # no state shared between two banks
+                assert torch.cdist(banks[a], banks[b]).min() > 1e-6
+    assert main(["evaluate", "checkpoint=E2", "n=2", "t_end=1", "bank=fresh", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["bank"] == "fresh"

@@ -33,8 +33,16 @@ def test_bad_overrides_fail_naming_the_key(override, match):
         load_config("E2", [override])
 
 
+@pytest.mark.parametrize("target", ["E1", "E2", "E3"])
+def test_default_plant_is_the_variance_reading_and_seed_recipes_keep_the_first(target):
+    assert load_config(target).env.actuator_normalisation == "variance"
+    seed = load_config(f"{target}_seed")
+    assert seed.env.actuator_normalisation == "seed" and seed.env.target == target
+    assert load_config("E1_peak").env.actuator_normalisation == "peak"
+
+
 def test_unknown_recipe_lists_recipes():
-    with pytest.raises(RecipeError, match="valid recipes: E1, E1_peak, E2, E3, base"):
+    with pytest.raises(RecipeError, match="valid recipes: E1, E1_peak, E1_seed, E2, E2_seed, E3, E3_seed, base"):
         load_config("E7")
 
 

@@ -22,8 +22,8 @@ from .networks import make_actor, make_critic
 from .param_noise import ParameterNoiseActor
 
 #: Seeds of the attractor banks: training, evaluation and validation (model selection during
-#: training) draw from disjoint runs.
-TRAIN_BANK_SEED, EVAL_BANK_SEED, VALIDATION_BANK_SEED = 0, 1, 2
+#: training) draw from disjoint runs; the fresh bank is used by none of them (a check outside every bank).
+TRAIN_BANK_SEED, EVAL_BANK_SEED, VALIDATION_BANK_SEED, FRESH_BANK_SEED = 0, 1, 2, 3
 
 
 def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, initial=None,
