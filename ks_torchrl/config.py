@@ -107,6 +107,7 @@ class BufferConfig:
     prioritized: bool = True
     alpha: float = 0.6
     beta: float = 0.4
+    reflect: float = 0.0                # share of each sample mirrored by v(x) -> -v(-x) (ReflectionAugmentation)
 
 
 @dataclass
@@ -283,6 +284,14 @@ def validate(cfg: DictConfig) -> None:
             raise RecipeError(f"env.{key}={cfg.env[key]} must be >= 0")
     if not 0 <= cfg.env.near_target_fraction <= 1:
         raise RecipeError(f"env.near_target_fraction={cfg.env.near_target_fraction} must be in [0, 1]")
+    if not 0 <= cfg.buffer.reflect <= 1:
+        raise RecipeError(f"buffer.reflect={cfg.buffer.reflect} must be in [0, 1]")
+    if cfg.buffer.reflect > 0 and cfg.env.system != "ks":
+        raise RecipeError(f"buffer.reflect={cfg.buffer.reflect} needs env.system=ks (the reflection of the "
+                          f"paper's actuators and sensors), not {cfg.env.system!r}")
+    if cfg.buffer.reflect > 0 and "fourier" in cfg.network.critic_keys:
+        raise RecipeError("buffer.reflect needs a critic without the 'fourier' key (only observation, state "
+                          "and action are mirrored)")
     if cfg.loss.n_steps < 1:
         raise RecipeError(f"loss.n_steps={cfg.loss.n_steps} must be >= 1 (1: one-step TD targets)")
     if not 0 < cfg.loss.gamma < 1:

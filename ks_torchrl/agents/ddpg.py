@@ -17,7 +17,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
 from ..envs import Mixture, PerturbedState, get_system
 from ..envs.rewards import REWARDS, WithActionCost, WithDistanceCost
-from ..transforms import ObservationDelay, SensorNoise
+from ..transforms import ObservationDelay, ReflectionAugmentation, SensorNoise
 from .networks import make_actor, make_critic
 from .param_noise import ParameterNoiseActor
 
@@ -142,10 +142,12 @@ def buffer_capacity(cfg: DictConfig) -> int:
 def make_buffer(cfg: DictConfig):
     b = cfg.buffer
     storage = LazyTensorStorage(buffer_capacity(cfg), device=cfg.env.device)
+    # buffer.reflect: a share of every sample mirrored by the plant's symmetry (drawn from its own generator)
+    transform = ReflectionAugmentation(p=b.reflect, seed=cfg.seed + 4321) if b.reflect > 0 else None
     if b.prioritized:
-        return TensorDictPrioritizedReplayBuffer(alpha=b.alpha, beta=b.beta, storage=storage,
+        return TensorDictPrioritizedReplayBuffer(alpha=b.alpha, beta=b.beta, storage=storage, transform=transform,
                                                  batch_size=cfg.optim.batch_size, priority_key="td_error")
-    return TensorDictReplayBuffer(storage=storage, batch_size=cfg.optim.batch_size)
+    return TensorDictReplayBuffer(storage=storage, batch_size=cfg.optim.batch_size, transform=transform)
 
 
 class ForeachSoftUpdate(SoftUpdate):

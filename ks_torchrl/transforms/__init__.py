@@ -1,4 +1,5 @@
-"""Observation and actuation imperfections as TorchRL transforms: sensor noise and delays.
+"""Observation and actuation imperfections as TorchRL transforms: sensor noise and delays; and
+the plant's reflection symmetry as a replay-buffer augmentation.
 
 TorchRL has none of these. They are written on :class:`torchrl.envs.Transform`, so they compose
 with TorchRL's own transforms (``CatFrames``, ``ObservationNorm``, ``StepCounter``,
@@ -6,5 +7,6 @@ with TorchRL's own transforms (``CatFrames``, ``ObservationNorm``, ``StepCounter
 """
 from .delay import ActionDelay, ObservationDelay
 from .noise import SensorNoise
+from .symmetry import ReflectionAugmentation
 
-__all__ = ["ActionDelay", "ObservationDelay", "SensorNoise"]
+__all__ = ["ActionDelay", "ObservationDelay", "ReflectionAugmentation", "SensorNoise"]
