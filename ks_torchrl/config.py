@@ -257,9 +257,6 @@ def validate(cfg: DictConfig) -> None:
     choice("network.actor_key", cfg.network.actor_key, ("observation", "state"))
     for key in cfg.network.critic_keys:
         choice("network.critic_keys", key, ("observation", "state", "fourier"))
-    if cfg.loss.algorithm == "td3" and list(cfg.network.critic_keys) != ["observation"]:
-        raise RecipeError(f"loss.algorithm=td3 needs network.critic_keys=[observation]: TorchRL's TD3Loss feeds "
-                          f"the critic only the actor's inputs, so {list(cfg.network.critic_keys)} cannot be used")
     positive = {"env.num_envs": cfg.env.num_envs, "env.control_interval": cfg.env.control_interval,
                 "env.horizon": cfg.env.horizon, "optim.batch_size": cfg.optim.batch_size,
                 "collector.frames_per_batch": cfg.collector.frames_per_batch,

@@ -8,7 +8,7 @@ import functools
 
 import torch
 from omegaconf import DictConfig
-from tensordict.nn import TensorDictSequential
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
 from torchrl.envs import CatFrames, Compose, DoubleToFloat, InitTracker, RewardSum, StepCounter, TransformedEnv
@@ -188,10 +188,44 @@ def stored_keys(loss, n_steps: int = 1) -> list:
     return keys + (["steps_to_next_obs"] if n_steps > 1 else [])
 
 
+class _CarryKeys(TensorDictModuleBase):
+    """``module`` that also lists ``extra`` among its in_keys (it reads only its own): a loss that
+    selects the actor's inputs before calling it then keeps ``extra`` for the critic."""
+
+    def __init__(self, module, extra):
+        super().__init__()
+        self.module = module
+        self.in_keys = [*module.in_keys, *[k for k in extra if k not in module.in_keys]]
+        self.out_keys = list(module.out_keys)
+
+    def forward(self, tensordict):
+        return self.module(tensordict)
+
+
+class AsymmetricTD3Loss(TD3Loss):
+    """TorchRL's :class:`~torchrl.objectives.TD3Loss` with a critic that sees more than the actor.
+
+    ``TD3Loss`` selects only the actor's in_keys before the actor's pass (for the actor loss and
+    for the target action at the next state) and hands that selection to the Q-networks, so a
+    critic reading ``state`` besides ``observation`` (the asymmetric actor-critic of the
+    recipes) gets no state; TorchRL's ``DDPGLoss`` keeps such keys (``value_exclusive_keys``).
+    This subclass changes only that: the actor is wrapped so that its in_keys also list the
+    critic's exclusive inputs, which then survive the selection. The actor's parameters, the
+    clipped double-Q targets, the target-policy smoothing and the delayed actor are TD3Loss's
+    own. The critic's parameters appear in the loss as ``qvalue_network_params``, the actor's as
+    ``actor_network_params.module.*``.
+    """
+
+    def __init__(self, actor_network, qvalue_network, **kwargs):
+        exclusive = [k for k in qvalue_network.in_keys if k not in actor_network.in_keys
+                     and k not in actor_network.out_keys]
+        super().__init__(_CarryKeys(actor_network, exclusive), qvalue_network, **kwargs)
+
+
 def make_loss(cfg: DictConfig, actor, critic, env):
     lc = cfg.loss
     if lc.algorithm == "td3":
-        loss = TD3Loss(actor, critic, action_spec=env.action_spec, num_qvalue_nets=2,
+        loss = AsymmetricTD3Loss(actor, critic, action_spec=env.action_spec_unbatched, num_qvalue_nets=2,
                        policy_noise=lc.td3_policy_noise, noise_clip=lc.td3_noise_clip, loss_function=lc.loss_function)
     else:
         loss = DDPGLoss(actor, critic, loss_function=lc.loss_function, delay_actor=True, delay_value=True)
