@@ -74,6 +74,7 @@ class ApgConfig:
     horizon: float = 20.0               # time units of each differentiable rollout
     lr: float = 1e-3
     validate_every: int = 25            # iterations (0: none)
+    init: str = ""                      # start from this policy file's actor (e.g. a DDPG run's policy.pt)
 
 
 @dataclass

@@ -67,11 +67,25 @@ class APGTrainer:
         torch.manual_seed(cfg.seed)
         self.env = make_env(cfg, batch=cfg.apg.batch)          # its sampler: the training bank
         self.actor, self.critic = make_actor_critic(cfg, self.env)
+        if cfg.apg.init:
+            self._load_actor(cfg.apg.init)
         self.optimizer = torch.optim.Adam(self.actor.parameters(), lr=cfg.apg.lr)
         self.iterations = 0
         self.commit = git_commit()   # of the code that starts the run
         self.best_score = None
         self.history = []
+
+    def _load_actor(self, path: str) -> None:
+        """The actor (and critic, kept for the policy file) of policy file ``path``: APG then
+        fine-tunes a controller trained otherwise, e.g. by DDPG, through the closed loop."""
+        from ..checkpoint import POLICY_FORMAT, load_checked
+
+        ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
+        try:
+            self.actor.load_state_dict(ckpt["actor"])
+            self.critic.load_state_dict(ckpt["critic"])
+        except RuntimeError as err:
+            raise ValueError(f"apg.init={path}: its networks do not fit this recipe's: {err}") from None
 
     # -- the differentiable closed loop ---------------------------------------------------------
     def closed_loop(self, v: torch.Tensor):

@@ -56,3 +56,16 @@ def test_apg_recipe_checks():
     cfg = load_config("smoke", ["loss.algorithm=apg", "env.sensor_noise=0.05"])
     with pytest.raises(ValueError, match="does not model sensor noise"):
         APGTrainer(cfg, "unused")
+
+
+def test_apg_starts_from_a_policy_file(tmp_path):
+    first = _trainer(tmp_path / "a", "seed=3")
+    path = first.save_policy()
+    second = _trainer(tmp_path / "b", "seed=4", f"apg.init={path}")
+    for (name, p), q in zip(first.actor.state_dict().items(), second.actor.state_dict().values()):
+        assert torch.equal(p, q), name
+    fresh = _trainer(tmp_path / "c", "seed=4")
+    assert not all(torch.equal(p, q) for p, q in zip(first.actor.state_dict().values(),
+                                                     fresh.actor.state_dict().values()))
+    with pytest.raises(ValueError, match="apg.init=.*do not fit"):
+        _trainer(tmp_path / "d", f"apg.init={path}", "network.actor_hidden=[8,8]")
