@@ -75,6 +75,8 @@ class ApgConfig:
     lr: float = 1e-3
     validate_every: int = 25            # iterations (0: none)
     init: str = ""                      # start from this policy file's actor (e.g. a DDPG run's policy.pt)
+    objective: str = "log_distance"     # log_distance | soft_time (the minimum-time surrogate of `optimal`)
+    tau: float = 0.25                   # soft_time's width in log distance
 
 
 @dataclass
@@ -250,7 +252,8 @@ def validate(cfg: DictConfig) -> None:
     choice("collector.backend", cfg.collector.backend, ("process", "ray"))
     choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3", "apg"))
     if cfg.loss.algorithm == "apg":
-        for key in ("iterations", "batch", "horizon", "lr"):
+        choice("apg.objective", cfg.apg.objective, ("log_distance", "soft_time"))
+        for key in ("iterations", "batch", "horizon", "lr", "tau"):
             if not cfg.apg[key] > 0:
                 raise RecipeError(f"apg.{key}={cfg.apg[key]} must be positive")
     choice("logger.backend", cfg.logger.backend, ("csv", "wandb", "tensorboard", "none"))

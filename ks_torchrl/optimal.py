@@ -42,6 +42,13 @@ def first_hit_times(distance: torch.Tensor, dt: float, threshold: float) -> list
 OBJECTIVES = ("log_distance", "soft_time")
 
 
+def soft_time(d: torch.Tensor, success_distance: float = 0.1, tau: float = 0.25) -> torch.Tensor:
+    r"""The minimum-time surrogate: the mean of :math:`\sigma((\log d - \log d_s)/\tau)` over the
+    distances ``d`` (a smooth count of the control steps spent above the success distance
+    :math:`d_s`) plus a tenth of the mean :math:`\log(d + 10^{-3})`, for a gradient far from the target."""
+    return torch.sigmoid((torch.log(d) - math.log(success_distance)) / tau).mean() + 0.1 * torch.log(d + 1e-3).mean()
+
+
 def closed_loop_actions(cfg: DictConfig, policy, n: int, horizon: float, seed: int = 12345) -> dict:
     """A controller's own actions over ``horizon`` from the same ``n`` starts as
     :func:`open_loop_optimal` (and :func:`~ks_torchrl.evaluate.evaluate_policy`): ``action``
@@ -130,7 +137,7 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
         d = torch.stack(distances, 1)
         log_d = torch.log(d + 1e-3)
         if objective == "soft_time":
-            loss = torch.sigmoid((torch.log(d) - log_ds) / tau).mean() + 0.1 * log_d.mean()
+            loss = soft_time(d, cfg.eval.success_distance, tau)
         else:
             loss = log_d.mean()
         opt.zero_grad()

@@ -13,7 +13,9 @@ and descends
 
 .. math:: J(\theta) = \frac1K \sum_{k=1}^{K} \Big[\log\big(d(t_k) + 10^{-3}\big) + c\,|a_{k-1}|^2\Big]
 
-(the reward of the recipes without its scale: ``log_distance`` with ``env.action_cost`` c), with
+(the reward of the recipes without its scale: ``log_distance`` with ``env.action_cost`` c; or,
+with ``apg.objective=soft_time``, the minimum-time surrogate of :func:`ks_torchrl.optimal.soft_time`
+plus the same action cost), with
 the gradient of the whole trajectory from ``torch.autograd`` through the solver (truncated
 backpropagation through time over the horizon). What it tells: a policy of the same inputs
 trained with the model's exact gradients; the gap between it and DDPG on the same starts is
@@ -106,8 +108,12 @@ class APGTrainer:
         return torch.stack(distances, 1), torch.stack(actions, 1)
 
     def objective(self, distance, action):
-        cost = self.cfg.env.action_cost * action.pow(2).sum(-1)
-        return (torch.log(distance + 1e-3) + cost.to(distance.dtype)).mean()
+        cost = (self.cfg.env.action_cost * action.pow(2).sum(-1)).to(distance.dtype).mean()
+        if self.cfg.apg.objective == "soft_time":
+            from ..optimal import soft_time
+
+            return soft_time(distance, self.cfg.eval.success_distance, self.cfg.apg.tau) + cost
+        return torch.log(distance + 1e-3).mean() + cost
 
     def step(self) -> dict:
         base = self.env.base_env

@@ -69,3 +69,17 @@ def test_apg_starts_from_a_policy_file(tmp_path):
                                                      fresh.actor.state_dict().values()))
     with pytest.raises(ValueError, match="apg.init=.*do not fit"):
         _trainer(tmp_path / "d", f"apg.init={path}", "network.actor_hidden=[8,8]")
+
+
+def test_apg_soft_time_objective_counts_steps_above_the_success_distance(tmp_path):
+    trainer = _trainer(tmp_path, "apg.objective=soft_time", "apg.tau=0.05", "env.action_cost=0")
+    far, near = torch.full((2, 10), 1.0), torch.full((2, 10), 0.01)
+    zero = torch.zeros(2, 10, 4)
+    # one step in ten above 0.1: the count term is about a tenth of the all-above value
+    mixed = near.clone()
+    mixed[:, 0] = 1.0
+    f, n, m = (float(trainer.objective(d, zero)) for d in (far, near, mixed))
+    assert f > m > n
+    assert abs((m - n) - 0.1 * (f - n)) < 0.01
+    with pytest.raises(RecipeError, match="apg.objective='time'"):
+        load_config("smoke", ["loss.algorithm=apg", "apg.objective=time"])
