@@ -5,7 +5,9 @@ recipe -> env, actor/critic, exploration, collector, buffer, loss, optimizer, lo
 loop (collect, check, store, update, adapt noise, log, checkpoint) -> final policy ->
 evaluation. Everything lives in ``runs/<name>/``: ``config.yaml``, the logger's files,
 ``checkpoints/latest.pt`` (everything needed to resume), ``policy.pt`` (actor and critic
-only), ``policy_best.pt`` (the best on the validation bank) and ``eval.json``.
+only), ``policy_best.pt`` (the best on the validation bank) and ``eval.json``. With
+``apg.finetune=true`` the final actor is then fine-tuned through the differentiable closed loop
+(APG) and the DDPG policies are kept as ``policy_ddpg.pt`` and ``policy_ddpg_best.pt``.
 """
 from __future__ import annotations
 
@@ -319,15 +321,18 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
     stats = trainer.train()
     log(f"trained {stats['frames']} frames, {stats['updates']} updates in {stats['wall_s']:.0f} s; "
         f"policy in {run_dir / 'policy.pt'}")
+    if cfg.apg.finetune:
+        return _finetune_apg(cfg, trainer, run_dir, stats, log)
     result = evaluate_run(cfg, trainer.actor, run_dir, stats, log)
     trainer.log_scalars({"eval/success_rate": result["success_rate"],
                          "eval/final_distance": sum(result["final_distance"]) / result["n"]})
     return result
 
 
-def evaluate_run(cfg: DictConfig, actor, run_dir: Path, stats: dict, log) -> dict:
-    """The end of a run: the final and the best validated policy on the evaluation bank, in ``eval.json``."""
-    result = evaluate_policy(cfg, actor)
+def evaluate_run(cfg: DictConfig, actor, run_dir: Path, stats: dict, log, extra=None) -> dict:
+    """The end of a run: the final and the best validated policy on the evaluation bank, in ``eval.json``
+    (with ``extra`` merged in)."""
+    result = {**evaluate_policy(cfg, actor), **(extra or {})}
     result.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"],
                   run_dir=str(run_dir), policy="policy.pt")
     best = run_dir / "policy_best.pt"
@@ -337,6 +342,35 @@ def evaluate_run(cfg: DictConfig, actor, run_dir: Path, stats: dict, log) -> dic
             f"{best_result['successes']}/{best_result['n']}")
         result["best_validated"] = best_result
     (run_dir / "eval.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def _finetune_apg(cfg: DictConfig, trainer, run_dir: Path, stats: dict, log) -> dict:
+    """``apg.finetune=true``: the final DDPG/TD3 actor fine-tuned through the differentiable closed
+    loop by :class:`~ks_torchrl.agents.apg.APGTrainer` (``apg.*``). The DDPG policies are kept as
+    ``policy_ddpg.pt`` and ``policy_ddpg_best.pt`` and evaluated (``eval.json["ddpg"]``);
+    ``policy.pt`` and ``policy_best.pt`` are the fine-tuned ones, validated on the same bank."""
+    from .agents.apg import APGTrainer
+
+    ddpg = evaluate_policy(cfg, trainer.actor)
+    ddpg.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"],
+                policy="policy_ddpg.pt")
+    log(f"DDPG policy before fine-tuning: {ddpg['successes']}/{ddpg['n']} within "
+        f"{cfg.eval.success_within:g}; fine-tuning by APG for {cfg.apg.iterations} iterations")
+    for name in ("policy", "policy_best"):
+        if (run_dir / f"{name}.pt").exists():
+            (run_dir / f"{name}.pt").replace(run_dir / f"{name.replace('policy', 'policy_ddpg')}.pt")
+    apg = APGTrainer(cfg, run_dir, log=log)
+    apg.actor.load_state_dict(trainer.actor.state_dict())
+    apg.critic.load_state_dict(trainer.critic.state_dict())
+    apg_stats = apg.train()
+    log(f"fine-tuned {apg_stats['iterations']} APG iterations in {apg_stats['wall_s']:.0f} s; "
+        f"policy in {run_dir / 'policy.pt'}")
+    total = {**stats, "wall_s": stats["wall_s"] + apg_stats["wall_s"]}
+    result = evaluate_run(cfg, apg.actor, run_dir, total, log, extra={"ddpg": ddpg,
+                                                                         "apg_iterations": apg_stats["iterations"],
+                                                                         "apg_wall_s": apg_stats["wall_s"]})
+    trainer.log_scalars({"eval/success_rate": result["success_rate"], "eval/ddpg_success_rate": ddpg["success_rate"]})
     return result
 
 

@@ -83,3 +83,19 @@ def test_apg_soft_time_objective_counts_steps_above_the_success_distance(tmp_pat
     assert abs((m - n) - 0.1 * (f - n)) < 0.01
     with pytest.raises(RecipeError, match="apg.objective='time'"):
         load_config("smoke", ["loss.algorithm=apg", "apg.objective=time"])
+
+
+def test_ddpg_then_apg_finetune_keeps_both_policies(tmp_path):
+    from ks_torchrl.checkpoint import POLICY_FORMAT, load_checked
+    from ks_torchrl.train import train
+
+    result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "apg.finetune=true",
+                             "apg.iterations=3", "apg.batch=2", "apg.horizon=2.0", "apg.lr=1e-2",
+                             "apg.validate_every=0"], log=lambda *a: None)
+    run = tmp_path / "smoke"
+    ddpg = load_checked(run / "policy_ddpg.pt", POLICY_FORMAT)["actor"]
+    tuned = load_checked(run / "policy.pt", POLICY_FORMAT)["actor"]
+    assert result["ddpg"]["n"] == result["n"] == 3 and result["apg_iterations"] == 3
+    assert result["updates"] > 0 and not all(torch.equal(ddpg[k], tuned[k]) for k in ddpg)
+    with pytest.raises(RecipeError, match="apg.finetune=true"):
+        load_config("smoke", ["loss.algorithm=apg", "apg.finetune=true"])
