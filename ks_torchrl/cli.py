@@ -211,6 +211,10 @@ def cmd_optimal(args) -> int:
         r["controller"] = {"name": named["warm_start"], "successes": own["successes"],
                            "time_to_target": own["time_to_target"],
                            **per_start_ratios(own["time_to_target"], r["time_to_target"])}
+    from .checkpoint import git_commit
+
+    r["command"] = "ks-torchrl optimal " + " ".join(args.overrides) + (" --json" if args.json else "")
+    r["commit"] = git_commit()
     times = ", ".join("-" if t is None else f"{t:.2f}" for t in r["time_to_target"])
     text = (f"target {r['target']}: open-loop optimum over {r['horizon']:g} time units ({r['iters']} iterations, "
             f"{r['wall_s']:.0f} s): d < {cfg.eval.success_distance} within {cfg.eval.success_within:g} from "

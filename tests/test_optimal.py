@@ -25,6 +25,7 @@ def test_cli_reports_json(capsys):
     assert main(["optimal", "target=E3", "n=2", "horizon=1", "iters=2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["target"] == "E3" and out["n"] == 2 and len(out["objective"]) == 2
+    assert out["command"] == "ks-torchrl optimal target=E3 n=2 horizon=1 iters=2 --json" and out["commit"]
     assert main(["optimal", "target=E9", "n=1"]) == 2
     assert main(["optimal", "target=E2", "env.nonsense=1"]) == 2   # recipe overrides are checked
     assert main(["optimal", "target=E2", "iters=0"]) == 2
@@ -70,4 +71,4 @@ def test_bad_warm_start_and_objective_are_named():
         open_loop_optimal(cfg, n=2, objective="fastest")
     with pytest.raises(ValueError, match=r"warm_start must have shape \(2, K, 4\)"):
         open_loop_optimal(cfg, n=2, warm_start=[[0.0]])
-    assert main(["optimal", "target=E2", "n=2", "iters=1", "warm_start=E2", "env.actuator_normalisation=variance"]) == 2
+    assert main(["optimal", "target=E2", "n=2", "iters=1", "warm_start=E2", "env.actuator_normalisation=peak"]) == 2
