@@ -152,7 +152,7 @@ class APGTrainer:
             self.history.append(stats["loss"])
             if a.validate_every > 0 and (it + 1) % a.validate_every == 0:
                 stats.update(self.validate())
-            if it % 10 == 0 or it == a.iterations - 1:
+            if it % 10 == 0 or it == a.iterations - 1 or "val/successes" in stats:   # validations always
                 self.log(f"apg iteration {it}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
         self.save_policy()
         return {"iterations": self.iterations, "frames": 0, "updates": self.iterations,
