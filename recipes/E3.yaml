@@ -5,3 +5,8 @@ env:
   # measured: with 0.5 (the base) 11/15 starts reach E3 and 0/15 within 20 time units;
   # with 0.1, 15/15 reach it and 1/15 within 20 (README, "Training results")
   action_cost: 0.1
+buffer:
+  # half of every replay sample mirrored by the plant's symmetry v(x) -> -v(-x)
+  # (ReflectionAugmentation); measured on 128 evaluation starts, variance plant (README,
+  # "Controllers at the plant's limit"): seeds 0, 1, 2 without it 63, 55, 68 within 20
+  reflect: 0.5

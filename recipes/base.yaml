@@ -41,6 +41,14 @@ collector:
 optim:
   batch_size: 200
   updates_per_batch: 25
+apg:
+  # the APG trainer's settings for loss.algorithm=apg and for apg.finetune=true (E1, E3): the
+  # minimum-time surrogate over the horizon, from 64 training-bank starts per iteration
+  objective: soft_time
+  iterations: 500
+  batch: 64
+  lr: 3.0e-4
+  validate_every: 50
 eval:
   every_frames: 32000
   validation_n: 16
