@@ -76,7 +76,7 @@ class ApgConfig:
     validate_every: int = 25            # iterations (0: none)
     init: str = ""                      # start from this policy file's actor (e.g. a DDPG run's policy.pt)
     objective: str = "log_distance"     # log_distance | soft_time (the minimum-time surrogate of `optimal`)
-    finetune: bool = False              # with loss.algorithm=ddpg|td3: APG fine-tuning of the final policy
+    finetune: bool = False              # with loss.algorithm=ddpg|td3: APG fine-tuning of the final policy (ignored by apg)
     tau: float = 0.25                   # soft_time's width in log distance
 
 
@@ -252,9 +252,6 @@ def validate(cfg: DictConfig) -> None:
             raise RecipeError(f"env.device={device!r} but CUDA is not available on this machine")
     choice("collector.backend", cfg.collector.backend, ("process", "ray"))
     choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3", "apg"))
-    if cfg.loss.algorithm == "apg" and cfg.apg.finetune:
-        raise RecipeError("apg.finetune=true fine-tunes a DDPG/TD3 policy: it needs loss.algorithm=ddpg or td3, "
-                          "not apg (for APG from a policy file use apg.init=)")
     if cfg.loss.algorithm == "apg" or cfg.apg.finetune:
         choice("apg.objective", cfg.apg.objective, ("log_distance", "soft_time"))
         for key in ("iterations", "batch", "horizon", "lr", "tau"):

@@ -10,3 +10,9 @@ buffer:
   # (ReflectionAugmentation); measured on 128 evaluation starts, variance plant (README,
   # "Controllers at the plant's limit"): seeds 0, 1, 2 without it 63, 55, 68 within 20
   reflect: 0.5
+apg:
+  # then the final actor fine-tuned through the differentiable closed loop (APG, minimum-time
+  # surrogate over 25 time units, 1000 iterations; README, "Controllers at the plant's limit")
+  finetune: true
+  horizon: 25.0
+  iterations: 1000

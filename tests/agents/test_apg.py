@@ -97,5 +97,3 @@ def test_ddpg_then_apg_finetune_keeps_both_policies(tmp_path):
     tuned = load_checked(run / "policy.pt", POLICY_FORMAT)["actor"]
     assert result["ddpg"]["n"] == result["n"] == 3 and result["apg_iterations"] == 3
     assert result["updates"] > 0 and not all(torch.equal(ddpg[k], tuned[k]) for k in ddpg)
-    with pytest.raises(RecipeError, match="apg.finetune=true"):
-        load_config("smoke", ["loss.algorithm=apg", "apg.finetune=true"])
