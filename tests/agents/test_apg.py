@@ -10,6 +10,7 @@ from ks_torchrl.evaluate import run_policy
 
 def _trainer(tmp_path, *extra):
     cfg = load_config("smoke", ["loss.algorithm=apg", "logger.backend=none", "apg.batch=4", "apg.horizon=5.0",
+                                "apg.objective=log_distance",
                                 "apg.validate_every=0", *extra])
     return APGTrainer(cfg, tmp_path, log=lambda *a: None)
 
