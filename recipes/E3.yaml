@@ -8,7 +8,8 @@ env:
 buffer:
   # half of every replay sample mirrored by the plant's symmetry v(x) -> -v(-x)
   # (ReflectionAugmentation); measured on 128 evaluation starts, variance plant (README,
-  # "Controllers at the plant's limit"): seeds 0, 1, 2 without it 63, 55, 68 within 20
+  # "Controllers at the plant's limit"): seeds 0, 1, 2 without it 63, 55, 68 within 20, with it
+  # 81, 80, 73; then the APG fine-tuning below: 99, 94, 95
   reflect: 0.5
 apg:
   # then the final actor fine-tuned through the differentiable closed loop (APG, minimum-time
