@@ -348,8 +348,9 @@ def evaluate_run(cfg: DictConfig, actor, run_dir: Path, stats: dict, log, extra=
 def _finetune_apg(cfg: DictConfig, trainer, run_dir: Path, stats: dict, log) -> dict:
     """``apg.finetune=true``: the final DDPG/TD3 actor fine-tuned through the differentiable closed
     loop by :class:`~ks_torchrl.agents.apg.APGTrainer` (``apg.*``). The DDPG policies are kept as
-    ``policy_ddpg.pt`` and ``policy_ddpg_best.pt`` and evaluated (``eval.json["ddpg"]``);
-    ``policy.pt`` and ``policy_best.pt`` are the fine-tuned ones, validated on the same bank."""
+    ``policy_ddpg.pt`` and ``policy_ddpg_best.pt``, the final one evaluated (``eval.json["ddpg"]``);
+    ``policy.pt`` is the fine-tuned actor and ``policy_best.pt`` the best on the validation bank
+    of the DDPG actor and the fine-tuning's validations."""
     from .agents.apg import APGTrainer
 
     ddpg = evaluate_policy(cfg, trainer.actor)
@@ -358,11 +359,14 @@ def _finetune_apg(cfg: DictConfig, trainer, run_dir: Path, stats: dict, log) -> 
     log(f"DDPG policy before fine-tuning: {ddpg['successes']}/{ddpg['n']} within "
         f"{cfg.eval.success_within:g}; fine-tuning by APG for {cfg.apg.iterations} iterations")
     for name in ("policy", "policy_best"):
-        if (run_dir / f"{name}.pt").exists():
-            (run_dir / f"{name}.pt").replace(run_dir / f"{name.replace('policy', 'policy_ddpg')}.pt")
+        kept = run_dir / f"{name.replace('policy', 'policy_ddpg')}.pt"
+        if (run_dir / f"{name}.pt").exists() and not kept.exists():   # a resumed run keeps the first ones
+            (run_dir / f"{name}.pt").replace(kept)
     apg = APGTrainer(cfg, run_dir, log=log)
     apg.actor.load_state_dict(trainer.actor.state_dict())
     apg.critic.load_state_dict(trainer.critic.state_dict())
+    if cfg.apg.validate_every > 0:   # the fine-tuned best starts as the DDPG policy: never worse than it
+        apg.validate()
     apg_stats = apg.train()
     log(f"fine-tuned {apg_stats['iterations']} APG iterations in {apg_stats['wall_s']:.0f} s; "
         f"policy in {run_dir / 'policy.pt'}")

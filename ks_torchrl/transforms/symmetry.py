@@ -41,7 +41,10 @@ class ReflectionAugmentation(Transform):
         super().__init__(in_keys=keys, out_keys=keys)
         self.p = float(p)
         self.generator = torch.Generator()
-        self.generator.manual_seed(seed if seed is not None else torch.seed())
+        if seed is not None:
+            self.generator.manual_seed(seed)
+        else:
+            self.generator.seed()   # a fresh seed, without touching torch's global generator
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.p == 0 or tensordict.batch_dims == 0:

@@ -1,4 +1,6 @@
 """The analytic-policy-gradient trainer: its closed loop is the env's, and it learns through it."""
+import math
+
 import pytest
 import torch
 
@@ -54,9 +56,8 @@ def test_apg_learns_only_with_the_gradient_through_the_loop(tmp_path, broken, mo
 def test_apg_recipe_checks():
     with pytest.raises(RecipeError, match="apg.batch=0 must be positive"):
         load_config("smoke", ["loss.algorithm=apg", "apg.batch=0"])
-    cfg = load_config("smoke", ["loss.algorithm=apg", "env.sensor_noise=0.05"])
-    with pytest.raises(ValueError, match="does not model sensor noise"):
-        APGTrainer(cfg, "unused")
+    with pytest.raises(RecipeError, match="loss.algorithm=apg does not model sensor noise"):
+        load_config("smoke", ["loss.algorithm=apg", "env.sensor_noise=0.05"])   # refused before any training
 
 
 def test_apg_starts_from_a_policy_file(tmp_path):
@@ -82,6 +83,9 @@ def test_apg_soft_time_objective_counts_steps_above_the_success_distance(tmp_pat
     f, n, m = (float(trainer.objective(d, zero)) for d in (far, near, mixed))
     assert f > m > n
     assert abs((m - n) - 0.1 * (f - n)) < 0.01
+    # all-above against all-below: one count of every step plus a tenth of the log-distance gap
+    # (the log-distance objective alone gives the whole gap, 4.5)
+    assert abs((f - n) - (1 + 0.1 * (math.log(1.001) - math.log(0.011)))) < 0.01
     with pytest.raises(RecipeError, match="apg.objective='time'"):
         load_config("smoke", ["loss.algorithm=apg", "apg.objective=time"])
 
@@ -98,3 +102,11 @@ def test_ddpg_then_apg_finetune_keeps_both_policies(tmp_path):
     tuned = load_checked(run / "policy.pt", POLICY_FORMAT)["actor"]
     assert result["ddpg"]["n"] == result["n"] == 3 and result["apg_iterations"] == 3
     assert result["updates"] > 0 and not all(torch.equal(ddpg[k], tuned[k]) for k in ddpg)
+
+
+def test_finetune_needs_what_apg_models():
+    with pytest.raises(RecipeError, match="apg.finetune=true does not model sensor noise"):
+        load_config("E1", ["env.sensor_noise=0.05"])
+    with pytest.raises(RecipeError, match="apg.finetune=true trains the sensor actor"):
+        load_config("E1", ["network.actor_key=state"])
+    assert load_config("E1", ["network.actor_key=state", "apg.finetune=false"]).network.actor_key == "state"
