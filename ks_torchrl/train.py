@@ -140,6 +140,9 @@ class Trainer:
         total = critic_loss + (out["loss_actor"] if actor_on else 0.0 * out["loss_actor"])
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
+        if not actor_on:   # TD3's delayed actor: no gradient, so Adam leaves it (momentum included) alone
+            for p in self.optimizer.param_groups[0]["params"]:
+                p.grad = None
         torch.nn.utils.clip_grad_norm_(self._grad_params, self.cfg.optim.grad_clip)
         self.optimizer.step()
         return critic_loss.detach(), out["loss_actor"].detach()
