@@ -180,7 +180,7 @@ def _warm_start_controller(cfg, name: str):
 
 
 def cmd_optimal(args) -> int:
-    from .checkpoint import CheckpointError
+    from .checkpoint import CheckpointError, git_commit
     from .config import RecipeError, load_config
     from .optimal import closed_loop_actions, open_loop_optimal, per_start_ratios
 
@@ -211,8 +211,6 @@ def cmd_optimal(args) -> int:
         r["controller"] = {"name": named["warm_start"], "successes": own["successes"],
                            "time_to_target": own["time_to_target"],
                            **per_start_ratios(own["time_to_target"], r["time_to_target"])}
-    from .checkpoint import git_commit
-
     r["command"] = "ks-torchrl optimal " + " ".join(args.overrides) + (" --json" if args.json else "")
     r["commit"] = git_commit()
     times = ", ".join("-" if t is None else f"{t:.2f}" for t in r["time_to_target"])

@@ -366,8 +366,7 @@ def _finetune_apg(cfg: DictConfig, trainer, run_dir: Path, stats: dict, log) -> 
         if (run_dir / f"{name}.pt").exists() and not kept.exists():   # a resumed run keeps the first ones
             (run_dir / f"{name}.pt").replace(kept)
     apg = APGTrainer(cfg, run_dir, log=log)
-    apg.actor.load_state_dict(trainer.actor.state_dict())
-    apg.critic.load_state_dict(trainer.critic.state_dict())
+    apg.load_weights(trainer.actor.state_dict(), trainer.critic.state_dict(), "the DDPG run")
     if cfg.apg.validate_every > 0:   # the fine-tuned best starts as the DDPG policy: never worse than it
         apg.validate()
     apg_stats = apg.train()

@@ -56,13 +56,7 @@ class APGTrainer:
     """
 
     def __init__(self, cfg: DictConfig, run_dir, log=print):
-        e = cfg.env
-        if e.sensor_noise > 0 or e.observation_delay > 0:
-            raise ValueError(f"loss.algorithm=apg does not model sensor noise or delay (env.sensor_noise="
-                             f"{e.sensor_noise}, env.observation_delay={e.observation_delay})")
-        if cfg.network.actor_key != "observation":
-            raise ValueError(f"loss.algorithm=apg trains the sensor actor; network.actor_key="
-                             f"{cfg.network.actor_key!r} is not supported")
+        # what it cannot model (sensor noise, delay, a state actor) is refused by the recipe check
         self.cfg, self.run_dir, self.log = cfg, Path(run_dir), log
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
@@ -78,16 +72,20 @@ class APGTrainer:
         self.history = []
 
     def _load_actor(self, path: str) -> None:
-        """The actor (and critic, kept for the policy file) of policy file ``path``: APG then
-        fine-tunes a controller trained otherwise, e.g. by DDPG, through the closed loop."""
+        """The actor (and critic) of policy file ``path`` (``apg.init``)."""
         from ..checkpoint import POLICY_FORMAT, load_checked
 
         ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
+        self.load_weights(ckpt["actor"], ckpt["critic"], f"apg.init={path}")
+
+    def load_weights(self, actor_state: dict, critic_state: dict, source: str) -> None:
+        """Start from a controller trained otherwise (e.g. by DDPG): APG then fine-tunes its actor
+        through the closed loop; the critic is only kept for the policy file."""
         try:
-            self.actor.load_state_dict(ckpt["actor"])
-            self.critic.load_state_dict(ckpt["critic"])
+            self.actor.load_state_dict(actor_state)
+            self.critic.load_state_dict(critic_state)
         except RuntimeError as err:
-            raise ValueError(f"apg.init={path}: its networks do not fit this recipe's: {err}") from None
+            raise ValueError(f"{source}: its networks do not fit this recipe's: {err}") from None
 
     # -- the differentiable closed loop ---------------------------------------------------------
     def closed_loop(self, v: torch.Tensor):
