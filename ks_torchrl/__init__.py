@@ -26,10 +26,10 @@ _LAZY = {
     "LinearModel": "ks_torchrl.agents.linear", "LQRPolicy": "ks_torchrl.agents.linear",
     "LQGPolicy": "ks_torchrl.agents.linear",
     # pipeline
-    "load_config": "ks_torchrl.config", "train": "ks_torchrl.train",
-    "evaluate_policy": "ks_torchrl.evaluate", "load_policy": "ks_torchrl.evaluate",
-    "run_policy": "ks_torchrl.evaluate", "make_figures": "ks_torchrl.figures",
-    "make_controller": "ks_torchrl.experiments",
+    "load_config": "ks_torchrl.pipeline.config", "train": "ks_torchrl.pipeline.train",
+    "evaluate_policy": "ks_torchrl.pipeline.evaluate", "load_policy": "ks_torchrl.pipeline.evaluate",
+    "run_policy": "ks_torchrl.pipeline.evaluate", "make_figures": "ks_torchrl.analysis.figures",
+    "make_controller": "ks_torchrl.analysis.experiments",
 }
 
 __all__ = [

@@ -15,7 +15,7 @@ def _print(result, as_json: bool, text: str | None = None) -> None:
 
 
 def cmd_solutions(args) -> int:
-    from . import solutions
+    from .solver import solutions
 
     if args.regenerate:
         solutions.regenerate(log=(lambda *a: print(*a, file=sys.stderr)) if args.json else print)
@@ -41,7 +41,7 @@ def cmd_lyapunov(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from . import bench
+    from .analysis import bench
 
     suites = list(bench.SUITES) if args.suite == "all" else [args.suite]
     out, texts = {"machine": bench.machine()}, []
@@ -72,9 +72,9 @@ def _split_overrides(items, names=("recipe", "checkpoint", "target", "n", "t_end
 
 
 def cmd_train(args) -> int:
-    from .checkpoint import CheckpointError
-    from .config import RecipeError
-    from .train import train
+    from .pipeline.checkpoint import CheckpointError
+    from .pipeline.config import RecipeError
+    from .pipeline.train import train
 
     named, rest = _split_overrides(args.overrides)
     try:
@@ -113,8 +113,9 @@ def _number(named: dict, key: str, kind):
 
 
 def cmd_evaluate(args) -> int:
-    from .checkpoint import CheckpointError
-    from .evaluate import bank_seed_of, evaluate_policy, load_policy
+    from .pipeline.checkpoint import CheckpointError
+    from .envs.make import bank_seed_of
+    from .pipeline.evaluate import evaluate_policy, load_policy
 
     named, rest = _split_overrides(args.overrides, ("checkpoint", "target", "n", "t_end", "bank"))
     if rest:
@@ -137,7 +138,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_figures(args) -> int:
-    from .figures import EXPERIMENTS, format_summary, make_figures
+    from .analysis.figures import EXPERIMENTS, format_summary, make_figures
 
     valid = {"target", "out", "experiments", "n", "t_end", "t_uncontrolled", "E1", "E2", "E3", "burgers",
              "ecdf_n", "references"}
@@ -166,8 +167,8 @@ def cmd_figures(args) -> int:
 def _warm_start_controller(cfg, name: str):
     """``(cfg, policy)`` of the controller a warm start replays: ``lqr``/``lqg`` on ``cfg``'s plant,
     or a policy file or shipped target name, which must have been trained on that plant."""
-    from .evaluate import load_policy
-    from .experiments import make_controller
+    from .pipeline.evaluate import load_policy
+    from .analysis.experiments import make_controller
 
     if name in ("lqr", "lqg"):
         return cfg, make_controller(name, cfg)
@@ -180,9 +181,9 @@ def _warm_start_controller(cfg, name: str):
 
 
 def cmd_optimal(args) -> int:
-    from .checkpoint import CheckpointError, git_commit
-    from .config import RecipeError, load_config
-    from .optimal import closed_loop_actions, open_loop_optimal, per_start_ratios
+    from .pipeline.checkpoint import CheckpointError, git_commit
+    from .pipeline.config import RecipeError, load_config
+    from .analysis.optimal import closed_loop_actions, open_loop_optimal, per_start_ratios
 
     valid = {"target", "recipe", "n", "horizon", "iters", "lr", "warm_start", "objective", "tau"}
     named, rest = _split_overrides(args.overrides, valid)   # the rest: recipe overrides (env.action_bound=1)
@@ -205,7 +206,7 @@ def cmd_optimal(args) -> int:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
     if controller is not None:   # the controller's own (held) times on the same starts, and the ratios
-        from .evaluate import evaluate_policy
+        from .pipeline.evaluate import evaluate_policy
 
         own = evaluate_policy(controller[0], controller[1], n=n)
         r["controller"] = {"name": named["warm_start"], "successes": own["successes"],
@@ -297,7 +298,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "bench":
-        from . import bench
+        from .analysis import bench
         if args.suite != "all" and args.suite not in bench.SUITES:
             parser.error(f"unknown bench suite {args.suite!r}; valid: all, {', '.join(bench.SUITES)}")
     return args.func(args)

@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from ks_torchrl import bench
+from ks_torchrl.analysis import bench
 from ks_torchrl.cli import main
 
 
@@ -64,7 +64,7 @@ def test_evaluate_banks_are_different_starts(capsys):
     from other states than from the evaluation bank (its first distances differ)."""
     import torch
 
-    from ks_torchrl.evaluate import BANKS
+    from ks_torchrl.envs import BANKS
     from ks_torchrl.envs.systems import get_system
 
     banks = {name: get_system("ks").initial_bank(seed, "sirk3").bank for name, seed in BANKS.items()}

@@ -1,6 +1,6 @@
 import pytest
 
-from ks_torchrl.config import RecipeError, available_recipes, load_config
+from ks_torchrl.pipeline.config import RecipeError, available_recipes, load_config
 
 
 def test_target_recipes_share_the_base():

@@ -6,9 +6,9 @@ import logging
 import pytest
 
 MODULES = ["ks_torchrl.solver.grid", "ks_torchrl.solver.actuation", "ks_torchrl.solver.solver",
-           "ks_torchrl.envs.initial", "ks_torchrl.envs.ks", "ks_torchrl.envs.burgers", "ks_torchrl.envs.symmetry",
+           "ks_torchrl.plant.initial", "ks_torchrl.envs.ks", "ks_torchrl.envs.burgers", "ks_torchrl.plant.symmetry",
            "ks_torchrl.transforms.noise", "ks_torchrl.transforms.delay", "ks_torchrl.agents.linear",
-           "ks_torchrl.agents.param_noise", "ks_torchrl.agents.nstep", "ks_torchrl.agents.apg", "ks_torchrl.optimal"]
+           "ks_torchrl.agents.param_noise", "ks_torchrl.agents.nstep", "ks_torchrl.agents.apg", "ks_torchrl.analysis.optimal"]
 
 
 @pytest.mark.parametrize("name", MODULES)

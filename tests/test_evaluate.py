@@ -1,6 +1,6 @@
 import torch
 
-from ks_torchrl.evaluate import hit_times
+from ks_torchrl.pipeline.evaluate import hit_times
 
 
 def test_hit_time_is_when_distance_stays_below():
@@ -12,7 +12,7 @@ def test_hit_time_is_when_distance_stays_below():
 
 
 def test_policy_saved_before_a_recipe_key_existed_still_loads(tmp_path):
-    from ks_torchrl.evaluate import load_policy, shipped_policy
+    from ks_torchrl.pipeline.evaluate import load_policy, shipped_policy
 
     ckpt = torch.load(shipped_policy("E2"), weights_only=False)
     ckpt["config"]["env"].pop("system", None)
@@ -25,7 +25,7 @@ def test_policy_saved_before_a_recipe_key_existed_still_loads(tmp_path):
 def test_wilson_interval_against_published_values():
     import pytest
 
-    from ks_torchrl.evaluate import wilson_interval
+    from ks_torchrl.pipeline.evaluate import wilson_interval
 
     # Newcombe (1998), Stat. Med. 17, 857, table I: 81/263 -> 0.2553-0.3662; 15/148 -> 0.0624-0.1605;
     # 0/10 -> 0-0.2775

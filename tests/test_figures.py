@@ -3,9 +3,9 @@ import json
 
 import pytest
 
-from ks_torchrl import experiments as X
+from ks_torchrl.analysis import experiments as X
 from ks_torchrl.cli import main
-from ks_torchrl.figures import EXPERIMENTS, make_figures
+from ks_torchrl.analysis.figures import EXPERIMENTS, make_figures
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -4,9 +4,9 @@ import json
 import pytest
 
 from ks_torchrl.cli import main
-from ks_torchrl.config import load_config
+from ks_torchrl.pipeline.config import load_config
 from ks_torchrl.envs import PerturbedState, get_system
-from ks_torchrl.optimal import open_loop_optimal
+from ks_torchrl.analysis.optimal import open_loop_optimal
 
 
 def test_optimised_actuation_returns_to_E2_where_none_leaves():
@@ -42,8 +42,8 @@ def test_bad_arguments_are_named(bad):
 
 
 def test_warm_start_from_a_policy_is_never_worse_than_the_policy():
-    from ks_torchrl.evaluate import load_policy
-    from ks_torchrl.optimal import closed_loop_actions, per_start_ratios
+    from ks_torchrl.pipeline.evaluate import load_policy
+    from ks_torchrl.analysis.optimal import closed_loop_actions, per_start_ratios
 
     pcfg, actor, _ = load_policy("E2")
     own = closed_loop_actions(pcfg, actor, n=4, horizon=25.0)
@@ -59,7 +59,7 @@ def test_warm_start_from_a_policy_is_never_worse_than_the_policy():
 
 
 def test_per_start_ratios_by_hand():
-    from ks_torchrl.optimal import per_start_ratios
+    from ks_torchrl.analysis.optimal import per_start_ratios
 
     r = per_start_ratios([10.0, 30.0, None, 8.0], [5.0, 20.0, 4.0, 16.0])
     assert r == {"both_reached": 3, "ratio_median": 1.5, "ratio_p90": 2.0, "faster": 1}

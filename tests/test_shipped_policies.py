@@ -2,9 +2,9 @@
 import pytest
 import torch
 
-from ks_torchrl import solutions
+from ks_torchrl.solver import solutions
 from ks_torchrl.envs import PerturbedState
-from ks_torchrl.evaluate import load_policy, run_policy, shipped_policy
+from ks_torchrl.pipeline.evaluate import load_policy, run_policy, shipped_policy
 
 
 @pytest.mark.parametrize("target", ["E1", "E2", "E3"])

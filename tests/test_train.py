@@ -10,9 +10,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from ks_torchrl.checkpoint import CheckpointError, load_checked, TRAINING_FORMAT
+from ks_torchrl.pipeline.checkpoint import CheckpointError, load_checked, TRAINING_FORMAT
 from ks_torchrl.cli import main
-from ks_torchrl.train import check_finite, train
+from ks_torchrl.pipeline.train import check_finite, train
 
 
 def test_smoke_recipe_end_to_end(tmp_path):
@@ -125,7 +125,7 @@ def test_wandb_logger_runs_offline(tmp_path, monkeypatch):
 def test_cuda_device_is_checked_before_training():
     import torch
 
-    from ks_torchrl.config import RecipeError, load_config
+    from ks_torchrl.pipeline.config import RecipeError, load_config
 
     with pytest.raises(RecipeError, match="env.device='tpu' is not valid"):
         load_config("smoke", ["env.device=tpu"])
@@ -136,7 +136,7 @@ def test_cuda_device_is_checked_before_training():
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_smoke_training_on_cuda(tmp_path):
-    from ks_torchrl.train import train
+    from ks_torchrl.pipeline.train import train
 
     result = train("smoke", ["env.device=cuda", f"run_dir={tmp_path}"], log=lambda *a: None)
     assert result["frames"] >= 400 and result["n"] == 3
@@ -148,8 +148,8 @@ def test_cudagraphs_update_path_matches_the_plain_update(tmp_path):
     # errors handed back for the priorities).
     import warnings
 
-    from ks_torchrl.config import load_config
-    from ks_torchrl.train import Trainer
+    from ks_torchrl.pipeline.config import load_config
+    from ks_torchrl.pipeline.train import Trainer
 
     trainers = []
     for graphs in (False, True):
@@ -170,7 +170,7 @@ def test_cudagraphs_update_path_matches_the_plain_update(tmp_path):
     other = sample.clone().exclude("td_error")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        losses = [t._update_step(s, True) for t, s in ((plain, sample), (graphed, other))]
+        losses = [t.update_fn(s, True) for t, s in ((plain, sample), (graphed, other))]
     torch.testing.assert_close(losses[0], losses[1])
     torch.testing.assert_close(other["td_error"], sample["td_error"])
     assert float(sample["td_error"].abs().max()) > 0

@@ -8,70 +8,15 @@ import functools
 
 import torch
 from omegaconf import DictConfig
-from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
-from torchrl.envs import CatFrames, Compose, DoubleToFloat, InitTracker, RewardSum, StepCounter, TransformedEnv
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
-from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
-from ..envs import Mixture, PerturbedState, get_system
-from ..envs.rewards import REWARDS, WithActionCost, WithDistanceCost
-from ..transforms import ObservationDelay, ReflectionAugmentation, SensorNoise
+from ..envs.make import make_env
+from ..transforms import ReflectionAugmentation
 from .networks import make_actor, make_critic
 from .param_noise import ParameterNoiseActor
-
-#: Seeds of the attractor banks: training, evaluation and validation (model selection during
-#: training) draw from disjoint runs; the fresh bank is used by none of them (a check outside every bank).
-TRAIN_BANK_SEED, EVAL_BANK_SEED, VALIDATION_BANK_SEED, FRESH_BANK_SEED = 0, 1, 2, 3
-
-
-def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, initial=None,
-             horizon: int | None = None, seed: int | None = None, include_state: bool | None = None,
-             divergence_threshold: float | None = None, bank_seed: int | None = None) -> TransformedEnv:
-    """The env of the recipe's system (``env.system``, see :mod:`ks_torchrl.envs.systems`) with its
-    observation pipeline (noise, delay, history) and trackers."""
-    e = cfg.env
-    scale = e.reward_scale
-    reward = REWARDS[e.reward](scale)
-    if e.action_cost > 0:
-        reward = WithActionCost(reward, scale * e.action_cost)
-    if e.distance_cost > 0:
-        reward = WithDistanceCost(reward, scale * e.distance_cost)
-    system = get_system(e.system)
-    if initial is None:
-        if bank_seed is None:
-            bank_seed = TRAIN_BANK_SEED if train else EVAL_BANK_SEED
-        bank = system.initial_bank(bank_seed, e.scheme)
-        initial = bank
-        if train and e.near_target_fraction > 0:
-            near = PerturbedState(system.target_state(e.target), amplitude=e.near_target_rms, max_mode=8)
-            initial = Mixture([bank, near], [1 - e.near_target_fraction, e.near_target_fraction])
-    if include_state is None:
-        include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
-                         or cfg.network.actor_key == "state")
-    # solver options reach the env only when set, so registered envs without them keep working
-    solver_options = {k: e[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False))
-                      if e[k] != default}
-    base = system.env_class(
-        target=e.target, batch_size=(batch or e.num_envs,), device=e.device, scheme=e.scheme,
-        dtype=getattr(torch, e.dtype), control_interval=e.control_interval, horizon=horizon or e.horizon,
-        initial=initial, reward=reward, actuator_normalisation=e.actuator_normalisation,
-        action_bound=e.action_bound, include_state=include_state,
-        divergence_threshold=e.divergence_threshold if divergence_threshold is None else divergence_threshold,
-        divergence_penalty=e.divergence_penalty, **solver_options)
-    transforms = [InitTracker(), StepCounter(), RewardSum()]
-    if include_state and e.dtype == "float64":
-        transforms.append(DoubleToFloat(in_keys=["state"]))  # networks are float32
-    if e.sensor_noise > 0:
-        transforms.append(SensorNoise(e.sensor_noise, seed=cfg.seed + 1000 + (0 if train else 1)))
-    if e.observation_delay > 0:
-        transforms.append(ObservationDelay(e.observation_delay))
-    if e.frame_stack > 1:
-        transforms.append(CatFrames(e.frame_stack, dim=-1, in_keys=["observation"], out_keys=["observation"]))
-    env = TransformedEnv(base, Compose(*transforms))
-    env.set_seed(cfg.seed if seed is None else seed)
-    return env
 
 
 def observation_size(cfg: DictConfig, env) -> int:
@@ -150,89 +95,6 @@ def make_buffer(cfg: DictConfig):
     return TensorDictReplayBuffer(storage=storage, batch_size=cfg.optim.batch_size, transform=transform)
 
 
-class ForeachSoftUpdate(SoftUpdate):
-    r"""TorchRL's :class:`~torchrl.objectives.SoftUpdate` with the update of all parameters in one
-    ``torch._foreach_lerp_`` call: :math:`\theta' \leftarrow \theta' + \tau(\theta - \theta')`.
-
-    Same pairs of parameters, same rule, same state dict; ``SoftUpdate.step`` loops in Python
-    over the parameters (one ``lerp_`` and a TensorDict look-up each), which measured 404 us a
-    step for the default networks against 25 us for this (``ks-torchrl bench train``, 2-core Xeon),
-    more than a tenth of a whole update.
-    """
-
-    def _pairs(self):
-        pairs = self.__dict__.get("_foreach_pairs")
-        if pairs is None:
-            keys = list(self._sources.keys(True, True))
-            target = [self._targets.get(("target_" + k[0], *k[1:]) if isinstance(k, tuple) else "target_" + k)
-                      for k in keys]
-            pairs = self.__dict__["_foreach_pairs"] = ([self._sources.get(k) for k in keys], target)
-        return pairs
-
-    def step(self) -> None:
-        if not self.initialized:
-            raise RuntimeError(f"{type(self).__name__} must be initialized (init_()) before step()")
-        sources, targets = self._pairs()
-        with torch.no_grad():
-            torch._foreach_lerp_(targets, sources, 1 - self.eps)
-
-
-def stored_keys(loss, n_steps: int = 1) -> list:
-    """The keys a replay-buffer row needs: what the loss and its value estimator read.
-
-    ``("next", "action")`` is recomputed by the target actor and ``priority_weight`` is written
-    by the prioritized sampler, so neither is stored; with ``n_steps > 1``, ``steps_to_next_obs``
-    is kept for the n-step targets (the TD(0) estimator discounts by ``gamma ** steps_to_next_obs``).
-    """
-    keys = [k for k in loss.in_keys if k not in (("next", "action"), "priority_weight")]
-    return keys + (["steps_to_next_obs"] if n_steps > 1 else [])
-
-
-class _CarryKeys(TensorDictModuleBase):
-    """``module`` that also lists ``extra`` among its in_keys (it reads only its own): a loss that
-    selects the actor's inputs before calling it then keeps ``extra`` for the critic."""
-
-    def __init__(self, module, extra):
-        super().__init__()
-        self.module = module
-        self.in_keys = [*module.in_keys, *[k for k in extra if k not in module.in_keys]]
-        self.out_keys = list(module.out_keys)
-
-    def forward(self, tensordict):
-        return self.module(tensordict)
-
-
-class AsymmetricTD3Loss(TD3Loss):
-    """TorchRL's :class:`~torchrl.objectives.TD3Loss` with a critic that sees more than the actor.
-
-    ``TD3Loss`` selects only the actor's in_keys before the actor's pass (for the actor loss and
-    for the target action at the next state) and hands that selection to the Q-networks, so a
-    critic reading ``state`` besides ``observation`` (the asymmetric actor-critic of the
-    recipes) gets no state; TorchRL's ``DDPGLoss`` keeps such keys (``value_exclusive_keys``).
-    This subclass changes only that: the actor is wrapped so that its in_keys also list the
-    critic's exclusive inputs, which then survive the selection. The actor's parameters, the
-    clipped double-Q targets, the target-policy smoothing and the delayed actor are TD3Loss's
-    own. The critic's parameters appear in the loss as ``qvalue_network_params``, the actor's as
-    ``actor_network_params.module.*``.
-    """
-
-    def __init__(self, actor_network, qvalue_network, **kwargs):
-        exclusive = [k for k in qvalue_network.in_keys if k not in actor_network.in_keys
-                     and k not in actor_network.out_keys]
-        super().__init__(_CarryKeys(actor_network, exclusive), qvalue_network, **kwargs)
-
-
-def make_loss(cfg: DictConfig, actor, critic, env):
-    lc = cfg.loss
-    if lc.algorithm == "td3":
-        loss = AsymmetricTD3Loss(actor, critic, action_spec=env.action_spec_unbatched, num_qvalue_nets=2,
-                       policy_noise=lc.td3_policy_noise, noise_clip=lc.td3_noise_clip, loss_function=lc.loss_function)
-    else:
-        loss = DDPGLoss(actor, critic, loss_function=lc.loss_function, delay_actor=True, delay_value=True)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=lc.gamma)
-    return loss, ForeachSoftUpdate(loss, tau=lc.tau)
-
-
 def make_optimizer(cfg: DictConfig, loss) -> torch.optim.Optimizer:
     """One Adam with two parameter groups (actor, critic) and their own learning rates."""
     o = cfg.optim
@@ -244,22 +106,6 @@ def make_optimizer(cfg: DictConfig, loss) -> torch.optim.Optimizer:
     return torch.optim.Adam([{"params": actor_params, "lr": o.actor_lr},
                              {"params": critic_params, "lr": o.critic_lr}], weight_decay=o.weight_decay,
                             **kwargs)
-
-
-def make_logger(cfg: DictConfig, run_dir):
-    from torchrl.record.loggers import CSVLogger
-
-    backend = cfg.logger.backend
-    if backend == "none":
-        return None
-    if backend == "csv":
-        return CSVLogger(exp_name=cfg.name, log_dir=str(run_dir))
-    if backend == "tensorboard":
-        from torchrl.record.loggers import TensorboardLogger
-        return TensorboardLogger(exp_name=cfg.name, log_dir=str(run_dir))
-    from torchrl.record.loggers import WandbLogger
-    return WandbLogger(exp_name=cfg.name, offline=cfg.logger.wandb_mode != "online", save_dir=str(run_dir),
-                       project=cfg.logger.project, mode=cfg.logger.wandb_mode)
 
 
 def _fast_adam_kwargs() -> dict:

@@ -1,12 +1,14 @@
 """TorchRL environments: a generic periodic spectral PDE env, the Kuramoto-Sivashinsky env and a
 reaction-Burgers env built on it, and the registry of systems the training pipeline knows."""
 from .burgers import BurgersEnv, ReactionBurgers
-from .initial import AttractorBank, FixedState, InitialCondition, Mixture, PerturbedState, SettledStates
+from ..plant.initial import AttractorBank, FixedState, InitialCondition, Mixture, PerturbedState, SettledStates
 from .ks import TARGETS, KuramotoSivashinskyEnv
-from .rewards import REWARDS, NegativeDistance, NegativeSquaredDistance, rms_distance
+from ..plant import REWARDS, NegativeDistance, NegativeSquaredDistance, rms_distance
 from .spectral import SpectralPDEEnv
 from .systems import SYSTEMS, System, get_system, register_system
+from .make import BANKS, EVAL_BANK_SEED, FRESH_BANK_SEED, TRAIN_BANK_SEED, VALIDATION_BANK_SEED, bank_seed_of, make_env
 
-__all__ = ["AttractorBank", "BurgersEnv", "FixedState", "InitialCondition", "KuramotoSivashinskyEnv", "Mixture",
+__all__ = ["BANKS", "EVAL_BANK_SEED", "FRESH_BANK_SEED", "TRAIN_BANK_SEED", "VALIDATION_BANK_SEED",
+           "bank_seed_of", "make_env", "AttractorBank", "BurgersEnv", "FixedState", "InitialCondition", "KuramotoSivashinskyEnv", "Mixture",
            "NegativeDistance", "NegativeSquaredDistance", "PerturbedState", "REWARDS", "ReactionBurgers", "SYSTEMS",
            "SettledStates", "SpectralPDEEnv", "System", "TARGETS", "get_system", "register_system", "rms_distance"]

@@ -21,8 +21,9 @@ import math
 import torch
 
 from ..solver import Burgers, GaussianActuators, PointSensors, SpectralSolver
-from .initial import FixedState, InitialCondition, PerturbedState, SettledStates
-from .rewards import REWARDS
+from ..plant.initial import FixedState, InitialCondition, PerturbedState, SettledStates
+from ..plant.rewards import REWARDS
+from ..plant import Plant
 from .spectral import SpectralPDEEnv
 
 TARGETS = ("E0",)
@@ -85,13 +86,12 @@ class BurgersEnv(SpectralPDEEnv):
         elif not isinstance(initial, InitialCondition):
             initial = FixedState(initial)
         self.target_name = target
+        plant = Plant(solver, GaussianActuators(solver.grid, sigma=actuator_sigma, normalisation=actuator_normalisation),
+                      PointSensors(solver.grid), torch.zeros(N, dtype=torch.float64),
+                      control_interval=control_interval, action_bound=action_bound)
         super().__init__(
-            solver=solver, actuators=GaussianActuators(solver.grid, sigma=actuator_sigma,
-                                                       normalisation=actuator_normalisation),
-            sensors=PointSensors(solver.grid), target=torch.zeros(N, dtype=torch.float64), initial=initial,
-            reward=reward, control_interval=control_interval, horizon=horizon,
-            divergence_threshold=divergence_threshold, divergence_penalty=divergence_penalty,
-            action_bound=action_bound, out_of_range=out_of_range, include_state=include_state,
+            plant, initial=initial, reward=reward, horizon=horizon, divergence_threshold=divergence_threshold,
+            divergence_penalty=divergence_penalty, out_of_range=out_of_range, include_state=include_state,
             batch_size=batch_size, device=solver.device)
 
 

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import torch
 
-from .. import solutions
+from ..solver import solutions
 from ..solver import GaussianActuators, PointSensors, ks_solver
-from .initial import AttractorBank, FixedState, InitialCondition, PerturbedState
-from .rewards import REWARDS
+from ..plant.initial import AttractorBank, FixedState, InitialCondition, PerturbedState
+from ..plant.rewards import REWARDS
+from ..plant import Plant
 from .spectral import SpectralPDEEnv
 
 TARGETS = ("E0", "E1", "E2", "E3")
@@ -85,14 +86,11 @@ class KuramotoSivashinskyEnv(SpectralPDEEnv):
         solver = ks_solver(L=L, N=N, dt=dt, scheme=scheme, dtype=dtype, device=device, dealias=dealias,
                            backend=solver_backend, compile=compile_solver)
         self.target_name = target if isinstance(target, str) else None
+        plant = Plant(solver, GaussianActuators(solver.grid, actuator_positions, actuator_sigma, actuator_normalisation),
+                      PointSensors(solver.grid, sensor_positions), resolve_target(target, L, N),
+                      control_interval=control_interval, action_bound=action_bound)
         super().__init__(
-            solver=solver,
-            actuators=GaussianActuators(solver.grid, actuator_positions, actuator_sigma, actuator_normalisation),
-            sensors=PointSensors(solver.grid, sensor_positions),
-            target=resolve_target(target, L, N),
-            initial=resolve_initial(initial, L, N, dt, scheme, initial_noise, initial_seed),
-            reward=reward, control_interval=control_interval, horizon=horizon,
-            divergence_threshold=divergence_threshold, divergence_penalty=divergence_penalty,
-            action_bound=action_bound, out_of_range=out_of_range, include_state=include_state,
-            batch_size=batch_size,
-            device=solver.device)
+            plant, initial=resolve_initial(initial, L, N, dt, scheme, initial_noise, initial_seed),
+            reward=reward, horizon=horizon, divergence_threshold=divergence_threshold,
+            divergence_penalty=divergence_penalty, out_of_range=out_of_range, include_state=include_state,
+            batch_size=batch_size, device=solver.device)

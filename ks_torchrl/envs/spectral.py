@@ -7,10 +7,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data.tensor_specs import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ..solver import GaussianActuators, PointSensors, SpectralSolver
-from .initial import InitialCondition
-from ._mask import reset_mask
-from .rewards import NegativeDistance, rms_distance
+from ..plant import InitialCondition, NegativeDistance, Plant
+from ..transforms._mask import reset_mask
 
 
 _F32_MAX = torch.finfo(torch.float32).max
@@ -29,14 +27,13 @@ def fourier_moduli(state: torch.Tensor, n_modes: int = 3) -> torch.Tensor:
 class SpectralPDEEnv(EnvBase):
     r"""Batched control of :math:`v_t = \mathcal{L}v + \mathcal{P}f(v) + \sum_i a_i \phi_i(x)` on a periodic grid.
 
-    The parts are separate objects: a :class:`~ks_torchrl.solver.SpectralSolver` (PDE, grid,
-    scheme), :class:`~ks_torchrl.solver.GaussianActuators` (shapes :math:`\phi_i`),
-    :class:`~ks_torchrl.solver.PointSensors`, a target state, an
-    :class:`~ks_torchrl.envs.initial.InitialCondition` sampler and a reward callable
-    ``reward(state, action, distance) -> (*batch, 1)``.
+    The physics is a :class:`~ks_torchrl.plant.Plant` (solver, actuators :math:`\phi_i`, sensors,
+    target, control interval, action bound); the env adds TorchRL's duties: specs, checks of the
+    action, resets from an :class:`~ks_torchrl.plant.InitialCondition` sampler, the reward
+    callable ``reward(state, action, distance) -> (*batch, 1)``, episodes and TensorDicts.
 
-    One :meth:`step` holds the action for ``control_interval`` solver steps and advances all
-    plants of the batch at once; the solver state stays on the env's device.
+    One :meth:`step` is one :meth:`Plant.step <ks_torchrl.plant.Plant.step>` of all plants of
+    the batch at once; the state stays on the env's device.
 
     TensorDict keys (all plants, shape ``(*batch, ...)``):
 
@@ -61,43 +58,30 @@ class SpectralPDEEnv(EnvBase):
 
     batch_locked = True
 
-    def __init__(self, solver: SpectralSolver, actuators: GaussianActuators, sensors: PointSensors,
-                 target: torch.Tensor, initial: InitialCondition, reward=None, control_interval: int = 5,
-                 horizon: int = 400, divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
-                 action_bound: float = 0.5, out_of_range: str = "clip", n_fourier: int = 3,
-                 include_state: bool = True, batch_size=(), device=None):
-        device = torch.device(device) if device is not None else solver.device
+    def __init__(self, plant: Plant, initial: InitialCondition, reward=None, horizon: int = 400,
+                 divergence_threshold: float = 10.0, divergence_penalty: float = -100.0, out_of_range: str = "clip",
+                 n_fourier: int = 3, include_state: bool = True, batch_size=(), device=None):
+        if not isinstance(plant, Plant):
+            raise TypeError(f"plant must be a ks_torchrl.plant.Plant, got {type(plant).__name__}")
+        device = torch.device(device) if device is not None else plant.device
         super().__init__(device=device, batch_size=torch.Size(batch_size))
-        if solver.device != device:
-            raise ValueError(f"solver device {solver.device} differs from env device {device}")
-        if not (isinstance(control_interval, int) and control_interval >= 1):
-            raise ValueError(f"control_interval must be a positive integer, got {control_interval!r}")
+        if plant.device != device:
+            raise ValueError(f"solver device {plant.device} differs from env device {device}")
         if not (isinstance(horizon, int) and horizon >= 1):
             raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
         if out_of_range not in ("clip", "raise"):
             raise ValueError(f"out_of_range must be 'clip' or 'raise', got {out_of_range!r}")
-        if not action_bound > 0:
-            raise ValueError(f"action_bound must be positive, got {action_bound!r}")
-        n = solver.grid.N
-        target = torch.as_tensor(target, dtype=solver.dtype).reshape(-1)
-        if target.shape != (n,):
-            raise ValueError(f"target must have {n} grid values, got shape {tuple(target.shape)}")
-        self.solver = solver
-        self.actuators = actuators
-        self.sensors = sensors
-        self.target = target.to(device)
+        self.plant = plant
         self.initial = initial
         self.reward_fn = reward if reward is not None else NegativeDistance()
-        self.control_interval = control_interval
         self.horizon = horizon
         self.divergence_threshold = float(divergence_threshold)
         self.divergence_penalty = float(divergence_penalty)
-        self.action_bound = float(action_bound)
         self.out_of_range = out_of_range
         self.n_fourier = n_fourier
         self.include_state = bool(include_state)
         self.rng = torch.Generator()
-        self._state = torch.zeros(*self.batch_size, n, dtype=solver.dtype, device=device)
+        self._state = torch.zeros(*self.batch_size, plant.grid_size, dtype=plant.dtype, device=device)
         self._steps = torch.zeros(*self.batch_size, 1, dtype=torch.int64, device=device)
         self._make_specs()
 
@@ -123,8 +107,8 @@ class SpectralPDEEnv(EnvBase):
         # ``state`` is never modified in place (each step and reset makes a new tensor), so it is
         # handed to the TensorDict without a copy.
         if distance is None:
-            distance = rms_distance(state, self.target)
-        out = {"observation": _to_float32(self.sensors(state)), "distance": _to_float32(distance)}
+            distance = self.plant.distance(state)
+        out = {"observation": _to_float32(self.plant.observe(state)), "distance": _to_float32(distance)}
         if self.include_state:
             out.update(state=state, fourier=_to_float32(fourier_moduli(state, self.n_fourier)))
         return out
@@ -170,9 +154,8 @@ class SpectralPDEEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self._check_action(tensordict.get("action"))
-        forcing = self.actuators.forcing(action.to(self.solver.dtype))
-        new = self.solver.advance(self._state, self.control_interval, forcing)
-        distance = rms_distance(new, self.target)
+        new = self.plant.step(self._state, action)
+        distance = self.plant.distance(new)
         # A non-finite state has a NaN or inf distance, so this one comparison catches both.
         terminated = ~(distance <= self.divergence_threshold)
         reward = self.reward_fn(new, action, distance).float()
@@ -180,7 +163,7 @@ class SpectralPDEEnv(EnvBase):
         # TensorDict stays finite, and the episode ends there.
         if bool(terminated.any()):
             new = torch.where(terminated, self._state, new)
-            distance = rms_distance(new, self.target)
+            distance = self.plant.distance(new)
         out = self._observe(new, distance)
         reward = torch.where(terminated, torch.full_like(reward, self.divergence_penalty), reward)
         self._steps = self._steps + 1
@@ -191,10 +174,40 @@ class SpectralPDEEnv(EnvBase):
         # public constructor are skipped (about 80 us a step, a tenth of the env's overhead).
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
+    # -- the plant's parts, for the baselines and analyses that read them ----------------------
+    @property
+    def solver(self):
+        return self.plant.solver
+
+    @property
+    def actuators(self):
+        return self.plant.actuators
+
+    @property
+    def sensors(self):
+        return self.plant.sensors
+
+    @property
+    def target(self) -> torch.Tensor:
+        return self.plant.target
+
+    @property
+    def control_interval(self) -> int:
+        return self.plant.control_interval
+
+    @property
+    def action_bound(self) -> float:
+        return self.plant.action_bound
+
     @property
     def control_dt(self) -> float:
         """Time between two actions: ``control_interval * dt``."""
-        return self.control_interval * self.solver.dt
+        return self.plant.control_dt
+
+    @property
+    def state(self) -> torch.Tensor:
+        """The plants' current states ``(*batch, N)`` in the solver's dtype (a copy)."""
+        return self._state.clone()
 
     @property
     def time_steps(self) -> torch.Tensor:

@@ -1,8 +1,10 @@
 """The control problems the training pipeline knows by name (``env.system`` in a recipe).
 
-A :class:`System` tells :func:`ks_torchrl.agents.ddpg.make_env` how to build one problem: its
-env class (a :class:`SpectralPDEEnv` subclass taking the keyword arguments listed in
-:data:`ENV_KWARGS`), its target names, the state of a target, and the initial-condition bank of
+A :class:`System` tells :func:`ks_torchrl.envs.make_env` how to build one problem: its
+env class (a :class:`SpectralPDEEnv` subclass taking the keyword arguments ``target``,
+``batch_size``, ``device``, ``scheme``, ``dtype``, ``control_interval``, ``horizon``, ``initial``,
+``reward``, ``actuator_normalisation``, ``action_bound``, ``include_state``,
+``divergence_threshold`` and ``divergence_penalty``), its target names, the state of a target, and the initial-condition bank of
 a split (seed 0 training, 1 evaluation, 2 validation). :func:`register_system` adds a new one,
 so a recipe with ``env.system=<name>`` trains it with no other change.
 """
@@ -14,14 +16,8 @@ from typing import Callable
 import torch
 
 from . import burgers
-from .initial import AttractorBank, InitialCondition
+from ..plant.initial import AttractorBank, InitialCondition
 from .ks import KuramotoSivashinskyEnv, resolve_target
-
-#: Keyword arguments ``make_env`` passes to every env class.
-ENV_KWARGS = ("target", "batch_size", "device", "scheme", "dtype", "control_interval", "horizon", "initial",
-              "reward", "actuator_normalisation", "action_bound", "include_state", "divergence_threshold",
-              "divergence_penalty")
-
 
 @dataclass(frozen=True)
 class System:
@@ -52,4 +48,4 @@ def get_system(name: str) -> System:
     return SYSTEMS[name]
 
 
-__all__ = ["ENV_KWARGS", "SYSTEMS", "System", "get_system", "register_system"]
+__all__ = ["SYSTEMS", "System", "get_system", "register_system"]

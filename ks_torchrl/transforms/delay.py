@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
-from ..envs._mask import reset_mask
+from ._mask import reset_mask
 
 
 def _check_delay(delay) -> int:

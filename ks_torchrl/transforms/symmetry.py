@@ -5,14 +5,14 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
-from ..envs.symmetry import reflect, reflect_actions, reflect_readings
+from ..plant.symmetry import reflect, reflect_actions, reflect_readings
 
 
 class ReflectionAugmentation(Transform):
     r"""Replace a random share ``p`` of each sampled batch by its mirror image :math:`v(x) \to -v(-x)`.
 
     The reflection maps a transition of the KS plant with the paper's actuators and sensors onto
-    another transition of the same plant (:mod:`ks_torchrl.envs.symmetry`: actuators permuted
+    another transition of the same plant (:mod:`ks_torchrl.plant.symmetry`: actuators permuted
     with negated amplitudes, sensors permuted with negated readings, the targets E1, E2, E3 and
     so the rewards unchanged). Mirrored rows are therefore transitions the plant could have
     produced, and the critic and the actor learn from both halves of the state space at once.
@@ -21,7 +21,7 @@ class ReflectionAugmentation(Transform):
     ``forward`` runs on every sample, writes new tensors and never touches the storage; the
     sample's ``index`` is kept, so the priorities of a prioritized buffer update the stored row.
     Rows are chosen by the transform's own ``torch.Generator`` (``seed``). TorchRL has no
-    symmetry transform; the maps themselves are the tested ones of :mod:`ks_torchrl.envs.symmetry`.
+    symmetry transform; the maps themselves are the tested ones of :mod:`ks_torchrl.plant.symmetry`.
 
     Examples:
         >>> from tensordict import TensorDict

@@ -4,10 +4,10 @@ import math
 import pytest
 import torch
 
-from ks_torchrl.agents.apg import APGTrainer
-from ks_torchrl.config import RecipeError, load_config
+from ks_torchrl.pipeline.config import RecipeError, load_config
 from ks_torchrl.envs import FixedState, PerturbedState, get_system
-from ks_torchrl.evaluate import run_policy
+from ks_torchrl.pipeline.evaluate import run_policy
+from ks_torchrl.pipeline.train import APGTrainer
 
 
 def _trainer(tmp_path, *extra):
@@ -22,8 +22,7 @@ def test_closed_loop_is_the_envs_closed_loop(tmp_path):
     # actor give the same distances from the same start
     trainer = _trainer(tmp_path)
     start = get_system("ks").initial_bank(1, "sirk3").sample(1, torch.Generator().manual_seed(3))
-    with torch.no_grad():
-        distance, _ = trainer.closed_loop(start.reshape(1, -1))
+    distance = trainer.apg.rollout(start.reshape(1, -1), grad=False).distances[:, 1:]
     env_run = run_policy(trainer.cfg, trainer.actor, 1, 5.0, initial=FixedState(start.reshape(-1)))
     torch.testing.assert_close(distance.float(), env_run["distance"][:, 1:], rtol=1e-4, atol=1e-5)
 
@@ -40,8 +39,8 @@ def test_apg_learns_only_with_the_gradient_through_the_loop(tmp_path, broken, mo
     fixed = near.sample(8, torch.Generator().manual_seed(0)).reshape(8, -1)
 
     def score():
-        with torch.no_grad():
-            return float(trainer.objective(*trainer.closed_loop(fixed)))
+        traj = trainer.apg.rollout(fixed, grad=False)
+        return float(trainer.apg.loss(traj.distances[:, 1:], traj.actions))
 
     before = score()
     for _ in range(40):
@@ -80,7 +79,7 @@ def test_apg_soft_time_objective_counts_steps_above_the_success_distance(tmp_pat
     # one step in ten above 0.1: the count term is about a tenth of the all-above value
     mixed = near.clone()
     mixed[:, 0] = 1.0
-    f, n, m = (float(trainer.objective(d, zero)) for d in (far, near, mixed))
+    f, n, m = (float(trainer.apg.loss(d, zero)) for d in (far, near, mixed))
     assert f > m > n
     assert abs((m - n) - 0.1 * (f - n)) < 0.01
     # all-above against all-below: one count of every step plus a tenth of the log-distance gap
@@ -91,8 +90,8 @@ def test_apg_soft_time_objective_counts_steps_above_the_success_distance(tmp_pat
 
 
 def test_ddpg_then_apg_finetune_keeps_both_policies(tmp_path):
-    from ks_torchrl.checkpoint import POLICY_FORMAT, load_checked
-    from ks_torchrl.train import train
+    from ks_torchrl.pipeline.checkpoint import POLICY_FORMAT, load_checked
+    from ks_torchrl.pipeline.train import train
 
     result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "apg.finetune=true",
                              "apg.iterations=3", "apg.batch=2", "apg.horizon=2.0", "apg.lr=1e-2",

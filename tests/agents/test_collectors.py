@@ -2,9 +2,10 @@
 import pytest
 import torch
 
-from ks_torchrl.agents.ddpg import make_actor_critic, make_collector, make_env, make_exploration
+from ks_torchrl.agents.ddpg import make_actor_critic, make_collector, make_exploration
+from ks_torchrl.envs import make_env
 from ks_torchrl.agents.nstep import NStepReturns
-from ks_torchrl.config import RecipeError, load_config
+from ks_torchrl.pipeline.config import RecipeError, load_config
 
 
 def test_workers_collect_and_follow_weight_updates():

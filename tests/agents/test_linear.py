@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 import torch
 
-from ks_torchrl import solutions
+from ks_torchrl.solver import solutions
 from ks_torchrl.agents.linear import LinearModel, LQGPolicy, LQRPolicy
 from ks_torchrl.envs import KuramotoSivashinskyEnv, PerturbedState
-from ks_torchrl.evaluate import SwitchOn
+from ks_torchrl.pipeline.evaluate import SwitchOn
 
 TARGETS = ("E1", "E2", "E3")
 

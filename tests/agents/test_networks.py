@@ -1,9 +1,10 @@
 """Actor layouts: the centred actor is exactly zero at the target and keeps it an equilibrium."""
 import torch
 
-from ks_torchrl.agents.ddpg import make_actor_critic, make_env
+from ks_torchrl.agents.ddpg import make_actor_critic
+from ks_torchrl.envs import make_env
 from ks_torchrl.agents.networks import CenteredAtTarget, make_actor_net
-from ks_torchrl.config import load_config
+from ks_torchrl.pipeline.config import load_config
 from ks_torchrl.envs import FixedState
 
 

@@ -5,10 +5,11 @@ from tensordict import TensorDict
 from torchrl.modules import ValueOperator
 from torchrl.objectives import DDPGLoss, ValueEstimators
 
-from ks_torchrl.agents.ddpg import make_actor_critic, make_env
+from ks_torchrl.agents.ddpg import make_actor_critic
+from ks_torchrl.envs import make_env
 from ks_torchrl.agents.nstep import NStepReturns
-from ks_torchrl.config import RecipeError, load_config
-from ks_torchrl.train import Trainer
+from ks_torchrl.pipeline.config import RecipeError, load_config
+from ks_torchrl.pipeline.train import Trainer
 
 
 def _batch(T=8, terminated_at=None, plants=2):

@@ -5,8 +5,9 @@ import torch
 
 ray = pytest.importorskip("ray")
 
-from ks_torchrl.agents.ddpg import make_actor_critic, make_collector, make_env, make_exploration  # noqa: E402
-from ks_torchrl.config import load_config  # noqa: E402
+from ks_torchrl.agents.ddpg import make_actor_critic, make_collector, make_exploration  # noqa: E402
+from ks_torchrl.envs import make_env
+from ks_torchrl.pipeline.config import load_config  # noqa: E402
 
 
 def test_ray_workers_collect_and_follow_weight_updates(monkeypatch):

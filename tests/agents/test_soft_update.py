@@ -4,7 +4,7 @@ import copy
 import torch
 from torchrl.objectives import DDPGLoss, SoftUpdate
 
-from ks_torchrl.agents.ddpg import ForeachSoftUpdate
+from ks_torchrl.agents.losses import ForeachSoftUpdate
 from ks_torchrl.agents.networks import make_actor, make_critic
 
 

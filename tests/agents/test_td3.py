@@ -2,8 +2,10 @@
 import torch
 from torchrl.objectives import TD3Loss
 
-from ks_torchrl.agents.ddpg import AsymmetricTD3Loss, make_actor_critic, make_env, make_loss
-from ks_torchrl.config import load_config
+from ks_torchrl.agents.ddpg import make_actor_critic
+from ks_torchrl.agents.losses import AsymmetricTD3Loss, make_loss
+from ks_torchrl.envs import make_env
+from ks_torchrl.pipeline.config import load_config
 
 
 def _setup():
@@ -51,7 +53,7 @@ def test_a_step_on_the_actor_loss_moves_the_policy():
 
 
 def test_td3_trains_with_the_asymmetric_critic(tmp_path):
-    from ks_torchrl.train import train
+    from ks_torchrl.pipeline.train import train
 
     result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "loss.algorithm=td3"], log=lambda *a: None)
     assert result["updates"] > 0 and result["n"] == 3
@@ -60,16 +62,16 @@ def test_td3_trains_with_the_asymmetric_critic(tmp_path):
 def test_delayed_actor_steps_leave_the_actor_alone(tmp_path):
     """TD3's policy delay: on the updates without the actor loss the actor does not move, even
     though Adam has momentum from the earlier actor steps."""
-    from ks_torchrl.train import Trainer
+    from ks_torchrl.pipeline.train import Trainer
 
     cfg = load_config("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "loss.algorithm=td3"])
     trainer = Trainer(cfg, tmp_path, log=lambda *a: None)
     env = make_env(cfg, seed=0)
     with torch.no_grad():
         batch = env.rollout(8, trainer.actor, break_when_any_done=False).reshape(-1)
-    trainer._update_step(batch.clone(), True)        # an actor step: Adam now has actor momentum
+    trainer.update_fn(batch.clone(), True)        # an actor step: Adam now has actor momentum
     actor = [p.detach().clone() for p in trainer.optimizer.param_groups[0]["params"]]
     critic = [p.detach().clone() for p in trainer.optimizer.param_groups[1]["params"]]
-    trainer._update_step(batch.clone(), False)       # a critic-only step
+    trainer.update_fn(batch.clone(), False)       # a critic-only step
     assert all(torch.equal(a, p) for a, p in zip(actor, trainer.optimizer.param_groups[0]["params"]))
     assert not all(torch.equal(c, p) for c, p in zip(critic, trainer.optimizer.param_groups[1]["params"]))

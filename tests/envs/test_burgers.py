@@ -5,9 +5,9 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from ks_torchrl.agents.ddpg import make_env
+from ks_torchrl.envs import make_env
 from ks_torchrl.agents.linear import LinearModel, LQRPolicy
-from ks_torchrl.config import RecipeError, load_config
+from ks_torchrl.pipeline.config import RecipeError, load_config
 from ks_torchrl.envs import BurgersEnv, SYSTEMS, System, get_system, register_system
 from ks_torchrl.envs.burgers import burgers_solver, settled_states
 

@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
-from ks_torchrl import solutions
+from ks_torchrl.solver import solutions
 from ks_torchrl.envs import AttractorBank, KuramotoSivashinskyEnv, rms_distance
 
 

@@ -3,8 +3,7 @@ import math
 import pytest
 import torch
 
-from ks_torchrl.envs.rewards import (NegativeDistance, NegativeLogDistance, NegativeSquaredDistance,
-                                     WithActionCost, WithDistanceCost, rms_distance)
+from ks_torchrl.plant import NegativeDistance, NegativeLogDistance, NegativeSquaredDistance, WithActionCost, WithDistanceCost, rms_distance
 
 
 def test_rms_distance_is_the_l2_norm_independent_of_n():

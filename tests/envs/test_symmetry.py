@@ -1,8 +1,8 @@
 """The reflection v(x) -> -v(-x): a symmetry of the forced KS plant, its actuators, sensors and targets."""
 import torch
 
-from ks_torchrl import solutions
-from ks_torchrl.envs.symmetry import reflect, reflect_actions, reflect_readings
+from ks_torchrl.solver import solutions
+from ks_torchrl.plant.symmetry import reflect, reflect_actions, reflect_readings
 from ks_torchrl.solver import GaussianActuators, PointSensors, ks_solver
 
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from ks_torchrl import solutions
+from ks_torchrl.solver import solutions
 from ks_torchrl.solver import ks_solver
 from ks_torchrl.solver.newton import leading_eigenvalues, newton_solve
 

@@ -3,9 +3,10 @@ import pytest
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
 
-from ks_torchrl.agents.ddpg import make_buffer, make_env
-from ks_torchrl.config import load_config
-from ks_torchrl.envs.symmetry import reflect, reflect_actions, reflect_readings
+from ks_torchrl.agents.ddpg import make_buffer
+from ks_torchrl.envs import make_env
+from ks_torchrl.pipeline.config import load_config
+from ks_torchrl.plant.symmetry import reflect, reflect_actions, reflect_readings
 from ks_torchrl.transforms import ReflectionAugmentation
 
 
@@ -69,7 +70,7 @@ def test_share_of_mirrored_rows_and_priorities_of_the_stored_rows():
 
 
 def test_training_with_mirrored_samples_runs(tmp_path):
-    from ks_torchrl.train import train
+    from ks_torchrl.pipeline.train import train
 
     result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "buffer.reflect=0.5"], log=lambda *a: None)
     assert result["updates"] > 0 and result["n"] == 3
@@ -80,7 +81,7 @@ def test_recipe_key_wires_the_buffer_and_bad_values_fail():
     assert plain is None or len(plain) == 0
     transform = make_buffer(load_config("smoke", ["buffer.reflect=0.5"]))._transform[0]
     assert isinstance(transform, ReflectionAugmentation) and transform.p == 0.5
-    from ks_torchrl.config import RecipeError
+    from ks_torchrl.pipeline.config import RecipeError
     with pytest.raises(RecipeError, match="buffer.reflect=1.5"):
         load_config("E2", ["buffer.reflect=1.5"])
     with pytest.raises(RecipeError, match="env.system=ks"):

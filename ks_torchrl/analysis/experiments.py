@@ -1,6 +1,6 @@
 r"""The paper's experiments (section 5) and the baseline comparisons, as data; :mod:`figures` draws them.
 
-Every closed-loop experiment goes through :func:`ks_torchrl.evaluate.run_policy`, the harness of
+Every closed-loop experiment goes through :func:`ks_torchrl.pipeline.evaluate.run_policy`, the harness of
 ``ks-torchrl evaluate``: the same env, initial conditions (evaluation attractor bank, env seed
 12345) and observation pipeline for every controller. Controllers (:func:`make_controller`):
 
@@ -24,11 +24,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 
-from . import solutions
-from .agents.linear import LinearModel, LQGPolicy, LQRPolicy
-from .envs import FixedState, PerturbedState, get_system, spectral
-from .evaluate import load_policy, run_policy, summarise
-from .solver import ks_solver
+from ..solver import solutions
+from ..agents.linear import LinearModel, LQGPolicy, LQRPolicy
+from ..envs import FixedState, PerturbedState, get_system, spectral
+from ..pipeline.evaluate import load_policy, run_policy, summarise
+from ..solver import ks_solver
 
 CONTROLLERS = ("ddpg", "lqr", "lqg", "none")
 PHASE_SPACE_NAMES = ("E0", "E1", "E2", "E3", "TW1", "TW2")

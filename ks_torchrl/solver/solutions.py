@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from .solver import SpectralSolver, ks_solver
-from .solver.newton import leading_eigenvalues, newton_solve, residual_norm
+from .newton import leading_eigenvalues, newton_solve, residual_norm
 
 SHIPPED = "solutions_L22_N64.npz"
 NAMES = ("E1", "E2", "E3", "TW1", "TW2")
@@ -132,7 +132,7 @@ def load(L: float = 22.0, N: int = 64) -> dict:
     """
     if abs(L - 22.0) > 1e-12:
         raise ValueError(f"invariant solutions are shipped for L = 22 only, got L = {L!r}; "
-                         "compute others with ks_torchrl.solutions.search(ks_solver(L=...))")
+                         "compute others with ks_torchrl.solver.solutions.search(ks_solver(L=...))")
     with resources.files("ks_torchrl.data").joinpath(SHIPPED).open("rb") as fh:
         data = np.load(fh)
         out = {str(name): (resample(v, N), float(c))

@@ -10,10 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-RECIPE_DIR = Path(__file__).resolve().parent.parent / "recipes"
+from ..envs.systems import SYSTEMS
+
+RECIPE_DIR = Path(__file__).resolve().parents[2] / "recipes"
 
 
 @dataclass
@@ -131,6 +134,7 @@ class LoggerConfig:
     wandb_mode: str = "offline"         # offline | online
     project: str = "ks_torchrl"
     log_every: int = 1                  # collector batches
+    progress_every_s: float = 30.0      # a progress line this often when stdout is not a terminal (0: none)
 
 
 @dataclass
@@ -233,8 +237,6 @@ def validate(cfg: DictConfig) -> None:
         if value not in valid:
             raise RecipeError(f"{key}={value!r} is not valid; valid values: {', '.join(map(str, valid))}")
 
-    from .envs.systems import SYSTEMS
-
     choice("env.system", cfg.env.system, sorted(SYSTEMS))
     choice("env.target", cfg.env.target, SYSTEMS[cfg.env.system].targets)
     choice("env.reward", cfg.env.reward, ("distance", "squared_distance", "log_distance"))
@@ -246,8 +248,6 @@ def validate(cfg: DictConfig) -> None:
     if not (device == "cpu" or device.startswith("cuda")):
         raise RecipeError(f"env.device={device!r} is not valid; valid values: cpu, cuda, cuda:<index>")
     if device.startswith("cuda"):
-        import torch
-
         if not torch.cuda.is_available():
             raise RecipeError(f"env.device={device!r} but CUDA is not available on this machine")
     choice("collector.backend", cfg.collector.backend, ("process", "ray"))

@@ -1,6 +1,6 @@
 """Figures and tables of the paper's results section, with the LQR/LQG baselines (``ks-torchrl figures``).
 
-:func:`make_figures` runs the experiments of :mod:`ks_torchrl.experiments` and writes, under
+:func:`make_figures` runs the experiments of :mod:`ks_torchrl.analysis.experiments` and writes, under
 ``out``, PNG figures and ``summary.json`` / ``summary.csv``. Signed fields use the diverging
 ``RdBu_r`` colour map centred at 0; times are in the KS time unit.
 """
@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import experiments as X  # noqa: E402
-from . import solutions  # noqa: E402
+from ..solver import solutions  # noqa: E402
 
 EXPERIMENTS = ("uncontrolled", "closed_loop", "transitions", "robustness", "baselines", "noise_delay", "time_ecdf",
                "summary")
@@ -182,7 +182,7 @@ def fig_noise_delay(study: dict, target: str, out: Path) -> str:
 def fig_time_ecdf(study: dict, target: str, out: Path, t_end: float = 100.0, within: float = 20.0) -> str:
     """Distribution of the per-start time to target: for each controller, the share of the starts
     reached (and held) by time t. Starts never reached stay above the curve's end."""
-    from .evaluate import wilson_interval
+    from ..pipeline.evaluate import wilson_interval
 
     fig, ax = plt.subplots(figsize=(8, 5))
     for name, s in study.items():

@@ -10,28 +10,18 @@ time from which it stays below (``None`` for a failure).
 from __future__ import annotations
 
 import math
+from importlib import resources
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 
-from .agents.ddpg import EVAL_BANK_SEED, FRESH_BANK_SEED, VALIDATION_BANK_SEED, make_actor_critic, make_env
+from ..agents.ddpg import make_actor_critic
+from ..envs.make import make_env
+from ..envs.systems import get_system
 from .checkpoint import POLICY_FORMAT, load_checked
 from .config import saved_config
-
-
-#: Attractor banks a policy can be evaluated on (``ks-torchrl evaluate bank=``): the evaluation bank
-#: (the reported figures), the validation bank (model and recipe selection) and a fresh bank that no
-#: training, validation or evaluation run draws from.
-BANKS = {"evaluation": EVAL_BANK_SEED, "validation": VALIDATION_BANK_SEED, "fresh": FRESH_BANK_SEED}
-
-
-def bank_seed_of(name: str) -> int:
-    """Seed of the attractor bank called ``name`` (a key of :data:`BANKS`)."""
-    if name not in BANKS:
-        raise ValueError(f"unknown bank {name!r}; valid banks: {', '.join(BANKS)}")
-    return BANKS[name]
 
 
 def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> list:
@@ -58,10 +48,15 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     :class:`SwitchOn`). A policy with a ``make_tensordict_primer`` method (LQG, TorchRL's
     recurrent modules) gets its primer appended to the env.
     """
-    control_dt = cfg.env.control_interval * 0.05
-    steps = int(math.ceil(t_end / control_dt))
-    env = env or make_env(cfg, batch=n, train=False, initial=initial, horizon=steps + 1, seed=seed,
-                          include_state=True, divergence_threshold=1e6, bank_seed=bank_seed)
+    if env is None:
+        env = make_env(cfg, batch=n, train=False, initial=initial, seed=seed, include_state=True,
+                       divergence_threshold=1e6, bank_seed=bank_seed)
+        control_dt = env.base_env.control_dt
+        steps = int(math.ceil(t_end / control_dt))
+        env.base_env.horizon = steps + 1   # no truncation before t_end
+    else:
+        control_dt = env.base_env.control_dt
+        steps = int(math.ceil(t_end / control_dt))
     if hasattr(policy, "make_tensordict_primer"):
         env = env.append_transform(policy.make_tensordict_primer())
     if control_from > 0:
@@ -167,8 +162,6 @@ def validation_score(cfg: DictConfig, actor, bank_seed: int) -> tuple:
 
 def shipped_policy(name: str):
     """Path of the policy shipped for target ``name`` (E1, E2, E3), or ``None``."""
-    from importlib import resources
-
     path = resources.files("ks_torchrl.data").joinpath("policies", f"{name}.pt")
     return Path(str(path)) if path.is_file() else None
 
@@ -181,8 +174,6 @@ def load_policy(path, target: str | None = None):
     ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
     cfg = saved_config(ckpt["config"])
     if target is not None:
-        from .envs.systems import get_system
-
         valid = get_system(cfg.env.system).targets
         if target not in valid:
             raise ValueError(f"unknown target {target!r} for system {cfg.env.system!r}; valid: {', '.join(valid)}")

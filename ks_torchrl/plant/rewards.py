@@ -1,15 +1,8 @@
-"""Distances and rewards between a state and a target."""
+"""Rewards ``reward(state, action, distance) -> (*batch, 1)`` of the env, on the distance of
+:mod:`~ks_torchrl.plant.objectives`."""
 from __future__ import annotations
 
-import torch
-
-
-def rms_distance(state: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    r"""RMS over the grid of :math:`v - v_{target}`: :math:`d = \|v - v_T\|_2 / \sqrt{N}`, shape ``(*batch, 1)``.
-
-    This is the :math:`L^2` norm :math:`(\frac1L\int (v - v_T)^2 dx)^{1/2}` of the field, independent of N.
-    """
-    return (state - target).pow(2).mean(-1, keepdim=True).sqrt()
+from .objectives import REWARD_EPS, log_distance
 
 
 class NegativeDistance:
@@ -23,17 +16,13 @@ class NegativeDistance:
 
 
 class NegativeSquaredDistance:
-    """Reward ``-scale * d^2 - action_cost * |a|^2 / n_actuators`` (a quadratic LQR-like cost)."""
+    """Reward ``-scale * d^2`` (a quadratic LQR-like cost; add :class:`WithActionCost` for the actuation)."""
 
-    def __init__(self, scale: float = 1.0, action_cost: float = 0.0):
+    def __init__(self, scale: float = 1.0):
         self.scale = float(scale)
-        self.action_cost = float(action_cost)
 
     def __call__(self, state, action, distance):
-        cost = self.scale * distance**2
-        if self.action_cost:
-            cost = cost + self.action_cost * action.pow(2).mean(-1, keepdim=True).to(cost.dtype)
-        return -cost
+        return -self.scale * distance**2
 
 
 class NegativeLogDistance:
@@ -43,12 +32,12 @@ class NegativeLogDistance:
     :math:`d = 1`, where :math:`-d` has the same slope everywhere.
     """
 
-    def __init__(self, scale: float = 1.0, eps: float = 0.01):
+    def __init__(self, scale: float = 1.0, eps: float = REWARD_EPS):
         self.scale = float(scale)
         self.eps = float(eps)
 
     def __call__(self, state, action, distance):
-        return -self.scale * torch.log(distance + self.eps)
+        return -self.scale * log_distance(distance, self.eps)
 
 
 class WithActionCost:

@@ -1,7 +1,7 @@
 r"""Open-loop optimal control through the differentiable solver: what full knowledge can reach.
 
 A reference for the learned controllers, not a controller: from the same starts as
-:func:`~ks_torchrl.evaluate.evaluate_policy` (the evaluation attractor bank, same seed), it
+:func:`~ks_torchrl.pipeline.evaluate.evaluate_policy` (the evaluation attractor bank, same seed), it
 optimises the whole actuation sequence :math:`a_{k} = b \tanh\theta_{k}` (one amplitude vector
 per control interval, :math:`|a_i| \le b`, the env's bound) for ``horizon`` time units, knowing
 the full initial state and the model. The objective is
@@ -27,35 +27,17 @@ import time as _time
 import torch
 from omegaconf import DictConfig
 
-from .agents.ddpg import make_env
-
-
-def first_hit_times(distance: torch.Tensor, dt: float, threshold: float) -> list:
-    """Per row of ``distance`` (value after control step 1, 2, ...), the first time below ``threshold``."""
-    out = []
-    for row in distance < threshold:
-        idx = torch.nonzero(row).reshape(-1)
-        out.append(float((int(idx[0]) + 1) * dt) if idx.numel() else None)
-    return out
-
-
-OBJECTIVES = ("log_distance", "soft_time")
-
-
-def soft_time(d: torch.Tensor, success_distance: float = 0.1, tau: float = 0.25) -> torch.Tensor:
-    r"""The minimum-time surrogate: the mean of :math:`\sigma((\log d - \log d_s)/\tau)` over the
-    distances ``d`` (a smooth count of the control steps spent above the success distance
-    :math:`d_s`) plus a tenth of the mean :math:`\log(d + 10^{-3})`, for a gradient far from the target."""
-    return torch.sigmoid((torch.log(d) - math.log(success_distance)) / tau).mean() + 0.1 * torch.log(d + 1e-3).mean()
+from ..envs.make import make_env
+from ..pipeline.evaluate import run_policy
+from ..plant import OBJECTIVES, closed_loop, first_hit_times
+from ..plant import objective as objective_value
 
 
 def closed_loop_actions(cfg: DictConfig, policy, n: int, horizon: float, seed: int = 12345) -> dict:
     """A controller's own actions over ``horizon`` from the same ``n`` starts as
-    :func:`open_loop_optimal` (and :func:`~ks_torchrl.evaluate.evaluate_policy`): ``action``
+    :func:`open_loop_optimal` (and :func:`~ks_torchrl.pipeline.evaluate.evaluate_policy`): ``action``
     ``(n, K, n_actuators)`` and its first-hit times ``time_to_target``, to warm-start the
     optimiser so that its reference is at least as good as the controller on every start."""
-    from .evaluate import run_policy
-
     res = run_policy(cfg, policy, n, horizon, seed=seed)
     dt = float(res["time"][1] - res["time"][0])
     return {"action": res["action"].double(),
@@ -92,7 +74,7 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
     from the target.
 
     Examples:
-        >>> from ks_torchrl.config import load_config
+        >>> from ks_torchrl.pipeline.config import load_config
         >>> from ks_torchrl.envs import PerturbedState, get_system
         >>> cfg = load_config("E2")
         >>> near = PerturbedState(get_system("ks").target_state("E2"), amplitude=0.3, max_mode=8)
@@ -108,55 +90,50 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
     env = make_env(cfg, batch=n, train=False, initial=initial, seed=seed, include_state=True,
                    divergence_threshold=1e6)
     env.reset()
-    base = env.base_env
-    solver, actuators, target = base.solver, base.actuators, base.target
-    v0 = base._state.detach().clone()   # the solver's own dtype; the TensorDict's "state" is float32
-    dt = base.control_dt
+    plant = env.base_env.plant
+    v0 = env.base_env.state   # the solver's own dtype; the TensorDict's "state" is float32
+    dt = plant.control_dt
     K = int(math.ceil(horizon / dt))
-    theta = torch.zeros(n, K, actuators.n_actuators, dtype=solver.dtype, device=v0.device)
+    theta = torch.zeros(n, K, plant.n_actuators, dtype=plant.dtype, device=v0.device)
     if warm_start is not None:
-        a = torch.as_tensor(warm_start, dtype=solver.dtype, device=v0.device)
-        if a.dim() != 3 or a.shape[0] != n or a.shape[2] != actuators.n_actuators:
-            raise ValueError(f"open_loop_optimal: warm_start must have shape ({n}, K, {actuators.n_actuators}), "
+        a = torch.as_tensor(warm_start, dtype=plant.dtype, device=v0.device)
+        if a.dim() != 3 or a.shape[0] != n or a.shape[2] != plant.n_actuators:
+            raise ValueError(f"open_loop_optimal: warm_start must have shape ({n}, K, {plant.n_actuators}), "
                              f"got {tuple(a.shape)}")
         k = min(K, a.shape[1])
-        ratio = (a[:, :k] / base.action_bound).clamp(-1 + 1e-6, 1 - 1e-6)
+        ratio = (a[:, :k] / plant.action_bound).clamp(-1 + 1e-6, 1 - 1e-6)
         theta[:, :k] = torch.atanh(ratio)
     theta.requires_grad_(True)
-    log_ds = math.log(cfg.eval.success_distance)
     opt = torch.optim.Adam([theta], lr=lr)
     best = [None] * n
-    history = []
+    history, skipped = [], 0
     t0 = _time.perf_counter()
     for it in range(iters):
-        action = base.action_bound * torch.tanh(theta)
-        v, distances = v0, []
-        for k in range(K):
-            v = solver.advance(v, base.control_interval, actuators.forcing(action[:, k]))
-            distances.append((v - target).pow(2).mean(-1).sqrt())
-        d = torch.stack(distances, 1)
-        log_d = torch.log(d + 1e-3)
-        if objective == "soft_time":
-            loss = soft_time(d, cfg.eval.success_distance, tau)
-        else:
-            loss = log_d.mean()
+        action = plant.action_bound * torch.tanh(theta)
+        d = closed_loop(plant, v0, K, actions=action, grad=True).distances[:, 1:]
+        hits = first_hit_times(d.detach(), dt, cfg.eval.success_distance)   # a NaN row hits nothing
+        best = [h if b is None else (b if h is None else min(b, h)) for b, h in zip(best, hits)]
+        loss = objective_value(objective, d, cfg.eval.success_distance, tau)
         opt.zero_grad()
-        loss.backward()
+        if torch.isfinite(loss):
+            loss.backward()
+        if not (torch.isfinite(loss) and torch.isfinite(theta.grad).all()):
+            skipped += 1   # a blown-up iterate or gradient: no step; the best times so far stand
+            opt.zero_grad()
+            continue
         opt.step()
         history.append(float(loss.detach()))
-        hits = first_hit_times(d.detach(), dt, cfg.eval.success_distance)
-        best = [h if b is None else (b if h is None else min(b, h)) for b, h in zip(best, hits)]
         if log is not None and (it % 50 == 0 or it == iters - 1):
             log(f"iteration {it}: objective {history[-1]:.3f}, reached {sum(b is not None for b in best)}/{n}, "
-                f"{_time.perf_counter() - t0:.0f} s")
+                f"{_time.perf_counter() - t0:.0f} s" + (f", {skipped} non-finite iterates skipped" if skipped else ""))
     d = d.detach()
     within = [b is not None and b <= cfg.eval.success_within for b in best]
     return {"target": cfg.env.target, "n": n, "horizon": K * dt, "iters": iters, "lr": lr, "objective_name": objective,
             "warm_start": warm_start is not None,
             "within": int(sum(within)), "reached": int(sum(b is not None for b in best)),
             "time_to_target": best, "final_distance": d[:, -1].tolist(), "min_distance": d.min(1).values.tolist(),
-            "mean_action_norm": float(action.detach().norm(dim=-1).mean()), "objective": history,
+            "mean_action_norm": float(action.detach().norm(dim=-1).mean()), "objective": history, "skipped": skipped,
             "wall_s": _time.perf_counter() - t0}
 
 
-__all__ = ["OBJECTIVES", "closed_loop_actions", "first_hit_times", "open_loop_optimal", "per_start_ratios"]
+__all__ = ["closed_loop_actions", "open_loop_optimal", "per_start_ratios"]

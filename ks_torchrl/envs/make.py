@@ -1,0 +1,84 @@
+"""The env of a recipe: its system's TorchRL env with the observation pipeline, and the banks of starts.
+
+:func:`make_env` is what the trainers, the evaluation, the optimiser and the benchmarks build
+their envs with; ``cfg`` is a recipe (:mod:`ks_torchrl.pipeline.config`), read as a mapping.
+"""
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+from torchrl.envs import CatFrames, Compose, DoubleToFloat, InitTracker, RewardSum, StepCounter, TransformedEnv
+
+from ..plant.initial import Mixture, PerturbedState
+from ..plant.rewards import REWARDS, WithActionCost, WithDistanceCost
+from ..transforms import ObservationDelay, SensorNoise
+from .systems import get_system
+
+#: Seeds of the attractor banks: training, evaluation and validation (model selection during
+#: training) draw from disjoint runs; the fresh bank is used by none of them (a check outside every bank).
+TRAIN_BANK_SEED, EVAL_BANK_SEED, VALIDATION_BANK_SEED, FRESH_BANK_SEED = 0, 1, 2, 3
+
+
+def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, initial=None,
+             horizon: int | None = None, seed: int | None = None, include_state: bool | None = None,
+             divergence_threshold: float | None = None, bank_seed: int | None = None) -> TransformedEnv:
+    """The env of the recipe's system (``env.system``, see :mod:`ks_torchrl.envs.systems`) with its
+    observation pipeline (noise, delay, history) and trackers."""
+    e = cfg.env
+    scale = e.reward_scale
+    reward = REWARDS[e.reward](scale)
+    if e.action_cost > 0:
+        reward = WithActionCost(reward, scale * e.action_cost)
+    if e.distance_cost > 0:
+        reward = WithDistanceCost(reward, scale * e.distance_cost)
+    system = get_system(e.system)
+    if initial is None:
+        if bank_seed is None:
+            bank_seed = TRAIN_BANK_SEED if train else EVAL_BANK_SEED
+        bank = system.initial_bank(bank_seed, e.scheme)
+        initial = bank
+        if train and e.near_target_fraction > 0:
+            near = PerturbedState(system.target_state(e.target), amplitude=e.near_target_rms, max_mode=8)
+            initial = Mixture([bank, near], [1 - e.near_target_fraction, e.near_target_fraction])
+    if include_state is None:
+        include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
+                         or cfg.network.actor_key == "state")
+    # solver options reach the env only when set, so registered envs without them keep working
+    solver_options = {k: e[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False))
+                      if e[k] != default}
+    base = system.env_class(
+        target=e.target, batch_size=(batch or e.num_envs,), device=e.device, scheme=e.scheme,
+        dtype=getattr(torch, e.dtype), control_interval=e.control_interval, horizon=horizon or e.horizon,
+        initial=initial, reward=reward, actuator_normalisation=e.actuator_normalisation,
+        action_bound=e.action_bound, include_state=include_state,
+        divergence_threshold=e.divergence_threshold if divergence_threshold is None else divergence_threshold,
+        divergence_penalty=e.divergence_penalty, **solver_options)
+    transforms = [InitTracker(), StepCounter(), RewardSum()]
+    if include_state and e.dtype == "float64":
+        transforms.append(DoubleToFloat(in_keys=["state"]))  # networks are float32
+    if e.sensor_noise > 0:
+        transforms.append(SensorNoise(e.sensor_noise, seed=cfg.seed + 1000 + (0 if train else 1)))
+    if e.observation_delay > 0:
+        transforms.append(ObservationDelay(e.observation_delay))
+    if e.frame_stack > 1:
+        transforms.append(CatFrames(e.frame_stack, dim=-1, in_keys=["observation"], out_keys=["observation"]))
+    env = TransformedEnv(base, Compose(*transforms))
+    env.set_seed(cfg.seed if seed is None else seed)
+    return env
+
+
+#: Attractor banks a policy can be evaluated on (``ks-torchrl evaluate bank=``): the evaluation bank
+#: (the reported figures), the validation bank (model and recipe selection) and a fresh bank that no
+#: training, validation or evaluation run draws from.
+BANKS = {"evaluation": EVAL_BANK_SEED, "validation": VALIDATION_BANK_SEED, "fresh": FRESH_BANK_SEED}
+
+
+def bank_seed_of(name: str) -> int:
+    """Seed of the attractor bank called ``name`` (a key of :data:`BANKS`)."""
+    if name not in BANKS:
+        raise ValueError(f"unknown bank {name!r}; valid banks: {', '.join(BANKS)}")
+    return BANKS[name]
+
+
+__all__ = ["BANKS", "EVAL_BANK_SEED", "FRESH_BANK_SEED", "TRAIN_BANK_SEED", "VALIDATION_BANK_SEED", "bank_seed_of",
+           "make_env"]

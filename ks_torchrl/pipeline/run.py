@@ -1,0 +1,89 @@
+"""The run folder: one object for what a training run writes, shared by every trainer.
+
+``runs/<name>/`` holds ``config.yaml`` (the resolved recipe), ``checkpoints/latest.pt`` (what a
+resume needs), ``policy.pt`` (the final actor and critic), ``policy_best.pt`` (the best on the
+validation bank so far), ``eval.json`` (the evaluation at the end) and the logger's files.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers import CSVLogger, TensorboardLogger, WandbLogger
+
+from ..envs.make import VALIDATION_BANK_SEED
+from .checkpoint import git_commit, save_atomic, save_policy_file
+from .evaluate import validation_score
+
+CHECKPOINT = Path("checkpoints") / "latest.pt"
+
+
+class RunFolder:
+    """Files of one run: policies, the best validation so far, the checkpoint path, ``eval.json``.
+
+    Examples:
+        >>> import tempfile
+        >>> from ks_torchrl.pipeline.config import load_config
+        >>> cfg = load_config("smoke", [f"run_dir={tempfile.mkdtemp()}"])
+        >>> run = RunFolder.new(cfg)
+        >>> (run.path / "config.yaml").is_file(), run.path.name
+        (True, 'smoke')
+    """
+
+    def __init__(self, path, cfg: DictConfig, best_score=None):
+        self.path, self.cfg = Path(path), cfg
+        self.best_score = best_score   # (successes, -mean final distance) of the best validation so far
+        self.commit = git_commit()     # of the code that writes the files
+
+    @classmethod
+    def new(cls, cfg: DictConfig) -> "RunFolder":
+        """A fresh folder ``<run_dir>/<name>`` (``<name>-2``, ... if taken) with ``config.yaml``."""
+        root = Path(cfg.run_dir)
+        path, k = root / cfg.name, 1
+        while path.exists():
+            k += 1
+            path = root / f"{cfg.name}-{k}"
+        path.mkdir(parents=True)
+        OmegaConf.save(cfg, path / "config.yaml")
+        return cls(path, cfg)
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.path / CHECKPOINT
+
+    def save_policy(self, actor, critic, frames: int, updates: int, name: str = "policy.pt") -> Path:
+        return save_policy_file(self.path / name, self.cfg, actor, critic, self.commit, frames, updates)
+
+    def save_checkpoint(self, state: dict) -> Path:
+        save_atomic(state, self.checkpoint)
+        return self.checkpoint
+
+    def validate(self, actor, critic, frames: int, updates: int) -> dict:
+        """The deterministic ``actor`` on the validation bank; a new best is saved as ``policy_best.pt``."""
+        score, metrics = validation_score(self.cfg, actor, VALIDATION_BANK_SEED)
+        if self.best_score is None or tuple(score) > tuple(self.best_score):
+            self.best_score = score
+            self.save_policy(actor, critic, frames, updates, "policy_best.pt")
+        return metrics
+
+    def write_eval(self, result: dict) -> dict:
+        (self.path / "eval.json").write_text(json.dumps(result, indent=1))
+        return result
+
+    def make_logger(self):
+        """TorchRL's logger of ``logger.backend`` writing into the folder (``None`` for ``none``);
+        wandb runs offline unless ``logger.wandb_mode=online``."""
+        cfg = self.cfg
+        backend = cfg.logger.backend
+        if backend == "none":
+            return None
+        if backend == "csv":
+            return CSVLogger(exp_name=cfg.name, log_dir=str(self.path))
+        if backend == "tensorboard":
+            return TensorboardLogger(exp_name=cfg.name, log_dir=str(self.path))
+        return WandbLogger(exp_name=cfg.name, offline=cfg.logger.wandb_mode != "online", save_dir=str(self.path),
+                           project=cfg.logger.project, mode=cfg.logger.wandb_mode)
+
+
+__all__ = ["CHECKPOINT", "RunFolder"]

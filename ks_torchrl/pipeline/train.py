@@ -1,0 +1,420 @@
+"""Training, read top to bottom: ``ks-torchrl train recipe=E2 key=value ...`` (``make train TARGET=E2``).
+
+recipe -> run folder -> parts (env, actor and critic, exploration, buffer, loss, optimizer,
+logger; each a ``make_*`` of :mod:`ks_torchrl.agents.ddpg` or :mod:`ks_torchrl.envs`) -> one
+update function -> the loop (collect, check, store, update, adapt the noise, validate, log,
+checkpoint) -> the final policy -> the evaluation. ``loss.algorithm=apg`` trains the same actor
+by :class:`~ks_torchrl.agents.apg.APG` through the plant's closed loop instead, and
+``apg.finetune=true`` ends a DDPG/TD3 run with it (the DDPG policies are kept as
+``policy_ddpg.pt`` and ``policy_ddpg_best.pt``). What a run writes: :mod:`ks_torchrl.pipeline.run`.
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import sys
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+from tensordict.nn import CudaGraphModule
+from tqdm import tqdm
+
+from ..agents.apg import APG
+from ..agents.ddpg import (buffer_capacity, make_actor_critic, make_buffer, make_collector, make_exploration,
+                           make_optimizer)
+from ..agents.losses import make_loss, stored_keys
+from ..agents.nstep import NStepReturns
+from ..envs.make import make_env
+from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, CheckpointError, load_checked, restore_training_state,
+                         training_state)
+from .config import load_config, saved_config
+from .evaluate import evaluate_policy, load_policy
+from .run import RunFolder
+
+
+def setup(cfg: DictConfig) -> None:
+    """What every trainer does first: the recipe's threads and the global seed."""
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+
+
+def check_finite(batch) -> None:
+    """NaNs and infs never enter the replay buffer: refuse the batch and name the keys."""
+    bad = [k for k, v in batch.items(True, True) if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise FloatingPointError(f"non-finite values in collected keys {bad}; the batch was not stored")
+
+
+def make_update(cfg: DictConfig, loss, optimizer):
+    """The one gradient update ``update(sample, actor_on) -> (critic loss, actor loss)``.
+
+    Critic and actor losses, backward, gradient clip and Adam step on one replay sample. TD3's
+    delayed actor is written where it happens: on a critic-only update (``actor_on=False``) the
+    actor gets no gradient, so Adam leaves it (its momentum included) alone.
+
+    ``compile=true`` compiles the loss module's forward and backward (one graph each: the
+    TensorDict and parameter bookkeeping of DDPGLoss is traced away); the fused Adam step, the
+    foreach clip and the soft update stay eager, one kernel each already (compiling them too broke
+    the graph twice and measured slower, docs/performance.md). ``cudagraphs=true`` wraps the whole
+    update in tensordict's ``CudaGraphModule`` (one graph per ``actor_on``, capturable Adam), as
+    TorchRL's sota-implementations do; without CUDA it passes through.
+    """
+    loss_forward = torch.compile(loss) if cfg.compile else loss
+    actor_params = list(loss.actor_network_params.flatten_keys().values(True, True))
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    critic_key = "loss_qvalue" if cfg.loss.algorithm == "td3" else "loss_value"
+
+    def update(sample, actor_on: bool):
+        out = loss_forward(sample)
+        critic_loss, actor_loss = out[critic_key], out["loss_actor"]
+        optimizer.zero_grad(set_to_none=True)
+        (critic_loss + (actor_loss if actor_on else 0.0 * actor_loss)).backward()
+        if not actor_on:
+            for p in actor_params:
+                p.grad = None
+        torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
+        optimizer.step()
+        return critic_loss.detach(), actor_loss.detach()
+
+    if not cfg.cudagraphs:
+        return update
+
+    def as_tensordict(sample, actor_on: bool) -> TensorDict:
+        critic_loss, actor_loss = update(sample, actor_on)
+        return TensorDict(critic=critic_loss, actor=actor_loss, td_error=sample.get("td_error").detach())
+
+    graphs = {flag: CudaGraphModule(functools.partial(as_tensordict, actor_on=flag), in_keys=[], out_keys=[], warmup=5,
+                                    device=cfg.env.device) for flag in (True, False)}
+
+    def graphed(sample, actor_on: bool):
+        # the graph works on its own copy of the sample: hand the TD errors back for the priorities
+        out = graphs[actor_on](sample).clone()
+        sample.set("td_error", out["td_error"])
+        return out["critic"], out["actor"]
+
+    return graphed
+
+
+class Trainer:
+    """DDPG or TD3 from a recipe: the parts, the loop, and the checkpoint's content."""
+
+    def __init__(self, cfg: DictConfig, run, log=print):
+        self.cfg, self.log = cfg, log
+        self.run = run if isinstance(run, RunFolder) else RunFolder(run, cfg)
+        setup(cfg)
+        # with collector workers, this env only gives the specs of one worker's env to the policy
+        workers = cfg.collector.num_workers
+        self.env = make_env(cfg, batch=cfg.env.num_envs // workers if workers > 0 else None)
+        self.actor, self.critic = make_actor_critic(cfg, self.env)
+        self.explorer = make_exploration(cfg, self.actor, self.env)
+        self.param_noise = self.explorer[0] if cfg.exploration.param_noise else None
+        self.ou = self.explorer[-1] if cfg.exploration.ou_sigma > 0 else None
+        self.buffer = make_buffer(cfg)
+        self.loss, self.target_update = make_loss(cfg, self.actor, self.critic, self.env)
+        self.optimizer = make_optimizer(cfg, self.loss)
+        self.update_fn = make_update(cfg, self.loss, self.optimizer)
+        self.n_step = NStepReturns(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else None
+        self.stored_keys = stored_keys(self.loss, cfg.loss.n_steps)   # what a buffer row holds: what the loss reads
+        self.logger = self.run.make_logger()
+        self.frames = self.updates = self.batches = 0
+
+    # -- checkpoints -----------------------------------------------------------------------------
+    def _parts(self) -> dict:
+        return {"loss": self.loss, "actor": self.actor, "critic": self.critic, "optimizer": self.optimizer,
+                "explorer": self.explorer}
+
+    def _generators(self) -> dict:
+        return {"param_noise": self.param_noise.generator if self.param_noise else None, "env": self.env.base_env.rng}
+
+    def state_dict(self) -> dict:
+        return training_state(self.cfg, {"frames": self.frames, "updates": self.updates, "batches": self.batches},
+                              self._parts(), self.buffer, self._generators(), self.run.best_score, self.run.commit)
+
+    def load_state_dict(self, ckpt: dict) -> None:
+        state = restore_training_state(ckpt, self._parts(), self.buffer, buffer_capacity(self.cfg), self._generators())
+        self.frames, self.updates, self.batches = state["frames"], state["updates"], state["batches"]
+        self.run.best_score = state["best_score"]
+
+    def save_checkpoint(self) -> Path:
+        return self.run.save_checkpoint(self.state_dict())
+
+    def save_policy(self, name: str = "policy.pt") -> Path:
+        return self.run.save_policy(self.actor, self.critic, self.frames, self.updates, name)
+
+    def validate(self) -> dict:
+        return self.run.validate(self.actor, self.critic, self.frames, self.updates)
+
+    # -- updates ---------------------------------------------------------------------------------
+    def update(self) -> dict:
+        """``optim.updates_per_batch`` updates, each on a fresh sample; TD3 updates its actor every
+        ``loss.td3_actor_every`` of them."""
+        cfg = self.cfg
+        every = cfg.loss.td3_actor_every if cfg.loss.algorithm == "td3" else 1
+        losses = []
+        with self._compiled_stance():
+            for _ in range(cfg.optim.updates_per_batch):
+                sample = self.buffer.sample()
+                losses.append(self.update_fn(sample, self.updates % every == 0))
+                if cfg.buffer.prioritized:
+                    self.buffer.update_tensordict_priority(sample)
+                self.target_update.step()
+                self.updates += 1
+        critic, actor = (torch.stack(column).mean() for column in zip(*losses))
+        return {"loss_critic": float(critic), "loss_actor": float(actor)}
+
+    def _compiled_stance(self):
+        """After the first compiled updates, skip the re-evaluation of Dynamo's guards.
+
+        Every update calls the compiled loss on a sample of the same keys, shapes and dtypes, with
+        the same modules, so the guards (about 260 us a call over the TensorDict and the
+        parameters, measured) can only pass; ``skip_guard_eval_unsafe`` still tells apart the
+        compiled entries that exist. Eager runs, and the first updates of a compiled run, keep
+        the default stance.
+        """
+        if not self.cfg.compile or self.updates < 2 * self.cfg.optim.updates_per_batch:
+            return contextlib.nullcontext()
+        return torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
+
+    # -- the loop ----------------------------------------------------------------------------------
+    def log_scalars(self, metrics: dict) -> None:
+        if self.logger is not None:
+            for key, value in metrics.items():
+                self.logger.log_scalar(key, value, step=self.frames)
+
+    def train(self) -> dict:
+        cfg = self.cfg
+        total = cfg.collector.total_frames
+        collector = make_collector(cfg, self.env, self.explorer, total_frames=max(total - self.frames, 1))
+        if cfg.collector.num_workers > 0:
+            collector.update_policy_weights_(self.explorer)   # workers start from the trainer's weights
+        next_checkpoint = (self.frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+        every_val = cfg.eval.every_frames
+        next_val = (self.frames // every_val + 1) * every_val if every_val > 0 else None
+        bar = tqdm(total=total, initial=self.frames, unit="frame", dynamic_ncols=True, file=sys.stderr, disable=None)
+        progress = Progress(self.log, cfg.logger.progress_every_s, total, bar.disable)
+        t0, frames0 = time.perf_counter(), self.frames
+        for batch in collector:
+            if self.frames >= total:
+                break
+            check_finite(batch)
+            metrics = {"reward": float(batch["next", "reward"].mean()), "distance": float(batch["next", "distance"].mean())}
+            done = batch["next", "done"].reshape(-1)
+            if bool(done.any()):
+                metrics["episode_final_distance"] = float(batch["next", "distance"].reshape(-1)[done].mean())
+            stored = batch if self.n_step is None else self.n_step(batch)   # (plants, time) -> n-step targets
+            self.buffer.extend(stored.reshape(-1).select(*self.stored_keys))
+            batch = batch.reshape(-1)
+            self.frames += batch.numel()
+            self.batches += 1
+            if self.ou is not None:
+                self.ou.step(batch.numel())
+            if self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size:
+                metrics.update(self.update())
+                if cfg.collector.num_workers > 0:
+                    collector.update_policy_weights_()
+            if self.param_noise is not None:
+                key = cfg.network.actor_key
+                metrics["param_noise_distance"] = self.param_noise.adapt(
+                    batch[key].reshape(-1, self.param_noise.n_plants, batch[key].shape[-1]))
+                metrics["param_noise_sigma"] = float(self.param_noise.sigma)
+            if next_val is not None and self.frames >= next_val:
+                metrics.update(self.validate())
+                next_val += every_val
+            metrics["updates"] = self.updates
+            metrics["frames_per_s"] = (self.frames - frames0) / (time.perf_counter() - t0 + 1e-9)
+            if self.batches % cfg.logger.log_every == 0:
+                self.log_scalars(metrics)
+            bar.update(batch.numel())
+            bar.set_postfix({k: f"{metrics[k]:.3g}" for k in ("reward", "distance", "loss_critic", "loss_actor")
+                             if k in metrics})
+            progress.report(self.frames, self.updates, metrics)
+            if self.frames >= next_checkpoint:
+                self.save_checkpoint()
+                next_checkpoint += cfg.checkpoint_every
+        bar.close()
+        collector.shutdown()
+        self.save_checkpoint()
+        self.save_policy()
+        return {"frames": self.frames, "updates": self.updates, "wall_s": time.perf_counter() - t0}
+
+
+class Progress:
+    """A progress line every ``every_s`` seconds when stdout is not a terminal (a log file, a
+    cluster job), where tqdm's bar is off: frames, updates/s and the last validation."""
+
+    def __init__(self, log, every_s: float, total: int, enabled: bool):
+        self.log, self.every_s, self.total, self.enabled = log, float(every_s), total, enabled and every_s > 0
+        self.t0 = self.last = time.perf_counter()
+        self.updates0 = None
+        self.validation = None
+
+    def report(self, frames: int, updates: int, metrics: dict) -> None:
+        if "val/successes" in metrics:
+            self.validation = f"{metrics['val/successes']} successes, mean final distance {metrics['val/final_distance']:.3f}"
+        if not self.enabled:
+            return
+        if self.updates0 is None:
+            self.updates0 = updates
+        now = time.perf_counter()
+        if now - self.last < self.every_s and frames < self.total:
+            return
+        self.last = now
+        rate = (updates - self.updates0) / max(now - self.t0, 1e-9)
+        self.log(f"frames {frames}/{self.total} ({100 * frames / self.total:.0f} %), {updates} updates, "
+                 f"{rate:.0f} updates/s, {now - self.t0:.0f} s; last validation: {self.validation or '-'}")
+
+
+class APGTrainer:
+    """``loss.algorithm=apg`` (or ``apg.finetune``): the recipe's actor trained by
+    :class:`~ks_torchrl.agents.apg.APG` through the closed loop of the recipe's plant, from starts
+    of its training bank; same validation and files as :class:`Trainer`.
+
+    Examples:
+        >>> import tempfile
+        >>> cfg = load_config("smoke", ["loss.algorithm=apg", "apg.iterations=2", "apg.batch=2",
+        ...                             "apg.horizon=1.0", "logger.backend=none"])
+        >>> stats = APGTrainer(cfg, tempfile.mkdtemp(), log=lambda *a: None).train()
+        >>> stats["iterations"]
+        2
+    """
+
+    def __init__(self, cfg: DictConfig, run, log=print):
+        # what it cannot model (sensor noise, delay, a state actor) is refused by the recipe check
+        self.cfg, self.log = cfg, log
+        self.run = run if isinstance(run, RunFolder) else RunFolder(run, cfg)
+        setup(cfg)
+        self.env = make_env(cfg, batch=cfg.apg.batch)          # its plant and its sampler: the training bank
+        self.actor, self.critic = make_actor_critic(cfg, self.env)
+        if cfg.apg.init:
+            ckpt = load_checked(cfg.apg.init, POLICY_FORMAT, required=("config", "actor", "critic"))
+            self.load_weights(ckpt["actor"], ckpt["critic"], f"apg.init={cfg.apg.init}")
+        a = cfg.apg
+        self.apg = APG(self.env.base_env.plant, self.actor.module, horizon=a.horizon, frames=cfg.env.frame_stack,
+                       objective=a.objective, action_cost=cfg.env.action_cost, success_distance=cfg.eval.success_distance,
+                       tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip)
+
+    def load_weights(self, actor_state: dict, critic_state: dict, source: str) -> None:
+        """Start from a controller trained otherwise (e.g. by DDPG): APG then fine-tunes its actor
+        through the closed loop; the critic is only kept for the policy file."""
+        try:
+            self.actor.load_state_dict(actor_state)
+            self.critic.load_state_dict(critic_state)
+        except RuntimeError as err:
+            raise ValueError(f"{source}: its networks do not fit this recipe's: {err}") from None
+
+    def step(self) -> dict:
+        base = self.env.base_env
+        starts = base.initial.sample(self.cfg.apg.batch, base.rng).to(base.device, base.plant.dtype)
+        return self.apg.step(starts.reshape(-1, base.plant.grid_size))
+
+    def save_policy(self, name: str = "policy.pt") -> Path:
+        return self.run.save_policy(self.actor, self.critic, 0, self.apg.iterations, name)
+
+    def validate(self) -> dict:
+        return self.run.validate(self.actor, self.critic, 0, self.apg.iterations)
+
+    def train(self) -> dict:
+        a = self.cfg.apg
+        t0 = time.perf_counter()
+        history = []
+        for it in range(a.iterations):
+            stats = self.step()
+            history.append(stats["loss"])
+            if a.validate_every > 0 and (it + 1) % a.validate_every == 0:
+                stats.update(self.validate())
+            if it % 10 == 0 or it == a.iterations - 1 or "val/successes" in stats:   # validations always
+                self.log(f"apg iteration {it}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
+        self.save_policy()
+        return {"iterations": self.apg.iterations, "skipped": self.apg.skipped, "frames": 0,
+                "updates": self.apg.iterations, "wall_s": time.perf_counter() - t0, "loss": history}
+
+
+# -- the command ------------------------------------------------------------------------------------
+def train(recipe: str = "E2", overrides=(), log=print) -> dict:
+    """Train from a recipe (or resume a run with ``resume=<run dir>``), then evaluate."""
+    cfg = load_config(recipe, [o for o in overrides if not o.startswith("resume=")])
+    resume = next((o.split("=", 1)[1] for o in overrides if o.startswith("resume=")), "") or cfg.resume
+    ckpt = None
+    if resume:
+        path = Path(resume)
+        ckpt = load_checked(RunFolder(path, cfg).checkpoint, TRAINING_FORMAT,
+                            required=("config", "loss", "buffer", "frames"))
+        cfg = saved_config(ckpt["config"])
+        run = RunFolder(path, cfg)
+        log(f"resuming {path} at {ckpt['frames']} frames, {ckpt['updates']} updates")
+    else:
+        run = RunFolder.new(cfg)
+    if cfg.loss.algorithm == "apg":
+        if ckpt is not None:
+            raise CheckpointError("loss.algorithm=apg runs do not resume (they keep no training checkpoint)")
+        trainer = APGTrainer(cfg, run, log=log)
+        stats = trainer.train()
+        log(f"trained {stats['iterations']} APG iterations in {stats['wall_s']:.0f} s; policy in {run.path / 'policy.pt'}")
+        return evaluate_run(run, trainer.actor, stats, log)
+    trainer = Trainer(cfg, run, log=log)
+    if ckpt is not None:
+        trainer.load_state_dict(ckpt)
+    elif trainer.logger is not None and hasattr(trainer.logger, "log_hparams"):
+        trainer.logger.log_hparams(OmegaConf.to_container(cfg))
+    stats = trainer.train()
+    log(f"trained {stats['frames']} frames, {stats['updates']} updates in {stats['wall_s']:.0f} s; "
+        f"policy in {run.path / 'policy.pt'}")
+    if cfg.apg.finetune:
+        return _finetune_apg(trainer, stats, log)
+    result = evaluate_run(run, trainer.actor, stats, log)
+    trainer.log_scalars({"eval/success_rate": result["success_rate"],
+                         "eval/final_distance": sum(result["final_distance"]) / result["n"]})
+    return result
+
+
+def evaluate_run(run: RunFolder, actor, stats: dict, log, extra=None) -> dict:
+    """The end of a run: the final and the best validated policy on the evaluation bank, in ``eval.json``
+    (with ``extra`` merged in)."""
+    cfg = run.cfg
+    result = {**evaluate_policy(cfg, actor), **(extra or {})}
+    result.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"],
+                  run_dir=str(run.path), policy="policy.pt")
+    best = run.path / "policy_best.pt"
+    if best.exists():
+        best_result = evaluate_policy(cfg, load_policy(best)[1])
+        log(f"final policy: {result['successes']}/{result['n']}; best validated policy: "
+            f"{best_result['successes']}/{best_result['n']}")
+        result["best_validated"] = best_result
+    return run.write_eval(result)
+
+
+def _finetune_apg(trainer: Trainer, stats: dict, log) -> dict:
+    """``apg.finetune=true``: the final DDPG/TD3 actor fine-tuned through the differentiable closed
+    loop by :class:`APGTrainer` (``apg.*``). The DDPG policies are kept as ``policy_ddpg.pt`` and
+    ``policy_ddpg_best.pt``, the final one evaluated (``eval.json["ddpg"]``); ``policy.pt`` is the
+    fine-tuned actor and ``policy_best.pt`` the best on the validation bank of the DDPG actor and
+    the fine-tuning's validations."""
+    cfg, run = trainer.cfg, trainer.run
+    ddpg = evaluate_policy(cfg, trainer.actor)
+    ddpg.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"], policy="policy_ddpg.pt")
+    log(f"DDPG policy before fine-tuning: {ddpg['successes']}/{ddpg['n']} within "
+        f"{cfg.eval.success_within:g}; fine-tuning by APG for {cfg.apg.iterations} iterations")
+    for name in ("policy", "policy_best"):
+        kept = run.path / f"{name.replace('policy', 'policy_ddpg')}.pt"
+        if (run.path / f"{name}.pt").exists() and not kept.exists():   # a resumed run keeps the first ones
+            (run.path / f"{name}.pt").replace(kept)
+    run.best_score = None
+    apg = APGTrainer(cfg, run, log=log)
+    apg.load_weights(trainer.actor.state_dict(), trainer.critic.state_dict(), "the DDPG run")
+    if cfg.apg.validate_every > 0:   # the fine-tuned best starts as the DDPG policy: never worse than it
+        apg.validate()
+    apg_stats = apg.train()
+    log(f"fine-tuned {apg_stats['iterations']} APG iterations in {apg_stats['wall_s']:.0f} s; "
+        f"policy in {run.path / 'policy.pt'}")
+    total = {**stats, "wall_s": stats["wall_s"] + apg_stats["wall_s"]}
+    result = evaluate_run(run, apg.actor, total, log, extra={"ddpg": ddpg, "apg_iterations": apg_stats["iterations"],
+                                                             "apg_wall_s": apg_stats["wall_s"]})
+    trainer.log_scalars({"eval/success_rate": result["success_rate"], "eval/ddpg_success_rate": ddpg["success_rate"]})
+    return result
+
+
+__all__ = ["APGTrainer", "Progress", "Trainer", "check_finite", "evaluate_run", "make_update", "setup", "train"]

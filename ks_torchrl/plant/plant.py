@@ -1,0 +1,165 @@
+r"""The controlled plant and its closed loop: the physics of a control problem, without TorchRL.
+
+A :class:`Plant` composes a :class:`~ks_torchrl.solver.SpectralSolver`,
+:class:`~ks_torchrl.solver.GaussianActuators`, :class:`~ks_torchrl.solver.PointSensors`, a
+target state and a control interval. It is the only place outside ``solver/`` where the
+actuators' forcing is applied: the TorchRL env (:class:`~ks_torchrl.envs.SpectralPDEEnv`), the
+analytic-policy-gradient trainer, the open-loop optimiser and the receding-horizon controller
+all advance the physics through :meth:`Plant.step`, and the last three close the loop with
+:func:`closed_loop`.
+
+As exponax keeps a stepper as a small object that everything else composes, the plant is a
+small object: it holds no batch, no episode and no random generator; the caller holds the state.
+
+Examples:
+    >>> import torch
+    >>> from ks_torchrl.solver import GaussianActuators, PointSensors, ks_solver
+    >>> solver = ks_solver()
+    >>> plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid),
+    ...               target=torch.zeros(64, dtype=torch.float64))
+    >>> v = 0.1 * torch.randn(3, 64, dtype=torch.float64)
+    >>> traj = closed_loop(plant, v, steps=4, actions=torch.zeros(3, 4, 4, dtype=torch.float64))
+    >>> traj.states.shape, traj.distances.shape, traj.observations.shape
+    (torch.Size([3, 5, 64]), torch.Size([3, 5]), torch.Size([3, 5, 4]))
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+from ..solver import GaussianActuators, PointSensors, SpectralSolver
+from .objectives import rms_distance
+
+
+class Plant:
+    r"""Solver, actuators, sensors, target and control interval of one control problem.
+
+    One control step holds the amplitudes :math:`a` for ``control_interval`` solver steps of
+    :math:`v_t = \mathcal{L}v + \mathcal{P}f(v) + \sum_i a_i\phi_i(x)`. Amplitudes are bounded
+    by ``action_bound`` (the caller clips or refuses; :meth:`step` applies what it is given).
+    States are ``(*batch, N)`` tensors of the solver's dtype and device.
+    """
+
+    def __init__(self, solver: SpectralSolver, actuators: GaussianActuators, sensors: PointSensors,
+                 target: torch.Tensor, control_interval: int = 5, action_bound: float = 0.5):
+        if not (isinstance(control_interval, int) and control_interval >= 1):
+            raise ValueError(f"control_interval must be a positive integer, got {control_interval!r}")
+        if not action_bound > 0:
+            raise ValueError(f"action_bound must be positive, got {action_bound!r}")
+        n = solver.grid.N
+        target = torch.as_tensor(target, dtype=solver.dtype).reshape(-1)
+        if target.shape != (n,):
+            raise ValueError(f"target must have {n} grid values, got shape {tuple(target.shape)}")
+        self.solver, self.actuators, self.sensors = solver, actuators, sensors
+        self.target = target.to(solver.device)
+        self.control_interval = control_interval
+        self.action_bound = float(action_bound)
+
+    @property
+    def n_actuators(self) -> int:
+        return self.actuators.n_actuators
+
+    @property
+    def n_sensors(self) -> int:
+        return self.sensors.n_sensors
+
+    @property
+    def grid_size(self) -> int:
+        return self.solver.grid.N
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.solver.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.solver.device
+
+    @property
+    def control_dt(self) -> float:
+        """Time between two actions: ``control_interval * dt``."""
+        return self.control_interval * self.solver.dt
+
+    def step(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The state one control interval later under amplitudes ``action`` ``(*batch, n_actuators)``."""
+        forcing = self.actuators.forcing(action.to(self.solver.dtype))
+        return self.solver.advance(state, self.control_interval, forcing)
+
+    def observe(self, state: torch.Tensor) -> torch.Tensor:
+        """Sensor readings ``(*batch, n_sensors)`` in the solver's dtype."""
+        return self.sensors(state)
+
+    def distance(self, state: torch.Tensor) -> torch.Tensor:
+        """RMS distance to the target, ``(*batch, 1)`` (:func:`~ks_torchrl.plant.rms_distance`)."""
+        return rms_distance(state, self.target)
+
+    def target_readings(self, frames: int = 1) -> torch.Tensor:
+        """The sensors' readings at the target, repeated over a history of ``frames`` (float32)."""
+        return self.sensors(self.target).float().repeat(max(1, frames))
+
+
+@dataclass
+class Trajectory:
+    """What :func:`closed_loop` returns, ``K`` control steps from ``B`` starts.
+
+    ``states`` ``(B, K+1, N)`` and ``observations`` ``(B, K+1, n_sensors)`` hold the start and
+    every control step; ``distances`` ``(B, K+1)`` the RMS distance of each state (index 0: the
+    start); ``actions`` ``(B, K, n_actuators)`` the amplitudes applied at steps ``0..K-1``.
+    """
+    states: torch.Tensor
+    observations: torch.Tensor
+    distances: torch.Tensor
+    actions: torch.Tensor
+
+
+def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable | None = None,
+                actions: torch.Tensor | None = None, frames: int = 1, policy_input: str = "observation",
+                grad: bool = False) -> Trajectory:
+    r"""Step ``plant`` from ``state`` ``(B, N)`` for ``steps`` control steps, under a ``policy`` or
+    under an action sequence ``actions`` ``(B, steps, n_actuators)``, with the autograd graph kept
+    when ``grad`` (backpropagation through time through the solver).
+
+    ``policy`` maps a float32 input ``(B, n_in)`` to amplitudes ``(B, n_actuators)``. With
+    ``policy_input="observation"`` the input is the history of the last ``frames`` sensor readings,
+    oldest first and padded with the first reading at the start, as TorchRL's ``CatFrames`` gives
+    it in the env, so a network trained here runs unchanged there; with ``"state"`` it is the full
+    state. A policy's amplitudes are clipped to the plant's bound as the env clips them.
+    """
+    if (policy is None) == (actions is None):
+        raise ValueError("closed_loop: give exactly one of policy= and actions=")
+    if not (isinstance(steps, int) and steps >= 1):
+        raise ValueError(f"closed_loop: steps must be a positive integer, got {steps!r}")
+    if policy_input not in ("observation", "state"):
+        raise ValueError(f"closed_loop: policy_input must be 'observation' or 'state', got {policy_input!r}")
+    if state.dim() != 2 or state.shape[-1] != plant.grid_size:
+        raise ValueError(f"closed_loop: state must have shape (B, {plant.grid_size}), got {tuple(state.shape)}")
+    if actions is not None and (actions.dim() != 3 or actions.shape[0] != state.shape[0]
+                                or actions.shape[1] < steps or actions.shape[2] != plant.n_actuators):
+        raise ValueError(f"closed_loop: actions must have shape ({state.shape[0]}, >= {steps}, "
+                         f"{plant.n_actuators}), got {tuple(actions.shape)}")
+    frames = max(1, int(frames))
+    with torch.set_grad_enabled(grad):
+        v = state
+        reading = plant.observe(v)
+        states, readings, distances, applied = [v], [reading], [plant.distance(v)[..., 0]], []
+        history = [reading.float()] * frames
+        for k in range(steps):
+            if policy is None:
+                a = actions[:, k]
+            else:
+                x = v.float() if policy_input == "state" else torch.cat(history[-frames:], dim=-1)
+                a = policy(x).clamp(-plant.action_bound, plant.action_bound)
+            v = plant.step(v, a)
+            reading = plant.observe(v)
+            states.append(v)
+            readings.append(reading)
+            distances.append(plant.distance(v)[..., 0])
+            applied.append(a)
+            history.append(reading.float())
+        return Trajectory(states=torch.stack(states, 1), observations=torch.stack(readings, 1),
+                          distances=torch.stack(distances, 1), actions=torch.stack(applied, 1))
+
+
+__all__ = ["Plant", "Trajectory", "closed_loop"]
