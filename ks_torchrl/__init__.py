@@ -1,11 +1,13 @@
 """ks_torchrl: deep reinforcement learning control of chaotic PDEs on TorchRL.
 
 The first system is the Kuramoto-Sivashinsky equation of Bucci et al. (2019), "Control of
-chaotic systems by deep reinforcement learning". The solver is imported eagerly; the TorchRL
-parts (envs, transforms, agents) on first use, so ``import ks_torchrl`` stays light.
+chaotic systems by deep reinforcement learning". The solver and the plant are imported eagerly;
+the TorchRL parts (envs, transforms, agents, pipeline) on first use, so ``import ks_torchrl``
+stays light. The layers: ``docs/architecture.md``.
 """
 from importlib import import_module
 
+from .plant import Plant, Trajectory, closed_loop
 from .solver import (ARS443, ETDRK4, KAR_SIRK3, Burgers, GaussianActuators, KuramotoSivashinsky,
                      PointSensors, SemilinearPDE, SpectralGrid, SpectralSolver, ks_solver)
 
@@ -19,7 +21,7 @@ _LAZY = {
     "AttractorBank": "ks_torchrl.envs", "SettledStates": "ks_torchrl.envs", "PerturbedState": "ks_torchrl.envs",
     "FixedState": "ks_torchrl.envs", "Mixture": "ks_torchrl.envs", "InitialCondition": "ks_torchrl.envs",
     "REWARDS": "ks_torchrl.envs", "System": "ks_torchrl.envs", "SYSTEMS": "ks_torchrl.envs",
-    "register_system": "ks_torchrl.envs",
+    "register_system": "ks_torchrl.envs", "make_env": "ks_torchrl.envs",
     # transforms, exploration, baselines
     "SensorNoise": "ks_torchrl.transforms", "ObservationDelay": "ks_torchrl.transforms",
     "ActionDelay": "ks_torchrl.transforms", "ParameterNoiseActor": "ks_torchrl.agents.param_noise",
@@ -27,6 +29,7 @@ _LAZY = {
     "LQGPolicy": "ks_torchrl.agents.linear",
     # pipeline
     "load_config": "ks_torchrl.pipeline.config", "train": "ks_torchrl.pipeline.train",
+    "RunFolder": "ks_torchrl.pipeline.run", "APG": "ks_torchrl.agents.apg",
     "evaluate_policy": "ks_torchrl.pipeline.evaluate", "load_policy": "ks_torchrl.pipeline.evaluate",
     "run_policy": "ks_torchrl.pipeline.evaluate", "make_figures": "ks_torchrl.analysis.figures",
     "make_controller": "ks_torchrl.analysis.experiments",
@@ -34,7 +37,8 @@ _LAZY = {
 
 __all__ = [
     "ARS443", "Burgers", "ETDRK4", "GaussianActuators", "KAR_SIRK3", "KuramotoSivashinsky",
-    "PointSensors", "SemilinearPDE", "SpectralGrid", "SpectralSolver", "ks_solver", *_LAZY,
+    "Plant", "PointSensors", "SemilinearPDE", "SpectralGrid", "SpectralSolver", "Trajectory", "closed_loop",
+    "ks_solver", *_LAZY,
 ]
 
 

@@ -18,7 +18,7 @@ seed: 0
 compile: true
 env:
   # the paper's words: sigma = 0.4 is the variance of each unit-area Gaussian actuator (README,
-  # "The actuators"); the reading of sigma as a standard deviation is the E*_seed recipes
+  # "The actuators"); the reading of sigma as a standard deviation (std) is the E*_std recipes
   actuator_normalisation: variance
   num_envs: 16
   control_interval: 5

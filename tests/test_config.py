@@ -1,6 +1,7 @@
 import pytest
+from omegaconf import OmegaConf
 
-from ks_torchrl.pipeline.config import RecipeError, available_recipes, load_config
+from ks_torchrl.pipeline.config import RecipeError, available_recipes, load_config, saved_config
 
 
 def test_target_recipes_share_the_base():
@@ -34,16 +35,67 @@ def test_bad_overrides_fail_naming_the_key(override, match):
 
 
 @pytest.mark.parametrize("target", ["E1", "E2", "E3"])
-def test_default_plant_is_the_variance_reading_and_seed_recipes_keep_the_first(target):
+def test_default_plant_is_the_variance_reading_and_std_recipes_keep_the_first(target):
     assert load_config(target).env.actuator_normalisation == "variance"
-    seed = load_config(f"{target}_seed")
-    assert seed.env.actuator_normalisation == "seed" and seed.env.target == target
+    std = load_config(f"{target}_std")
+    assert std.env.actuator_normalisation == "std" and std.env.target == target and std.name == f"{target}_std"
     assert load_config("E1_peak").env.actuator_normalisation == "peak"
 
 
 def test_unknown_recipe_lists_recipes():
-    with pytest.raises(RecipeError, match="valid recipes: E1, E1_peak, E1_seed, E2, E2_seed, E3, E3_seed, base"):
+    with pytest.raises(RecipeError, match="valid recipes: E1, E1_peak, E1_std, E2, E2_std, E3, E3_std, base"):
         load_config("E7")
+
+
+def test_old_normalisation_name_in_an_override_or_recipe_says_it_was_renamed(tmp_path):
+    with pytest.raises(RecipeError, match="^env.actuator_normalisation=seed was renamed to std") as err:
+        load_config("E2", ["env.actuator_normalisation=seed"])
+    assert "\n" not in str(err.value)
+    old = tmp_path / "old.yaml"
+    old.write_text("base: E2\nname: old\nenv:\n  actuator_normalisation: seed\n")
+    with pytest.raises(RecipeError, match="renamed to std"):
+        load_config(str(old))
+    assert load_config("E2", ["env.actuator_normalisation=std"]).env.actuator_normalisation == "std"
+
+
+def test_saved_config_maps_the_old_normalisation_name():
+    """A policy file or checkpoint saved before the rename says "seed": it loads as "std"."""
+    saved = OmegaConf.to_container(load_config("E2_std"))
+    saved["env"]["actuator_normalisation"] = "seed"
+    cfg = saved_config(saved)
+    assert cfg.env.actuator_normalisation == "std"
+    assert saved["env"]["actuator_normalisation"] == "seed"   # the caller's dict is left as it was
+    for name in ("variance", "peak", "area", "std"):
+        saved["env"]["actuator_normalisation"] = name
+        assert saved_config(saved).env.actuator_normalisation == name
+    saved["env"].pop("actuator_normalisation")               # older still: the key's default
+    assert saved_config(saved).env.actuator_normalisation == "std"
+
+
+def test_old_policy_file_loads_with_the_new_name(tmp_path):
+    import torch
+    from ks_torchrl.pipeline.evaluate import load_policy, shipped_policy
+
+    ckpt = torch.load(shipped_policy("E2_std"), map_location="cpu", weights_only=False)
+    assert ckpt["config"]["env"]["actuator_normalisation"] == "std"
+    ckpt["config"]["env"]["actuator_normalisation"] = "seed"                # as written before the rename
+    torch.save(ckpt, tmp_path / "old.pt")
+    cfg, actor, _ = load_policy(tmp_path / "old.pt")
+    assert cfg.env.actuator_normalisation == "std" and cfg.env.target == "E2"
+    for key, value in actor.state_dict().items():
+        assert torch.equal(value, ckpt["actor"][key])
+
+
+def test_shipped_policies_name_only_current_normalisations():
+    import torch
+    from ks_torchrl.pipeline.evaluate import shipped_policy
+    from ks_torchrl.solver.actuation import NORMALISATIONS
+
+    for name in ("E1", "E2", "E3", "E1_std", "E2_std", "E3_std", "burgers"):
+        ckpt = torch.load(shipped_policy(name), map_location="cpu", weights_only=False)
+        assert ckpt["config"]["env"]["actuator_normalisation"] in NORMALISATIONS, name
+        if name.endswith("_std"):
+            assert ckpt["config"]["env"]["actuator_normalisation"] == "std", name
 
 
 def test_bad_key_in_recipe_file(tmp_path):

@@ -11,6 +11,11 @@ import time
 import numpy as np
 import torch
 
+from ..agents.ddpg import make_actor_critic, make_collector, make_exploration
+from ..envs import KuramotoSivashinskyEnv
+from ..envs.make import make_env
+from ..pipeline.config import load_config
+from ..pipeline.train import Trainer
 from ..solver import ks_solver
 
 
@@ -127,7 +132,6 @@ def env_throughput(batches=(1, 16, 256), n_steps: int = 50, include_state=(False
     the TensorDicts. ``include_state=False`` is the env as the policy uses it (sensor observations
     only); ``True`` also emits the full state and its Fourier amplitudes every step.
     """
-    from ..envs import KuramotoSivashinskyEnv
 
     rows = []
     for batch, with_state in [(b, w) for w in include_state for b in batches]:
@@ -140,13 +144,12 @@ def env_throughput(batches=(1, 16, 256), n_steps: int = 50, include_state=(False
             env.rollout(n_steps, break_when_any_done=False, auto_reset=False,
                         tensordict=env.reset())
 
-        state = env._state.clone()
+        state = env.state
 
         def solver_run():
             v = state
             for t in range(n_steps):
-                g = env.actuators.forcing(actions[t].double())
-                v = env.solver.advance(v, env.control_interval, g)
+                v = env.plant.step(v, actions[t])
 
         env_fps = _best_rate(env_run, batch * n_steps, min_time=0.6)
         solver_fps = _best_rate(solver_run, batch * n_steps, min_time=0.6)
@@ -172,9 +175,6 @@ def plain_ddpg_updates_per_s(cfg=None, buffer_size: int = 20000) -> float:
     update. No TensorDict, no loss module, no prioritized sampling."""
     import copy
 
-    from ..agents.ddpg import make_actor_critic
-    from ..envs.make import make_env
-    from ..pipeline.config import load_config
 
     cfg = cfg if cfg is not None else load_config("E2")
     torch.manual_seed(0)
@@ -222,9 +222,6 @@ def train_throughput(recipes=("E2", "paper"), compile_modes=(False, True)) -> li
     Adam, priority update, soft update) for each recipe's networks and batch, eager and compiled,
     against the plain-torch loop of the same networks (:func:`plain_ddpg_updates_per_s`), and env
     frames/s of its collection."""
-    from ..agents.ddpg import make_collector
-    from ..pipeline.config import load_config
-    from ..pipeline.train import Trainer
     import tempfile
 
     rows = []
@@ -271,7 +268,6 @@ def _default_batches(device: str) -> tuple:
 
 def env_scaling(batches=None, device: str | None = None, n_steps: int = 20) -> list[dict]:
     """Env frames/s (plants x control steps / s, sensor observations only) against batch size."""
-    from ..envs import KuramotoSivashinskyEnv
 
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     rows = []
@@ -292,9 +288,6 @@ def collector_scaling(workers=(0, 1, 2), num_envs: int = 16, n_batches: int = 20
     """Collection frames/s of the training pipeline's collector (actor + OU noise, recipe E2) against
     the number of env processes: 0 is TorchRL's ``Collector`` in this process, W > 0 its
     ``MultiSyncCollector`` with W workers of ``num_envs / W`` plants each."""
-    from ..agents.ddpg import make_actor_critic, make_collector, make_exploration
-    from ..envs.make import make_env
-    from ..pipeline.config import load_config
 
     rows = []
     for w in workers:

@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import experiments as X  # noqa: E402
+from ..pipeline.evaluate import wilson_interval  # noqa: E402
 from ..solver import solutions  # noqa: E402
 
 EXPERIMENTS = ("uncontrolled", "closed_loop", "transitions", "robustness", "baselines", "noise_delay", "time_ecdf",
@@ -182,8 +183,6 @@ def fig_noise_delay(study: dict, target: str, out: Path) -> str:
 def fig_time_ecdf(study: dict, target: str, out: Path, t_end: float = 100.0, within: float = 20.0) -> str:
     """Distribution of the per-start time to target: for each controller, the share of the starts
     reached (and held) by time t. Starts never reached stay above the curve's end."""
-    from ..pipeline.evaluate import wilson_interval
-
     fig, ax = plt.subplots(figsize=(8, 5))
     for name, s in study.items():
         times = np.sort([t for t in s["time_to_target"] if t is not None])

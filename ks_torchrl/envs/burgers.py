@@ -66,7 +66,7 @@ class BurgersEnv(SpectralPDEEnv):
                  dt: float = 0.05, viscosity: float = 0.1, reaction: float = 0.35, scheme: str = "sirk3",
                  dtype=torch.float64, control_interval: int = 5, horizon: int = 400, initial="settled",
                  initial_seed: int = 0, reward="distance", actuator_sigma: float = 0.2,
-                 actuator_normalisation: str = "seed", action_bound: float = 0.5,
+                 actuator_normalisation: str = "std", action_bound: float = 0.5,
                  divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
                  out_of_range: str = "clip", include_state: bool = True, solver_backend: str = "fft",
                  compile_solver: bool = False):

@@ -75,7 +75,7 @@ class KuramotoSivashinskyEnv(SpectralPDEEnv):
                  dt: float = 0.05, scheme: str = "sirk3", dtype=torch.float64, control_interval: int = 5,
                  horizon: int = 400, initial="attractor", initial_noise: float = 1e-4, initial_seed: int = 0,
                  reward="distance", actuator_positions=None, actuator_sigma: float = 0.4,
-                 actuator_normalisation: str = "seed", sensor_positions=None, action_bound: float = 0.5,
+                 actuator_normalisation: str = "std", sensor_positions=None, action_bound: float = 0.5,
                  divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
                  out_of_range: str = "clip", dealias: bool = False, include_state: bool = True,
                  solver_backend: str = "fft", compile_solver: bool = False):

@@ -11,10 +11,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf, read_write
 from omegaconf.errors import OmegaConfBaseException
 
 from ..envs.systems import SYSTEMS
+from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
 
 RECIPE_DIR = Path(__file__).resolve().parents[2] / "recipes"
 
@@ -32,7 +33,7 @@ class EnvConfig:
     distance_cost: float = 0.0          # reward -= reward_scale * distance_cost * d (slope far away)
     divergence_threshold: float = 10.0  # RMS distance that ends an episode
     divergence_penalty: float = -100.0
-    actuator_normalisation: str = "seed"
+    actuator_normalisation: str = "std"   # std | peak | area | variance (recipes/base.yaml: variance)
     action_bound: float = 0.5
     near_target_fraction: float = 0.0   # fraction of training resets near the target (curriculum)
     near_target_rms: float = 0.3
@@ -227,8 +228,14 @@ def load_config(recipe: str = "E2", overrides=(), recipe_dir: Path = RECIPE_DIR)
 
 def saved_config(container: dict) -> DictConfig:
     """A recipe stored in a checkpoint or policy file, merged onto the schema: keys added to the
-    schema after it was saved get their defaults."""
-    return OmegaConf.merge(OmegaConf.structured(TrainConfig), container)
+    schema after it was saved get their defaults, and values renamed since then (an
+    ``env.actuator_normalisation`` of ``"seed"``, now ``"std"``) get their new names."""
+    cfg = OmegaConf.merge(OmegaConf.structured(TrainConfig), container)
+    old = cfg.env.actuator_normalisation
+    if old in RENAMED_NORMALISATIONS:
+        with read_write(cfg):
+            cfg.env.actuator_normalisation = RENAMED_NORMALISATIONS[old]
+    return cfg
 
 
 def validate(cfg: DictConfig) -> None:
@@ -240,7 +247,11 @@ def validate(cfg: DictConfig) -> None:
     choice("env.system", cfg.env.system, sorted(SYSTEMS))
     choice("env.target", cfg.env.target, SYSTEMS[cfg.env.system].targets)
     choice("env.reward", cfg.env.reward, ("distance", "squared_distance", "log_distance"))
-    choice("env.actuator_normalisation", cfg.env.actuator_normalisation, ("seed", "peak", "area", "variance"))
+    old = cfg.env.actuator_normalisation
+    if old in RENAMED_NORMALISATIONS:
+        raise RecipeError(f"env.actuator_normalisation={old} was renamed to {RENAMED_NORMALISATIONS[old]}: "
+                          f"write env.actuator_normalisation={RENAMED_NORMALISATIONS[old]}")
+    choice("env.actuator_normalisation", cfg.env.actuator_normalisation, ("std", "peak", "area", "variance"))
     choice("env.dtype", cfg.env.dtype, ("float32", "float64"))
     choice("env.scheme", cfg.env.scheme, ("sirk3", "ars443", "etdrk4"))
     choice("env.solver_backend", cfg.env.solver_backend, ("fft", "dense"))

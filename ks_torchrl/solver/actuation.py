@@ -10,8 +10,9 @@ from .grid import SpectralGrid
 #: Prefactor of each Gaussian shape, by name.
 NORMALISATIONS = {
     # The paper's formula: (2 pi sigma)^(-1/2) exp(-(x - x_i)^2 / (2 sigma^2)). Note the
-    # sigma, not sigma^2, under the root: this is not the unit-area Gaussian. Default.
-    "seed": lambda sigma: (2 * math.pi * sigma) ** -0.5,
+    # sigma, not sigma^2, under the root: this is not the unit-area Gaussian. Default. Sigma is
+    # read as a standard deviation in the exponent, hence the name (called "seed" before).
+    "std": lambda sigma: (2 * math.pi * sigma) ** -0.5,
     # Peak value 1, as in codes derived from the paper.
     "peak": lambda sigma: 1.0,
     # Unit area on the line, (2 pi sigma^2)^(-1/2).
@@ -22,6 +23,10 @@ NORMALISATIONS = {
     "variance": lambda sigma: (2 * math.pi * sigma) ** -0.5,
 }
 
+#: Old names of normalisations, by the name they have now: a policy file or checkpoint saved
+#: before a rename still says the old one (:func:`ks_torchrl.pipeline.config.saved_config` maps it).
+RENAMED = {"seed": "std"}
+
 #: Variance of each Gaussian shape for a given ``sigma``, by normalisation (sigma^2 unless said).
 _VARIANCE = {"variance": lambda sigma: sigma}
 
@@ -31,11 +36,11 @@ class GaussianActuators:
 
     :math:`d(x, x_i)` is the distance wrapped around the period (in :math:`[-L/2, L/2)`), so a
     shape centred at 0 is continuous across the boundary. ``normalisation`` picks :math:`c`:
-    ``"seed"`` (default) is the paper's :math:`(2\pi\sigma)^{-1/2}`, ``"peak"`` gives
+    ``"std"`` (default) is the paper's :math:`(2\pi\sigma)^{-1/2}`, ``"peak"`` gives
     :math:`c = 1`, ``"area"`` the unit-area :math:`(2\pi\sigma^2)^{-1/2}`; ``"variance"`` reads
     :math:`\sigma` as the variance, as the paper's text does: the unit-area
     :math:`(2\pi\sigma)^{-1/2}\exp(-d^2/2\sigma)` (standard deviation :math:`\sqrt\sigma`,
-    1.58x the area of ``"seed"`` at :math:`\sigma = 0.4`). Defaults: the paper's
+    1.58x the area of ``"std"`` at :math:`\sigma = 0.4`). Defaults: the paper's
     4 actuators at :math:`0, L/4, L/2, 3L/4` with :math:`\sigma = 0.4`.
 
     Examples:
@@ -48,7 +53,9 @@ class GaussianActuators:
     """
 
     def __init__(self, grid: SpectralGrid, positions=None, sigma: float = 0.4,
-                 normalisation: str = "seed"):
+                 normalisation: str = "std"):
+        if normalisation in RENAMED:
+            raise ValueError(f"normalisation {normalisation!r} was renamed to {RENAMED[normalisation]!r}")
         if normalisation not in NORMALISATIONS:
             raise ValueError(f"unknown normalisation {normalisation!r}; valid: {sorted(NORMALISATIONS)}")
         if not sigma > 0:

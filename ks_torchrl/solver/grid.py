@@ -54,13 +54,6 @@ class SpectralGrid:
         n = torch.arange(self.n_modes, device=self.device)
         return (n < fraction * self.N / 2).to(torch.complex128)
 
-    # -- transforms ---------------------------------------------------------------------------
-    def to_spectral(self, v: torch.Tensor) -> torch.Tensor:
-        return torch.fft.rfft(v, dim=-1)
-
-    def to_physical(self, v_hat: torch.Tensor) -> torch.Tensor:
-        return torch.fft.irfft(v_hat, n=self.N, dim=-1)
-
     def evaluate(self, v: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         r"""Exact value of the trigonometric interpolant of ``v`` at arbitrary ``positions``.
 

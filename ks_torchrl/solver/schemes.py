@@ -71,11 +71,6 @@ class StagePlan:
                        for s in self.stages]
         return plan
 
-    @property
-    def n_nonlinear(self) -> int:
-        """Number of nonlinear evaluations (FFT pairs) per step."""
-        return len({j for s in self.stages for j, _ in s.f_terms})
-
 
 class Scheme:
     """A time-stepping scheme: ``compile(lam, p, dt)`` returns its :class:`StagePlan`.

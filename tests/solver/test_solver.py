@@ -99,12 +99,14 @@ def test_jacobian_matches_directional_derivative():
 class TestActuatorsAndSensors:
     grid = SpectralGrid(22.0, 64)
 
-    def test_paper_defaults_and_seed_normalisation(self):
+    def test_paper_defaults_and_std_normalisation(self):
         act = GaussianActuators(self.grid)
         assert torch.allclose(act.positions, torch.tensor([0.0, 5.5, 11.0, 16.5], dtype=torch.float64))
         peak = (2 * math.pi * 0.4) ** -0.5
         assert abs(float(act.shapes[0, 0]) - peak) < 1e-12
         assert abs(float(GaussianActuators(self.grid, normalisation="peak").shapes.max()) - 1.0) < 1e-12
+        assert act.normalisation == "std"
+        torch.testing.assert_close(GaussianActuators(self.grid, normalisation="std").shapes, act.shapes, rtol=0, atol=0)
 
     def test_shapes_wrap_around_the_period(self):
         act = GaussianActuators(self.grid, positions=[0.0])
@@ -122,8 +124,8 @@ class TestActuatorsAndSensors:
         assert abs(float(act.shapes[0, 0]) - (2 * math.pi * 0.4) ** -0.5) < 1e-12
         same = GaussianActuators(self.grid, sigma=math.sqrt(0.4), normalisation="area")
         torch.testing.assert_close(act.shapes, same.shapes, rtol=0, atol=1e-14)
-        area_seed = GaussianActuators(self.grid).shapes.sum(-1) * self.grid.dx
-        assert torch.allclose(1.0 / area_seed, torch.full((4,), 1.58, dtype=torch.float64), atol=0.01)
+        area_std = GaussianActuators(self.grid).shapes.sum(-1) * self.grid.dx
+        assert torch.allclose(1.0 / area_std, torch.full((4,), 1.58, dtype=torch.float64), atol=0.01)
 
     def test_sensors_exact_off_grid(self):
         q = 2 * math.pi / 22
@@ -137,6 +139,8 @@ class TestActuatorsAndSensors:
     def test_bad_normalisation_and_amplitudes(self):
         with pytest.raises(ValueError, match="gauss"):
             GaussianActuators(self.grid, normalisation="gauss")
+        with pytest.raises(ValueError, match="'seed' was renamed to 'std'"):
+            GaussianActuators(self.grid, normalisation="seed")
         with pytest.raises(ValueError, match="last dimension 4"):
             GaussianActuators(self.grid).forcing(torch.zeros(3, dtype=torch.float64))
 

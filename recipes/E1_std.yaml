@@ -1,10 +1,11 @@
 # E1 on the plant as the project first read the paper: sigma = 0.4 taken as the standard
-# deviation of each actuator, with the prefactor (2 pi sigma)^(-1/2) kept (area 0.63, peak 0.63).
+# deviation of each actuator, with the prefactor (2 pi sigma)^(-1/2) kept (area 0.63, peak 0.63):
+# the "std" normalisation (called "seed" before; so was this recipe, E1_seed).
 # The default (E1) reads sigma as the variance (unit area, 1.58x this area). Reported beside the
 # default in the README ("The actuators: which plant"). This is today's recipe of that target on the
-# first plant; the policies shipped before the switch (E*_seed.pt) were trained on this plant with the
+# first plant; the policies shipped before the switch (E*_std.pt) were trained on this plant with the
 # recipes of their time (plain DDPG: no mirrored samples, no APG fine-tuning).
 base: E1
-name: E1_seed
+name: E1_std
 env:
-  actuator_normalisation: seed
+  actuator_normalisation: std
