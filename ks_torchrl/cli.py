@@ -71,18 +71,77 @@ def _split_overrides(items, names=("recipe", "checkpoint", "target", "n", "t_end
     return named, rest
 
 
+def _one_line(err) -> str:
+    """An error message on one line: OmegaConf's add lines of context (``full_key: ...``,
+    ``object_type=...``) that repeat the key the message names; they are left out."""
+    lines = [line.strip() for line in str(err).splitlines()]
+    return "; ".join(line for line in lines
+                     if line and not line.startswith(("full_key:", "reference_type=", "object_type=")))
+
+
+def _recipe_args(items, command: str):
+    """``(recipe name, overrides)`` of ``train``'s and ``recipe``'s arguments: ``recipe=<name>`` (or,
+    for ``recipe``, the name alone as the first argument; default E2) and ``key=value`` overrides."""
+    items = list(items)
+    name = None
+    if command == "recipe" and items and "=" not in items[0]:
+        name = items.pop(0)
+    # an item that is not key=value stays among the overrides: load_config names it (RecipeError)
+    recipes = [item.partition("=")[2] for item in items if item.startswith("recipe=")]
+    rest = [item for item in items if not item.startswith("recipe=")]
+    if len(recipes) + (name is not None) > 1:
+        from .pipeline.config import RecipeError
+
+        raise RecipeError(f"more than one recipe given: {', '.join(([name] if name else []) + recipes)}")
+    return name or (recipes[0] if recipes else "E2"), rest
+
+
+#: Exit status of a run stopped by a dead collector worker: EX_TEMPFAIL of sysexits.h, "try again"
+#: (a scheduler may requeue it: ``resume=`` completes the run).
+EXIT_WORKER_LOST = 75
+
+
 def cmd_train(args) -> int:
     from .pipeline.checkpoint import CheckpointError
     from .pipeline.config import RecipeError
+    from .pipeline.faults import Interrupted, RunFolderBusy, WorkerLost
     from .pipeline.train import train
 
-    named, rest = _split_overrides(args.overrides)
     try:
-        result = train(named.get("recipe", "E2"), rest, log=lambda *a: print(*a, file=sys.stderr))
-    except (RecipeError, CheckpointError) as err:
-        print(f"ks-torchrl train: {err}", file=sys.stderr)
+        recipe, rest = _recipe_args(args.overrides, "train")
+        result = train(recipe, rest, log=lambda *a: print(*a, file=sys.stderr))
+    except (RecipeError, CheckpointError, RunFolderBusy, FloatingPointError) as err:
+        print(f"ks-torchrl train: {_one_line(err)}", file=sys.stderr)
         return 2
+    except Interrupted as err:   # pre-empted (SIGTERM) or Ctrl-C: checkpoint written, 128 + signal
+        print(f"ks-torchrl train: {err}", file=sys.stderr)
+        return err.exit_code
+    except WorkerLost as err:
+        print(f"ks-torchrl train: {err}", file=sys.stderr)
+        return EXIT_WORKER_LOST
     _print(result, args.json, _eval_text(result))
+    return 0
+
+
+def cmd_recipe(args) -> int:
+    """The resolved recipe: what ``train`` builds from the same arguments (``load_config``)."""
+    from omegaconf import OmegaConf
+
+    from .pipeline.config import RecipeError, load_config
+
+    try:
+        recipe, rest = _recipe_args(args.overrides, "recipe")
+        if any(item.startswith("resume=") for item in rest):
+            raise RecipeError("resume=: a resumed run keeps the recipe it was started with (config.yaml in its "
+                              "run folder)")
+        cfg = load_config(recipe, rest)
+    except RecipeError as err:
+        print(f"ks-torchrl recipe: {_one_line(err)}", file=sys.stderr)
+        return 2
+    if args.json:
+        _print(OmegaConf.to_container(cfg, resolve=True), True)
+    else:
+        sys.stdout.write(OmegaConf.to_yaml(cfg))
     return 0
 
 
@@ -112,26 +171,100 @@ def _number(named: dict, key: str, kind):
         raise ValueError(f"{key}={named[key]!r} is not {'an integer' if kind is int else 'a number'}") from None
 
 
+def _read_starts(path: str, size: int):
+    """The ``(n, size)`` states of the ``.npy`` file ``path`` as a :class:`StateList`; a file that
+    cannot be read or holds no such array is a ValueError naming it."""
+    import numpy as np
+
+    from .plant.initial import StateList
+
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(len(np.lib.format.MAGIC_PREFIX))
+            if magic != np.lib.format.MAGIC_PREFIX:
+                kind = "a .npz archive, not a .npy file" if magic.startswith(b"PK") else "not a .npy file"
+                raise ValueError(f"starts={path}: {kind} (write one with numpy.save)")
+            f.seek(0)
+            states = np.lib.format.read_array(f, allow_pickle=False)
+    except FileNotFoundError:
+        raise ValueError(f"starts={path}: no such file") from None
+    except IsADirectoryError:
+        raise ValueError(f"starts={path}: a directory, not a .npy file") from None
+    except OSError as err:
+        raise ValueError(f"starts={path}: cannot read it: {err.strerror or err}") from None
+    except ValueError as err:
+        if str(err).startswith(f"starts={path}"):
+            raise
+        raise ValueError(f"starts={path}: not a readable .npy array: {_one_line(err)}") from None
+    if states.dtype.kind not in "fiu":
+        raise ValueError(f"starts={path}: the array must hold real numbers, got dtype {states.dtype}")
+    try:
+        return StateList(states, size=size)
+    except ValueError as err:
+        raise ValueError(f"starts={path}: {err}") from None
+
+
+def _check_writable(path: str) -> None:
+    """A ValueError naming ``save_starts=path`` when its folder is missing or not writable (checked
+    before the evaluation runs)."""
+    import os
+    from pathlib import Path
+
+    folder = Path(path).resolve().parent
+    if Path(path).is_dir():
+        raise ValueError(f"save_starts={path}: a directory, not a file name")
+    if not folder.is_dir():
+        raise ValueError(f"save_starts={path}: no such folder {str(folder)!r}")
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"save_starts={path}: folder {str(folder)!r} is not writable")
+
+
+def _save_starts(path: str, starts) -> None:
+    import numpy as np
+
+    try:
+        with open(path, "wb") as f:
+            np.save(f, starts.numpy().astype(np.float64))
+    except OSError as err:
+        raise ValueError(f"save_starts={path}: cannot write it: {err.strerror or err}") from None
+
+
 def cmd_evaluate(args) -> int:
     from .pipeline.checkpoint import CheckpointError
     from .envs.make import bank_seed_of
+    from .envs.systems import get_system
     from .pipeline.evaluate import evaluate_policy, load_policy
 
-    named, rest = _split_overrides(args.overrides, ("checkpoint", "target", "n", "t_end", "bank"))
+    valid = ("checkpoint", "target", "n", "t_end", "bank", "starts", "save_starts")
+    named, rest = _split_overrides(args.overrides, valid)
     if rest:
-        raise SystemExit(f"unknown arguments {rest}; evaluate takes checkpoint=, target=, n=, t_end=, bank=")
+        raise SystemExit(f"unknown arguments {rest}; evaluate takes {', '.join(f'{k}=' for k in valid)}")
     if "checkpoint" not in named:
         raise SystemExit("evaluate needs checkpoint=<policy.pt, checkpoints/latest.pt, or E1|E2|E3 for a shipped policy>")
     try:
+        if "starts" in named and "bank" in named:
+            raise ValueError(f"starts={named['starts']} and bank={named['bank']} both name the starts; give one")
         n = _number(named, "n", int)
-        n = DEFAULT_EVAL_N if n is None else n
         t_end = _number(named, "t_end", float)
         bank = named.get("bank", "evaluation")
         seed = bank_seed_of(bank)
         cfg, actor, _ = load_policy(named["checkpoint"], named.get("target"))
-        result = {**evaluate_policy(cfg, actor, n=n, t_end=t_end, bank_seed=seed), "bank": bank}
+        initial = None
+        if "starts" in named:   # the user's states, in order (n: all of them by default)
+            size = int(get_system(cfg.env.system).target_state(cfg.env.target).shape[-1])
+            initial = _read_starts(named["starts"], size)
+            n = len(initial) if n is None else n
+        n = DEFAULT_EVAL_N if n is None else n
+        if "save_starts" in named:
+            _check_writable(named["save_starts"])
+        result = evaluate_policy(cfg, actor, n=n, t_end=t_end, bank_seed=None if initial is not None else seed,
+                                 initial=initial, return_starts="save_starts" in named)
+        if "save_starts" in named:
+            _save_starts(named["save_starts"], result.pop("starts"))
+            result["save_starts"] = named["save_starts"]
+        result = {**result, **({"starts": named["starts"]} if initial is not None else {"bank": bank})}
     except (CheckpointError, ValueError) as err:
-        print(f"ks-torchrl evaluate: {err}", file=sys.stderr)
+        print(f"ks-torchrl evaluate: {_one_line(err)}", file=sys.stderr)
         return 2
     _print(result, args.json, _eval_text(result))
     return 0
@@ -181,9 +314,10 @@ def _warm_start_controller(cfg, name: str):
 
 
 def cmd_optimal(args) -> int:
+    from .analysis.optimal import closed_loop_actions, open_loop_optimal, per_start_ratios
     from .pipeline.checkpoint import CheckpointError, git_commit
     from .pipeline.config import RecipeError, load_config
-    from .analysis.optimal import closed_loop_actions, open_loop_optimal, per_start_ratios
+    from .pipeline.faults import StopRequest
 
     valid = {"target", "recipe", "n", "horizon", "iters", "lr", "warm_start", "objective", "tau"}
     named, rest = _split_overrides(args.overrides, valid)   # the rest: recipe overrides (env.action_bound=1)
@@ -198,10 +332,12 @@ def cmd_optimal(args) -> int:
         n, horizon = 15 if n is None else n, 20.0 if horizon is None else horizon
         controller = _warm_start_controller(cfg, named["warm_start"]) if "warm_start" in named else None
         warm = closed_loop_actions(controller[0], controller[1], n, horizon)["action"] if controller else None
-        r = open_loop_optimal(cfg, n=n, horizon=horizon, iters=int(named.get("iters", 400)),
-                              lr=float(named.get("lr", 0.05)), warm_start=warm,
-                              objective=named.get("objective", "log_distance"), tau=float(named.get("tau", 0.25)),
-                              log=lambda *a: print(*a, file=sys.stderr))
+        with StopRequest() as stop:   # SIGTERM/SIGINT: the iterations stop, the best so far is reported
+            r = open_loop_optimal(cfg, n=n, horizon=horizon, iters=int(named.get("iters", 400)),
+                                  lr=float(named.get("lr", 0.05)), warm_start=warm,
+                                  objective=named.get("objective", "log_distance"),
+                                  tau=float(named.get("tau", 0.25)), log=lambda *a: print(*a, file=sys.stderr),
+                                  stop=stop)
     except (ValueError, CheckpointError) as err:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
@@ -226,6 +362,10 @@ def cmd_optimal(args) -> int:
         text += (f"\n  {c['name']}: {c['successes']}/{r['n']} within {cfg.eval.success_within:g}; time / reference "
                  f"median {med}, 90th percentile {p90} over {c['both_reached']} starts reached by both")
     _print(r, args.json, text)
+    if r.get("interrupted"):
+        print(f"ks-torchrl optimal: stopped by {r['interrupted']} after {r['iters_done']} of {r['iters']} iterations; "
+              "the result above is the best so far", file=sys.stderr)
+        return 128 + stop.signum
     return 0
 
 
@@ -253,13 +393,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("train", help="train a DDPG policy (recipe=E1|E2|E3|smoke key=value ... [resume=<run dir>])")
-    p.add_argument("overrides", nargs="*")
+    train_help = "train a DDPG policy (recipe=E1|E2|E3|smoke key=value ... [resume=<run dir>])"
+    p = sub.add_parser("train", help=train_help, description=train_help + "; see `ks-torchrl recipe <name> "
+                       "[key=value ...]` for the resolved settings (the recipe with the same overrides)")
+    p.add_argument("overrides", nargs="*", metavar="recipe=<name> | key=value")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("evaluate", help="evaluate a policy: checkpoint=<path> [target=E2] [n=128] [t_end=100] "
-                       "[bank=evaluation|validation|fresh]")
+    recipe_help = ("print the resolved recipe that `ks-torchrl train` would use: "
+                   "ks-torchrl recipe <name> [key=value ...] (YAML; JSON with --json)")
+    p = sub.add_parser("recipe", help=recipe_help, description=recipe_help)
+    p.add_argument("overrides", nargs="*", metavar="<name> | key=value")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_recipe)
+
+    eval_help = ("evaluate a policy: checkpoint=<path> [target=E2] [n=128] [t_end=100] "
+                 "[bank=evaluation|validation|fresh | starts=<states.npy>] [save_starts=<file.npy>]")
+    p = sub.add_parser("evaluate", help=eval_help, description=eval_help + "; starts= runs the same protocol from "
+                       "the rows of an (n, N) array (N = 64 grid values; n defaults to all rows), save_starts= "
+                       "writes the (n, N) float64 starts a run used")
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
@@ -293,7 +445,35 @@ def _quiet_torchrl() -> None:
             handler.setStream(sys.__stderr__)
 
 
+def _quiet_startup() -> None:
+    """Silence two start-up messages that say nothing about the run, each at its source:
+
+    * tensordict reads ``torch._dynamo.config.inline_inbuilt_nn_modules`` while a compiled loss is
+      traced, and torch answers with a FutureWarning that the flag is deprecated (it is always on);
+    * ``torch.utils.cpp_extension``, imported by the compiler, logs "No CUDA runtime is found, using
+      CUDA_HOME=..." on a CPU-only machine where a CUDA toolkit is installed.
+
+    Every other warning and log line is kept.
+    """
+    import logging
+    import warnings
+
+    warnings.filterwarnings("ignore", message=r"torch\._dynamo\.config\.inline_inbuilt_nn_modules is deprecated",
+                            category=FutureWarning)
+    logger = logging.getLogger("torch.utils.cpp_extension")
+    if not any(isinstance(f, _NoCudaRuntimeFilter) for f in logger.filters):
+        logger.addFilter(_NoCudaRuntimeFilter())
+
+
+class _NoCudaRuntimeFilter:
+    """Drops ``torch.utils.cpp_extension``'s "No CUDA runtime is found" record (see :func:`_quiet_startup`)."""
+
+    def filter(self, record) -> bool:
+        return not str(record.msg).startswith("No CUDA runtime is found")
+
+
 def main(argv=None) -> int:
+    _quiet_startup()
     _quiet_torchrl()
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -75,3 +75,155 @@ def test_evaluate_banks_are_different_starts(capsys):
                 assert torch.cdist(banks[a], banks[b]).min() > 1e-6
     assert main(["evaluate", "checkpoint=E2", "n=2", "t_end=1", "bank=fresh", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["bank"] == "fresh"
+
+
+# -- ks-torchrl recipe --------------------------------------------------------------------------------
+def test_recipe_json_is_load_config(capsys):
+    from omegaconf import OmegaConf
+
+    from ks_torchrl.pipeline.config import load_config
+
+    assert main(["recipe", "E2", "env.num_envs=32", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["env"]["num_envs"] == 32
+    assert printed == OmegaConf.to_container(load_config("E2", ["env.num_envs=32"]), resolve=True)
+
+
+def test_recipe_yaml_and_recipe_key(capsys):
+    from omegaconf import OmegaConf
+
+    from ks_torchrl.pipeline.config import load_config
+
+    assert main(["recipe", "recipe=E3", "optim.batch_size=64"]) == 0   # train's spelling of the name
+    printed = OmegaConf.create(capsys.readouterr().out)
+    assert printed == load_config("E3", ["optim.batch_size=64"])
+    assert printed.env.target == "E3" and printed.optim.batch_size == 64
+
+
+@pytest.mark.parametrize("args, message", [(["E2", "env.nope=1"], "'env.nope'"),
+                                           (["E2", "env.num_envs=many"], "'env.num_envs'"),
+                                           (["E2", "env.target=E7"], "env.target='E7' is not valid"),
+                                           (["E9"], "unknown recipe 'E9'"),
+                                           (["E2", "junk"], "override 'junk' is not of the form key=value"),
+                                           (["E2", "recipe=E3"], "more than one recipe given: E2, E3")])
+def test_recipe_bad_input_is_one_line(args, message, capsys):
+    assert main(["recipe", *args]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert message in err and len(err.splitlines()) == 1 and err.startswith("ks-torchrl recipe: ")
+    assert captured.out == ""
+
+
+def test_train_help_points_to_recipe():
+    out = run_cli("train", "--help")
+    assert out.returncode == 0
+    assert "ks-torchrl recipe <name>" in " ".join(out.stdout.split())
+
+
+def test_train_rejects_what_it_used_to_drop(capsys):
+    """``train target=E3`` trained E2 (target= was taken for evaluate's argument and dropped)."""
+    assert main(["train", "target=E3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "'target'" in err and len(err.splitlines()) == 1
+
+
+# -- ks-torchrl evaluate starts= / save_starts= ---------------------------------------------------------
+def test_evaluate_from_saved_starts_is_the_same_run(tmp_path, capsys):
+    """save_starts= writes the (n, 64) float64 states the evaluation started from; starts= replays
+    them: the same successes, times to target and final distances (t_end=30 so that some succeed)."""
+    import numpy as np
+
+    from ks_torchrl.envs import get_system
+
+    path = tmp_path / "starts.npy"
+    assert main(["evaluate", "checkpoint=E2", "n=8", "t_end=30", f"save_starts={path}", "--json"]) == 0
+    bank_run = json.loads(capsys.readouterr().out)
+    starts = np.load(path)
+    assert starts.shape == (8, 64) and starts.dtype == np.float64
+    bank = get_system("ks").initial_bank(1, "sirk3").bank.numpy()   # the evaluation bank's own states
+    assert all((bank == row).all(-1).any() for row in starts)
+    assert main(["evaluate", "checkpoint=E2", f"starts={path}", "t_end=30", "--json"]) == 0
+    replay = json.loads(capsys.readouterr().out)
+    assert replay["n"] == 8 and replay["starts"] == str(path)
+    assert bank_run["successes"] > 0
+    for key in ("successes", "time_to_target", "final_distance", "mean_action_norm"):
+        assert replay[key] == bank_run[key], key
+
+
+def test_evaluate_starts_n_takes_the_first_rows(tmp_path, capsys):
+    import numpy as np
+
+    from ks_torchrl.envs import get_system
+
+    rows = get_system("ks").initial_bank(3, "sirk3").bank[:4].numpy()
+    np.save(tmp_path / "mine.npy", rows)
+    assert main(["evaluate", "checkpoint=E2", f"starts={tmp_path / 'mine.npy'}", "n=2", "t_end=1",
+                 f"save_starts={tmp_path / 'used.npy'}", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["n"] == 2
+    assert (np.load(tmp_path / "used.npy") == rows[:2]).all()
+
+
+def _bad_starts(tmp_path, kind):
+    import numpy as np
+
+    path = tmp_path / f"{kind}.npy"
+    if kind == "shape":
+        np.save(path, np.zeros((5, 63)))
+    elif kind == "nan":
+        states = np.zeros((3, 64))
+        states[1, 7] = np.nan
+        np.save(path, states)
+    elif kind == "text":
+        path.write_text("0 1 2 3\n")
+    elif kind == "strings":
+        np.save(path, np.array([["a"] * 64]))
+    return path
+
+
+@pytest.mark.parametrize("kind, message", [
+    ("shape", "states must have shape (n, 64) (one start of the 64 grid values a row), got (5, 63)"),
+    ("nan", "states must be finite: 1 non-finite value(s), the first nan in row 1, column 7"),
+    ("missing", "no such file"),
+    ("text", "not a .npy file"),
+    ("strings", "the array must hold real numbers")])
+def test_evaluate_bad_starts_is_one_line(tmp_path, kind, message, capsys):
+    path = _bad_starts(tmp_path, kind)
+    assert main(["evaluate", "checkpoint=E2", f"starts={path}", "t_end=1"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert err.startswith(f"ks-torchrl evaluate: starts={path}: {message}"), err
+    assert len(err.splitlines()) == 1 and captured.out == ""
+
+
+def test_evaluate_starts_and_bank_exclusive(tmp_path, capsys):
+    assert main(["evaluate", "checkpoint=E2", "starts=x.npy", "bank=fresh"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "both name the starts" in err and len(err.splitlines()) == 1
+
+
+def test_evaluate_save_starts_folder_checked_first(tmp_path, capsys):
+    assert main(["evaluate", "checkpoint=E2", "n=2", "t_end=1", f"save_starts={tmp_path / 'no' / 'x.npy'}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "save_starts=" in err and "no such folder" in err and len(err.splitlines()) == 1
+
+
+# -- start-up ------------------------------------------------------------------------------------------
+def test_startup_silences_only_the_two_irrelevant_messages():
+    """The two messages `ks-torchrl train` printed on every compiled run, raised at their source after
+    the CLI's start-up; another FutureWarning and another log line of the same logger still show."""
+    code = "\n".join([
+        "import logging, warnings",
+        "from ks_torchrl.cli import _quiet_startup",
+        "_quiet_startup()",
+        "import torch",
+        "torch._dynamo.config.inline_inbuilt_nn_modules",          # the FutureWarning
+        "log = logging.getLogger('torch.utils.cpp_extension')",
+        "log.warning(\"No CUDA runtime is found, using CUDA_HOME='%s'\", '/usr/local')",
+        "import torch.utils.cpp_extension",      # logs it itself on a CPU machine where nvcc is found
+        "warnings.warn('another future warning', FutureWarning)",
+        "log.warning('another cpp_extension line')",
+    ])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "inline_inbuilt_nn_modules" not in out.stderr and "CUDA_HOME" not in out.stderr
+    assert "another future warning" in out.stderr and "another cpp_extension line" in out.stderr

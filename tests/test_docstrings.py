@@ -8,7 +8,9 @@ import pytest
 MODULES = ["ks_torchrl.solver.grid", "ks_torchrl.solver.actuation", "ks_torchrl.solver.solver",
            "ks_torchrl.plant.initial", "ks_torchrl.envs.ks", "ks_torchrl.envs.burgers", "ks_torchrl.plant.symmetry",
            "ks_torchrl.transforms.noise", "ks_torchrl.transforms.delay", "ks_torchrl.agents.linear",
-           "ks_torchrl.agents.param_noise", "ks_torchrl.agents.nstep", "ks_torchrl.agents.apg", "ks_torchrl.analysis.optimal"]
+           "ks_torchrl.agents.param_noise", "ks_torchrl.agents.nstep", "ks_torchrl.agents.apg", "ks_torchrl.analysis.optimal",
+           "ks_torchrl.plant.plant", "ks_torchrl.envs.gym", "ks_torchrl.pipeline.run", "ks_torchrl.pipeline.train",
+           "ks_torchrl.pipeline.faults"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -58,12 +58,17 @@ def per_start_ratios(times, reference) -> dict:
 
 def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters: int = 400,
                       lr: float = 0.05, seed: int = 12345, initial=None, log=None, warm_start=None,
-                      objective: str = "log_distance", tau: float = 0.25) -> dict:
+                      objective: str = "log_distance", tau: float = 0.25, stop=None) -> dict:
     r"""Optimise open-loop actuation from ``n`` evaluation starts of ``cfg``'s system and target.
 
     Returns per start the earliest time :math:`d < 0.1` was reached in any iterate
     (``time_to_target``, ``None`` if never), and the final distance, the minimum distance and
     the actuation of the last iterate, with the objective's history.
+
+    ``stop``: a :class:`~ks_torchrl.pipeline.faults.StopRequest`; once it is set (SIGTERM,
+    SIGINT) the iterations end and the result holds the best times so far (``interrupted``,
+    ``iters_done``). Iterates whose objective or gradient is not finite are skipped and counted
+    (``skipped``); no non-finite value reaches the result.
 
     ``warm_start``: actions ``(n, K', n_actuators)`` to start from instead of zero (a
     controller's, from :func:`closed_loop_actions`; padded with zeros or cut to the horizon).
@@ -108,7 +113,11 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
     best = [None] * n
     history, skipped = [], 0
     t0 = _time.perf_counter()
+    d_finite, action_finite, done = None, None, 0
     for it in range(iters):
+        if stop is not None and stop.requested:   # SIGTERM/SIGINT: the best times so far are the result
+            break
+        done = it + 1
         action = plant.action_bound * torch.tanh(theta)
         d = closed_loop(plant, v0, K, actions=action, grad=True).distances[:, 1:]
         hits = first_hit_times(d.detach(), dt, cfg.eval.success_distance)   # a NaN row hits nothing
@@ -121,18 +130,21 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
             skipped += 1   # a blown-up iterate or gradient: no step; the best times so far stand
             opt.zero_grad()
             continue
+        d_finite, action_finite = d.detach(), action.detach()
         opt.step()
         history.append(float(loss.detach()))
         if log is not None and (it % 50 == 0 or it == iters - 1):
             log(f"iteration {it}: objective {history[-1]:.3f}, reached {sum(b is not None for b in best)}/{n}, "
                 f"{_time.perf_counter() - t0:.0f} s" + (f", {skipped} non-finite iterates skipped" if skipped else ""))
-    d = d.detach()
+    d = d_finite if d_finite is not None else torch.full((n, K), float("inf"), dtype=plant.dtype)
+    action = action_finite if action_finite is not None else torch.zeros(n, K, plant.n_actuators, dtype=plant.dtype)
     within = [b is not None and b <= cfg.eval.success_within for b in best]
     return {"target": cfg.env.target, "n": n, "horizon": K * dt, "iters": iters, "lr": lr, "objective_name": objective,
             "warm_start": warm_start is not None,
             "within": int(sum(within)), "reached": int(sum(b is not None for b in best)),
             "time_to_target": best, "final_distance": d[:, -1].tolist(), "min_distance": d.min(1).values.tolist(),
             "mean_action_norm": float(action.detach().norm(dim=-1).mean()), "objective": history, "skipped": skipped,
+            "iters_done": done, "interrupted": stop.name if stop is not None and stop.requested else None,
             "wall_s": _time.perf_counter() - t0}
 
 

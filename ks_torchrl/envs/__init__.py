@@ -1,7 +1,7 @@
 """TorchRL environments: a generic periodic spectral PDE env, the Kuramoto-Sivashinsky env and a
 reaction-Burgers env built on it, and the registry of systems the training pipeline knows."""
 from .burgers import BurgersEnv, ReactionBurgers
-from ..plant.initial import AttractorBank, FixedState, InitialCondition, Mixture, PerturbedState, SettledStates
+from ..plant.initial import AttractorBank, FixedState, InitialCondition, Mixture, PerturbedState, SettledStates, StateList
 from .ks import TARGETS, KuramotoSivashinskyEnv
 from ..plant import REWARDS, NegativeDistance, NegativeSquaredDistance, rms_distance
 from .spectral import SpectralPDEEnv
@@ -11,4 +11,4 @@ from .make import BANKS, EVAL_BANK_SEED, FRESH_BANK_SEED, TRAIN_BANK_SEED, VALID
 __all__ = ["BANKS", "EVAL_BANK_SEED", "FRESH_BANK_SEED", "TRAIN_BANK_SEED", "VALIDATION_BANK_SEED",
            "bank_seed_of", "make_env", "AttractorBank", "BurgersEnv", "FixedState", "InitialCondition", "KuramotoSivashinskyEnv", "Mixture",
            "NegativeDistance", "NegativeSquaredDistance", "PerturbedState", "REWARDS", "ReactionBurgers", "SYSTEMS",
-           "SettledStates", "SpectralPDEEnv", "System", "TARGETS", "get_system", "register_system", "rms_distance"]
+           "SettledStates", "SpectralPDEEnv", "StateList", "System", "TARGETS", "get_system", "register_system", "rms_distance"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import os
+import resource
 import subprocess
 import tempfile
 from pathlib import Path
@@ -25,9 +26,30 @@ class CheckpointError(RuntimeError):
     """A checkpoint that is missing, unreadable, of another format or version, or incomplete."""
 
 
+def _write_failure(err: Exception, folder: Path) -> str:
+    """Why a write failed, in words: torch.save reports it as a RuntimeError of its C++ writer."""
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY:
+        return f"file too large: this process may write at most {limit} bytes a file (RLIMIT_FSIZE)"
+    try:
+        if os.statvfs(folder).f_bavail == 0:
+            return "no space left on the device"
+    except OSError:
+        pass
+    return str(err).splitlines()[0]
+
+
+class CheckpointWriteError(CheckpointError):
+    """A file that could not be written (a full disk, a file-size limit, no permission); the
+    previous file of that name is intact."""
+
+
 def save_atomic(obj: dict, path: Path) -> None:
-    """``torch.save`` to a temporary file in the same folder, then rename: the old file stays
-    complete until the new one is."""
+    """``torch.save`` to a temporary file in the same folder, fsync, then rename: the old file
+    stays complete until the new one is. A failed write (a full disk, a file-size limit) leaves
+    no partial file behind and raises :class:`CheckpointWriteError` in one line."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
@@ -38,6 +60,10 @@ def save_atomic(obj: dict, path: Path) -> None:
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o644)  # mkstemp creates 0600; checkpoints are ordinary files
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:
+        reason = _write_failure(err, path.parent)
+        kept = "the previous one is intact" if path.exists() else "there was none before"
+        raise CheckpointWriteError(f"could not write {path} ({reason}); {kept}") from None
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -125,7 +151,7 @@ def restore_training_state(ckpt: dict, parts: dict, buffer, capacity: int, gener
             g.set_state(ckpt[f"{name}_rng"])
     torch.set_rng_state(ckpt["torch_rng"])
     return {"frames": ckpt["frames"], "updates": ckpt["updates"], "batches": ckpt["batches"],
-            "best_score": ckpt.get("best_score")}
+            "validations": ckpt.get("validations", 0), "best_score": ckpt.get("best_score")}
 
 
 def load_checked(path, expected_format: str, required=()) -> dict:

@@ -41,7 +41,12 @@ def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> 
 @torch.no_grad()
 def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345, initial=None,
                critic=None, env=None, bank_seed: int | None = None, control_from: float = 0.0) -> dict:
-    """Closed-loop runs; returns distances, actions, values (if ``critic``) and times, all per control step.
+    """Closed-loop runs; returns distances, actions, values (if ``critic``) and times, all per control step,
+    and ``"start"``: the ``(n, N)`` float64 states the plants started from (after the env's reset).
+
+    ``initial``: an :class:`~ks_torchrl.plant.initial.InitialCondition` for the starts (e.g. a
+    :class:`~ks_torchrl.plant.initial.StateList` of the user's own states) instead of the attractor
+    bank ``bank_seed``.
 
     ``control_from``: the actuation is zero before this time (the paper switches control on at
     t = 20); the policy still runs, so recurrent estimators start at the switch (see
@@ -62,12 +67,13 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     if control_from > 0:
         policy = SwitchOn(policy, int(round(control_from / control_dt)))
     td = env.reset()
+    start = env.base_env.state.to("cpu", torch.float64)   # the starts, before the transforms cast "state"
     d0 = td["distance"].clone()
     traj = env.rollout(steps, policy, tensordict=td, auto_reset=False, break_when_any_done=False)
     distance = torch.cat([d0, traj["next", "distance"][..., 0]], dim=1)
     out = {"distance": distance, "action": traj["action"], "time": torch.arange(steps + 1) * control_dt,
            "state": torch.cat([traj["state"][:, :1], traj["next", "state"]], dim=1),
-           "observation": traj["observation"], "x": env.base_env.solver.grid.x.cpu()}
+           "observation": traj["observation"], "x": env.base_env.solver.grid.x.cpu(), "start": start}
     if critic is not None:
         out["value"] = critic(traj.select(*critic.in_keys).clone())["state_action_value"][..., 0]
     return out
@@ -140,7 +146,16 @@ def summarise(res: dict, ev, control_from: float = 0.0) -> dict:
 
 
 def evaluate_policy(cfg: DictConfig, actor, n: int | None = None, t_end: float | None = None,
-                    seed: int = 12345, bank_seed: int | None = None) -> dict:
+                    seed: int = 12345, bank_seed: int | None = None, initial=None,
+                    return_starts: bool = False) -> dict:
+    """The evaluation protocol (module docstring) on ``n`` starts: of the attractor bank ``bank_seed``
+    (the evaluation bank by default) or, with ``initial`` (an
+    :class:`~ks_torchrl.plant.initial.InitialCondition`, e.g. a
+    :class:`~ks_torchrl.plant.initial.StateList`), of that sampler; same ``t_end`` and success criteria.
+
+    ``return_starts``: the result also holds ``"starts"``, the ``(n, N)`` float64 tensor of the
+    states the runs started from (not JSON; ``StateList(result["starts"])`` replays them).
+    """
     ev = cfg.eval
     n = ev.n if n is None else n
     t_end = ev.t_end if t_end is None else t_end
@@ -148,8 +163,11 @@ def evaluate_policy(cfg: DictConfig, actor, n: int | None = None, t_end: float |
         raise ValueError(f"n must be a positive integer, got {n!r}")
     if not t_end > 0:
         raise ValueError(f"t_end must be positive, got {t_end!r}")
-    res = run_policy(cfg, actor, n, t_end, seed=seed, bank_seed=bank_seed)
-    return {"target": cfg.env.target, "t_end": float(res["time"][-1]), **summarise(res, ev)}
+    res = run_policy(cfg, actor, n, t_end, seed=seed, initial=initial, bank_seed=bank_seed)
+    out = {"target": cfg.env.target, "t_end": float(res["time"][-1]), **summarise(res, ev)}
+    if return_starts:
+        out["starts"] = res["start"]
+    return out
 
 
 def validation_score(cfg: DictConfig, actor, bank_seed: int) -> tuple:

@@ -12,11 +12,15 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import CSVLogger, TensorboardLogger, WandbLogger
 
+import torch
+
 from ..envs.make import VALIDATION_BANK_SEED
 from .checkpoint import git_commit, save_atomic, save_policy_file
 from .evaluate import validation_score
+from .faults import RunLock
 
 CHECKPOINT = Path("checkpoints") / "latest.pt"
+APG_CHECKPOINT = Path("checkpoints") / "apg.pt"
 
 
 class RunFolder:
@@ -35,6 +39,13 @@ class RunFolder:
         self.path, self.cfg = Path(path), cfg
         self.best_score = best_score   # (successes, -mean final distance) of the best validation so far
         self.commit = git_commit()     # of the code that writes the files
+        self.lock = RunLock(self.path)
+
+    def acquire(self) -> "RunFolder":
+        """Hold the folder's lock (:class:`~ks_torchrl.pipeline.faults.RunLock`) for this process:
+        a second process on the same folder refuses in one line."""
+        self.lock.acquire()
+        return self
 
     @classmethod
     def new(cls, cfg: DictConfig) -> "RunFolder":
@@ -45,19 +56,32 @@ class RunFolder:
             k += 1
             path = root / f"{cfg.name}-{k}"
         path.mkdir(parents=True)
+        run = cls(path, cfg).acquire()
         OmegaConf.save(cfg, path / "config.yaml")
-        return cls(path, cfg)
+        return run
 
     @property
     def checkpoint(self) -> Path:
         return self.path / CHECKPOINT
 
+    @property
+    def apg_checkpoint(self) -> Path:
+        return self.path / APG_CHECKPOINT
+
     def save_policy(self, actor, critic, frames: int, updates: int, name: str = "policy.pt") -> Path:
+        """A policy file; non-finite weights are refused (they never reach a policy file)."""
+        bad = [k for k, v in actor.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()]
+        if bad:
+            raise FloatingPointError(f"non-finite actor weights {bad}; {name} was not written")
         return save_policy_file(self.path / name, self.cfg, actor, critic, self.commit, frames, updates)
 
-    def save_checkpoint(self, state: dict) -> Path:
-        save_atomic(state, self.checkpoint)
-        return self.checkpoint
+    def save_checkpoint(self, state: dict, path: Path | None = None) -> Path:
+        path = self.checkpoint if path is None else path
+        save_atomic(state, path)
+        return path
+
+    def resume_command(self) -> str:
+        return f"ks-torchrl train resume={self.path}"
 
     def validate(self, actor, critic, frames: int, updates: int) -> dict:
         """The deterministic ``actor`` on the validation bank; a new best is saved as ``policy_best.pt``."""
@@ -86,4 +110,4 @@ class RunFolder:
                            project=cfg.logger.project, mode=cfg.logger.wandb_mode)
 
 
-__all__ = ["CHECKPOINT", "RunFolder"]
+__all__ = ["APG_CHECKPOINT", "CHECKPOINT", "RunFolder"]

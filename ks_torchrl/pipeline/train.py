@@ -28,10 +28,11 @@ from ..agents.ddpg import (buffer_capacity, make_actor_critic, make_buffer, make
 from ..agents.losses import make_loss, stored_keys
 from ..agents.nstep import NStepReturns
 from ..envs.make import make_env
-from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, CheckpointError, load_checked, restore_training_state,
-                         training_state)
+from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, VERSION, CheckpointError, load_checked,
+                         restore_training_state, training_state)
 from .config import load_config, saved_config
 from .evaluate import evaluate_policy, load_policy
+from .faults import Interrupted, StopRequest, WorkerLost, resident_memory_mb
 from .run import RunFolder
 
 
@@ -100,10 +101,15 @@ def make_update(cfg: DictConfig, loss, optimizer):
 
 
 class Trainer:
-    """DDPG or TD3 from a recipe: the parts, the loop, and the checkpoint's content."""
+    """DDPG or TD3 from a recipe: the parts, the loop, and the checkpoint's content.
 
-    def __init__(self, cfg: DictConfig, run, log=print):
-        self.cfg, self.log = cfg, log
+    ``stop``: a :class:`~ks_torchrl.pipeline.faults.StopRequest`; when it is set (SIGTERM,
+    SIGINT) the loop writes its checkpoint after the current batch and raises
+    :class:`~ks_torchrl.pipeline.faults.Interrupted`.
+    """
+
+    def __init__(self, cfg: DictConfig, run, log=print, stop: StopRequest | None = None):
+        self.cfg, self.log, self.stop = cfg, log, stop
         self.run = run if isinstance(run, RunFolder) else RunFolder(run, cfg)
         setup(cfg)
         # with collector workers, this env only gives the specs of one worker's env to the policy
@@ -120,7 +126,8 @@ class Trainer:
         self.n_step = NStepReturns(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else None
         self.stored_keys = stored_keys(self.loss, cfg.loss.n_steps)   # what a buffer row holds: what the loss reads
         self.logger = self.run.make_logger()
-        self.frames = self.updates = self.batches = 0
+        self.frames = self.updates = self.batches = self.validations = 0
+        self.memory = []   # (frames, resident MB) at the start and at each checkpoint
 
     # -- checkpoints -----------------------------------------------------------------------------
     def _parts(self) -> dict:
@@ -131,21 +138,48 @@ class Trainer:
         return {"param_noise": self.param_noise.generator if self.param_noise else None, "env": self.env.base_env.rng}
 
     def state_dict(self) -> dict:
-        return training_state(self.cfg, {"frames": self.frames, "updates": self.updates, "batches": self.batches},
+        return training_state(self.cfg, {"frames": self.frames, "updates": self.updates, "batches": self.batches,
+                                         "validations": self.validations},
                               self._parts(), self.buffer, self._generators(), self.run.best_score, self.run.commit)
 
     def load_state_dict(self, ckpt: dict) -> None:
         state = restore_training_state(ckpt, self._parts(), self.buffer, buffer_capacity(self.cfg), self._generators())
         self.frames, self.updates, self.batches = state["frames"], state["updates"], state["batches"]
+        self.validations = state["validations"]
         self.run.best_score = state["best_score"]
 
     def save_checkpoint(self) -> Path:
-        return self.run.save_checkpoint(self.state_dict())
+        path = self.run.save_checkpoint(self.state_dict())
+        self._log_memory("checkpoint")
+        return path
+
+    def _log_memory(self, when: str) -> None:
+        rss = resident_memory_mb()
+        self.memory.append((self.frames, rss))
+        self.log(f"{when} at {self.frames} frames: resident memory {rss:.0f} MB")
+        self.log_scalars({"resident_memory_mb": rss})
+
+    def _collect(self, collector):
+        """The collector's batches; a dead worker becomes :class:`WorkerLost` (one line)."""
+        try:
+            yield from collector
+        except Exception as err:   # TorchRL names the worker and its exit code; Ray raises its own errors
+            if self.cfg.collector.num_workers == 0:
+                raise
+            raise WorkerLost(f"a collector worker died ({type(err).__name__}: {str(err).strip().splitlines()[0]})") from None
+
+    def _sync_weights(self, collector) -> None:
+        try:
+            collector.update_policy_weights_()
+        except Exception as err:
+            raise WorkerLost(f"a collector worker died while its weights were sent ({type(err).__name__}: "
+                             f"{str(err).strip().splitlines()[0]})") from None
 
     def save_policy(self, name: str = "policy.pt") -> Path:
         return self.run.save_policy(self.actor, self.critic, self.frames, self.updates, name)
 
     def validate(self) -> dict:
+        self.validations += 1
         return self.run.validate(self.actor, self.critic, self.frames, self.updates)
 
     # -- updates ---------------------------------------------------------------------------------
@@ -191,13 +225,35 @@ class Trainer:
         collector = make_collector(cfg, self.env, self.explorer, total_frames=max(total - self.frames, 1))
         if cfg.collector.num_workers > 0:
             collector.update_policy_weights_(self.explorer)   # workers start from the trainer's weights
+        bar = tqdm(total=total, initial=self.frames, unit="frame", dynamic_ncols=True, file=sys.stderr, disable=None)
+        t0 = time.perf_counter()
+        self._log_memory("start")
+        try:
+            self._loop(collector, bar)
+        except WorkerLost as err:   # the trainer's state is that of the last whole batch: keep it
+            path = self.save_checkpoint()
+            raise WorkerLost(f"{err}; checkpoint at {self.frames} frames in {path}; resume with: "
+                             f"{self.run.resume_command()}") from None
+        finally:
+            bar.close()
+            try:
+                collector.shutdown()
+            except Exception:   # a collector whose worker died may fail to shut down: nothing left to save
+                pass
+        self.save_checkpoint()
+        self.save_policy()
+        return {"frames": self.frames, "updates": self.updates, "validations": self.validations,
+                "wall_s": time.perf_counter() - t0, "memory_mb": self.memory}
+
+    def _loop(self, collector, bar) -> None:
+        """Collect, check, store, update, adapt the noise, validate, log, checkpoint; stop when asked."""
+        cfg, total = self.cfg, self.cfg.collector.total_frames
         next_checkpoint = (self.frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         every_val = cfg.eval.every_frames
         next_val = (self.frames // every_val + 1) * every_val if every_val > 0 else None
-        bar = tqdm(total=total, initial=self.frames, unit="frame", dynamic_ncols=True, file=sys.stderr, disable=None)
         progress = Progress(self.log, cfg.logger.progress_every_s, total, bar.disable)
         t0, frames0 = time.perf_counter(), self.frames
-        for batch in collector:
+        for batch in self._collect(collector):
             if self.frames >= total:
                 break
             check_finite(batch)
@@ -215,7 +271,7 @@ class Trainer:
             if self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size:
                 metrics.update(self.update())
                 if cfg.collector.num_workers > 0:
-                    collector.update_policy_weights_()
+                    self._sync_weights(collector)
             if self.param_noise is not None:
                 key = cfg.network.actor_key
                 metrics["param_noise_distance"] = self.param_noise.adapt(
@@ -235,15 +291,15 @@ class Trainer:
             if self.frames >= next_checkpoint:
                 self.save_checkpoint()
                 next_checkpoint += cfg.checkpoint_every
-        bar.close()
-        collector.shutdown()
-        self.save_checkpoint()
-        self.save_policy()
-        return {"frames": self.frames, "updates": self.updates, "wall_s": time.perf_counter() - t0}
+            if self.stop is not None and self.stop.requested:   # a safe point: the batch is stored and learned from
+                path = self.save_checkpoint()
+                raise Interrupted(self.stop.signum, f"stopped by {self.stop.name} at {self.frames}/{total} frames, "
+                                  f"{self.updates} updates; checkpoint in {path}; resume with: "
+                                  f"{self.run.resume_command()}")
 
 
 class Progress:
-    """A progress line every ``every_s`` seconds when stdout is not a terminal (a log file, a
+    """A progress line every ``every_s`` seconds when stderr is not a terminal (a log file, a
     cluster job), where tqdm's bar is off: frames, updates/s and the last validation."""
 
     def __init__(self, log, every_s: float, total: int, enabled: bool):
@@ -271,7 +327,9 @@ class Progress:
 class APGTrainer:
     """``loss.algorithm=apg`` (or ``apg.finetune``): the recipe's actor trained by
     :class:`~ks_torchrl.agents.apg.APG` through the closed loop of the recipe's plant, from starts
-    of its training bank; same validation and files as :class:`Trainer`.
+    of its training bank; same validation and files as :class:`Trainer`. Its state (actor,
+    optimizer, iteration, generators, best validation) is written to ``checkpoints/apg.pt`` at
+    each validation and when a stop is requested, and a resumed run goes on from there.
 
     Examples:
         >>> import tempfile
@@ -282,9 +340,9 @@ class APGTrainer:
         2
     """
 
-    def __init__(self, cfg: DictConfig, run, log=print):
+    def __init__(self, cfg: DictConfig, run, log=print, stop: StopRequest | None = None):
         # what it cannot model (sensor noise, delay, a state actor) is refused by the recipe check
-        self.cfg, self.log = cfg, log
+        self.cfg, self.log, self.stop = cfg, log, stop
         self.run = run if isinstance(run, RunFolder) else RunFolder(run, cfg)
         setup(cfg)
         self.env = make_env(cfg, batch=cfg.apg.batch)          # its plant and its sampler: the training bank
@@ -296,6 +354,7 @@ class APGTrainer:
         self.apg = APG(self.env.base_env.plant, self.actor.module, horizon=a.horizon, frames=cfg.env.frame_stack,
                        objective=a.objective, action_cost=cfg.env.action_cost, success_distance=cfg.eval.success_distance,
                        tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip)
+        self.loop_iteration, self.validations, self.history = 0, 0, []
 
     def load_weights(self, actor_state: dict, critic_state: dict, source: str) -> None:
         """Start from a controller trained otherwise (e.g. by DDPG): APG then fine-tunes its actor
@@ -306,6 +365,32 @@ class APGTrainer:
         except RuntimeError as err:
             raise ValueError(f"{source}: its networks do not fit this recipe's: {err}") from None
 
+    # -- checkpoints -----------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"format": TRAINING_FORMAT, "version": VERSION, "stage": "apg", "commit": self.run.commit,
+                "config": OmegaConf.to_container(self.cfg), "loop_iteration": self.loop_iteration,
+                "iterations": self.apg.iterations, "skipped": self.apg.skipped, "validations": self.validations,
+                "history": self.history, "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "optimizer": self.apg.optimizer.state_dict(), "torch_rng": torch.get_rng_state(),
+                "env_rng": self.env.base_env.rng.get_state(), "best_score": self.run.best_score}
+
+    def load_state_dict(self, ckpt: dict) -> None:
+        try:
+            self.actor.load_state_dict(ckpt["actor"])
+            self.critic.load_state_dict(ckpt["critic"])
+            self.apg.optimizer.load_state_dict(ckpt["optimizer"])
+        except (RuntimeError, KeyError, ValueError) as err:
+            raise CheckpointError(f"APG checkpoint does not fit this recipe's parts: {err}") from None
+        torch.set_rng_state(ckpt["torch_rng"])
+        self.env.base_env.rng.set_state(ckpt["env_rng"])
+        self.loop_iteration, self.validations, self.history = ckpt["loop_iteration"], ckpt["validations"], ckpt["history"]
+        self.apg.iterations, self.apg.skipped = ckpt["iterations"], ckpt["skipped"]
+        self.run.best_score = ckpt["best_score"]
+
+    def save_checkpoint(self) -> Path:
+        return self.run.save_checkpoint(self.state_dict(), self.run.apg_checkpoint)
+
+    # -- iterations --------------------------------------------------------------------------------
     def step(self) -> dict:
         base = self.env.base_env
         starts = base.initial.sample(self.cfg.apg.batch, base.rng).to(base.device, base.plant.dtype)
@@ -315,47 +400,76 @@ class APGTrainer:
         return self.run.save_policy(self.actor, self.critic, 0, self.apg.iterations, name)
 
     def validate(self) -> dict:
+        self.validations += 1
         return self.run.validate(self.actor, self.critic, 0, self.apg.iterations)
 
     def train(self) -> dict:
         a = self.cfg.apg
         t0 = time.perf_counter()
-        history = []
-        for it in range(a.iterations):
+        while self.loop_iteration < a.iterations:
+            it = self.loop_iteration
             stats = self.step()
-            history.append(stats["loss"])
+            self.history.append(stats["loss"])
+            self.loop_iteration += 1
             if a.validate_every > 0 and (it + 1) % a.validate_every == 0:
                 stats.update(self.validate())
+                self.save_checkpoint()
             if it % 10 == 0 or it == a.iterations - 1 or "val/successes" in stats:   # validations always
                 self.log(f"apg iteration {it}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
+            if self.stop is not None and self.stop.requested and self.loop_iteration < a.iterations:
+                path = self.save_checkpoint()
+                raise Interrupted(self.stop.signum, f"stopped by {self.stop.name} at APG iteration "
+                                  f"{self.loop_iteration}/{a.iterations}; checkpoint in {path}; resume with: "
+                                  f"{self.run.resume_command()}")
         self.save_policy()
-        return {"iterations": self.apg.iterations, "skipped": self.apg.skipped, "frames": 0,
-                "updates": self.apg.iterations, "wall_s": time.perf_counter() - t0, "loss": history}
+        return {"iterations": self.apg.iterations, "skipped": self.apg.skipped, "validations": self.validations,
+                "frames": 0, "updates": self.apg.iterations, "wall_s": time.perf_counter() - t0, "loss": self.history}
 
 
 # -- the command ------------------------------------------------------------------------------------
 def train(recipe: str = "E2", overrides=(), log=print) -> dict:
-    """Train from a recipe (or resume a run with ``resume=<run dir>``), then evaluate."""
+    """Train from a recipe (or resume a run with ``resume=<run dir>``), then evaluate.
+
+    The run folder is locked for the process (a second process on it refuses); SIGTERM and
+    SIGINT stop the run at its next safe point with a checkpoint and raise
+    :class:`~ks_torchrl.pipeline.faults.Interrupted`, whose message is the ``resume=`` command.
+    """
     cfg = load_config(recipe, [o for o in overrides if not o.startswith("resume=")])
     resume = next((o.split("=", 1)[1] for o in overrides if o.startswith("resume=")), "") or cfg.resume
-    ckpt = None
+    ckpt = apg_ckpt = None
     if resume:
-        path = Path(resume)
-        ckpt = load_checked(RunFolder(path, cfg).checkpoint, TRAINING_FORMAT,
-                            required=("config", "loss", "buffer", "frames"))
-        cfg = saved_config(ckpt["config"])
-        run = RunFolder(path, cfg)
-        log(f"resuming {path} at {ckpt['frames']} frames, {ckpt['updates']} updates")
+        run = RunFolder(resume, cfg)
+        if not run.path.is_dir():
+            raise CheckpointError(f"resume={resume}: no such run folder")
+        run.acquire()
+        if run.lock.took_over:
+            log(f"took over the lock of {run.path} left by {run.lock.took_over} (that process is gone)")
+        if run.apg_checkpoint.is_file():
+            apg_ckpt = load_checked(run.apg_checkpoint, TRAINING_FORMAT, required=("config", "actor", "loop_iteration"))
+        if run.checkpoint.is_file() or apg_ckpt is None:
+            ckpt = load_checked(run.checkpoint, TRAINING_FORMAT, required=("config", "loss", "buffer", "frames"))
+        cfg = saved_config((ckpt or apg_ckpt)["config"])
+        run.cfg = cfg
+        log(f"resuming {run.path} at " + (f"{ckpt['frames']} frames, {ckpt['updates']} updates" if ckpt else "")
+            + (f"{', ' if ckpt else ''}APG iteration {apg_ckpt['loop_iteration']}" if apg_ckpt else ""))
     else:
         run = RunFolder.new(cfg)
+    try:
+        with StopRequest() as stop:
+            return _train(cfg, run, ckpt, apg_ckpt, stop, log)
+    finally:
+        run.lock.release()
+
+
+def _train(cfg: DictConfig, run: RunFolder, ckpt, apg_ckpt, stop: StopRequest, log) -> dict:
     if cfg.loss.algorithm == "apg":
-        if ckpt is not None:
-            raise CheckpointError("loss.algorithm=apg runs do not resume (they keep no training checkpoint)")
-        trainer = APGTrainer(cfg, run, log=log)
+        trainer = APGTrainer(cfg, run, log=log, stop=stop)
+        if apg_ckpt is not None:
+            trainer.load_state_dict(apg_ckpt)
         stats = trainer.train()
         log(f"trained {stats['iterations']} APG iterations in {stats['wall_s']:.0f} s; policy in {run.path / 'policy.pt'}")
         return evaluate_run(run, trainer.actor, stats, log)
-    trainer = Trainer(cfg, run, log=log)
+    trainer = Trainer(cfg, run, log=log, stop=stop)
     if ckpt is not None:
         trainer.load_state_dict(ckpt)
     elif trainer.logger is not None and hasattr(trainer.logger, "log_hparams"):
@@ -364,7 +478,7 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
     log(f"trained {stats['frames']} frames, {stats['updates']} updates in {stats['wall_s']:.0f} s; "
         f"policy in {run.path / 'policy.pt'}")
     if cfg.apg.finetune:
-        return _finetune_apg(trainer, stats, log)
+        return _finetune_apg(trainer, stats, apg_ckpt, log)
     result = evaluate_run(run, trainer.actor, stats, log)
     trainer.log_scalars({"eval/success_rate": result["success_rate"],
                          "eval/final_distance": sum(result["final_distance"]) / result["n"]})
@@ -377,6 +491,7 @@ def evaluate_run(run: RunFolder, actor, stats: dict, log, extra=None) -> dict:
     cfg = run.cfg
     result = {**evaluate_policy(cfg, actor), **(extra or {})}
     result.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"],
+                  validations=stats.get("validations"), resident_memory_mb=stats.get("memory_mb"),
                   run_dir=str(run.path), policy="policy.pt")
     best = run.path / "policy_best.pt"
     if best.exists():
@@ -387,7 +502,7 @@ def evaluate_run(run: RunFolder, actor, stats: dict, log, extra=None) -> dict:
     return run.write_eval(result)
 
 
-def _finetune_apg(trainer: Trainer, stats: dict, log) -> dict:
+def _finetune_apg(trainer: Trainer, stats: dict, apg_ckpt, log) -> dict:
     """``apg.finetune=true``: the final DDPG/TD3 actor fine-tuned through the differentiable closed
     loop by :class:`APGTrainer` (``apg.*``). The DDPG policies are kept as ``policy_ddpg.pt`` and
     ``policy_ddpg_best.pt``, the final one evaluated (``eval.json["ddpg"]``); ``policy.pt`` is the
@@ -403,15 +518,18 @@ def _finetune_apg(trainer: Trainer, stats: dict, log) -> dict:
         if (run.path / f"{name}.pt").exists() and not kept.exists():   # a resumed run keeps the first ones
             (run.path / f"{name}.pt").replace(kept)
     run.best_score = None
-    apg = APGTrainer(cfg, run, log=log)
+    apg = APGTrainer(cfg, run, log=log, stop=trainer.stop)
     apg.load_weights(trainer.actor.state_dict(), trainer.critic.state_dict(), "the DDPG run")
-    if cfg.apg.validate_every > 0:   # the fine-tuned best starts as the DDPG policy: never worse than it
+    if apg_ckpt is not None:   # a resumed fine-tuning goes on from its own checkpoint
+        apg.load_state_dict(apg_ckpt)
+    elif cfg.apg.validate_every > 0:   # the fine-tuned best starts as the DDPG policy: never worse than it
         apg.validate()
     apg_stats = apg.train()
     log(f"fine-tuned {apg_stats['iterations']} APG iterations in {apg_stats['wall_s']:.0f} s; "
         f"policy in {run.path / 'policy.pt'}")
     total = {**stats, "wall_s": stats["wall_s"] + apg_stats["wall_s"]}
     result = evaluate_run(run, apg.actor, total, log, extra={"ddpg": ddpg, "apg_iterations": apg_stats["iterations"],
+                                                             "apg_skipped": apg_stats["skipped"],
                                                              "apg_wall_s": apg_stats["wall_s"]})
     trainer.log_scalars({"eval/success_rate": result["success_rate"], "eval/ddpg_success_rate": ddpg["success_rate"]})
     return result

@@ -26,6 +26,62 @@ class FixedState(InitialCondition):
         return self.state.expand(n, -1).clone()
 
 
+class StateList(InitialCondition):
+    r"""The given states in order: ``sample(n)`` returns the next ``n`` rows, cycling after the last.
+
+    ``states`` is an ``(m, N)`` array (one start a row, e.g. measured profiles or another
+    solver's states); ``size`` checks ``N`` (the plant's grid size). A non-finite value, a shape
+    other than ``(m, size)`` or an empty list is a ``ValueError`` naming it.
+
+    The mean of each row is removed, as by :class:`FixedState`, except for rows that are already
+    zero-mean to round-off (:math:`|\bar v| \le N \epsilon \max|v|`): those are kept bit for bit,
+    so that the states of an attractor bank (zero-mean to round-off, and changed in their last
+    bits by a second subtraction) give exactly the same runs when they are read back.
+    ``sample`` ignores the generator: the order is the list's.
+
+    Examples:
+        >>> starts = StateList(torch.tensor([[1.0, -1.0, 0.0, 0.0], [0.0, 1.0, 0.0, -1.0], [2.0, 0.0, 0.0, 0.0]]))
+        >>> starts.sample(2, None)
+        tensor([[ 1., -1.,  0.,  0.],
+                [ 0.,  1.,  0., -1.]], dtype=torch.float64)
+        >>> starts.sample(2, None)     # the third row (mean removed), then the first again
+        tensor([[ 1.5000, -0.5000, -0.5000, -0.5000],
+                [ 1.0000, -1.0000,  0.0000,  0.0000]], dtype=torch.float64)
+        >>> StateList(torch.zeros(5, 63), size=64)
+        Traceback (most recent call last):
+        ...
+        ValueError: states must have shape (n, 64) (one start of the 64 grid values a row), got (5, 63)
+    """
+
+    def __init__(self, states, size: int | None = None):
+        states = torch.as_tensor(states)
+        expected = f"(n, {size})" if size is not None else "(n, N)"
+        if states.dim() != 2 or states.shape[0] == 0 or (size is not None and states.shape[1] != size):
+            raise ValueError(f"states must have shape {expected} (one start of the "
+                             f"{size if size is not None else 'N'} grid values a row), got {tuple(states.shape)}")
+        if states.is_complex() or not (states.is_floating_point() or states.dtype in (
+                torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)):
+            raise ValueError(f"states must be real numbers, got dtype {states.dtype}")
+        states = states.to(torch.float64)
+        bad = ~torch.isfinite(states)
+        if bool(bad.any()):
+            row, col = torch.nonzero(bad)[0].tolist()
+            raise ValueError(f"states must be finite: {int(bad.sum())} non-finite value(s), the first "
+                             f"{float(states[row, col])} in row {row}, column {col}")
+        mean = states.mean(-1, keepdim=True)
+        roundoff = states.shape[-1] * torch.finfo(torch.float64).eps * states.abs().amax(-1, keepdim=True)
+        self.states = torch.where(mean.abs() <= roundoff, states, states - mean)
+        self.next = 0
+
+    def __len__(self) -> int:
+        return self.states.shape[0]
+
+    def sample(self, n, generator=None):
+        idx = (self.next + torch.arange(n)) % len(self)
+        self.next = (self.next + n) % len(self)
+        return self.states[idx].clone()
+
+
 class PerturbedState(InitialCondition):
     r"""A state plus zero-mean Gaussian noise (the paper: E0 + white noise of order 1e-4).
 

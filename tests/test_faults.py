@@ -1,0 +1,218 @@
+"""Faults of long runs on shared machines and clusters, with real signals, processes and write limits:
+pre-emption (SIGTERM) and resume, a collector worker killed, a file-size limit while a
+checkpoint is written, two processes on one run folder, non-finite model-based steps, memory."""
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from ks_torchrl.pipeline.checkpoint import TRAINING_FORMAT, load_checked
+
+CLI = [sys.executable, "-m", "ks_torchrl.cli"]
+SMOKE = ["recipe=smoke", "logger.backend=none", "eval.every_frames=800", "checkpoint_every=800"]
+
+
+def _start(args, **kwargs):
+    return subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def _wait_for(proc, needle: str, timeout: float = 120.0) -> list:
+    """Lines of ``proc``'s stderr up to the first one holding ``needle``."""
+    lines, t0 = [], time.time()
+    while time.time() - t0 < timeout:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+        if needle in line:
+            return lines
+    raise AssertionError(f"{needle!r} never appeared:\n{''.join(lines)}")
+
+
+def _finish(proc, timeout: float = 300.0):
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+def _counters(run: Path) -> dict:
+    ckpt = load_checked(run / "checkpoints" / "latest.pt", TRAINING_FORMAT)
+    return {k: ckpt[k] for k in ("frames", "updates", "batches", "validations")}
+
+
+def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninterrupted_run(tmp_path):
+    args = SMOKE + ["collector.total_frames=4000", "logger.progress_every_s=0.01"]
+    whole = subprocess.run(CLI + ["train", *args, f"run_dir={tmp_path / 'whole'}", "--json"], capture_output=True,
+                           text=True, timeout=300)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    proc = _start(["train", *args, f"run_dir={tmp_path / 'cut'}"])
+    _wait_for(proc, "frames 4")   # a progress line of the loop: the run is past its start
+    proc.send_signal(signal.SIGTERM)
+    code, _, err = _finish(proc)
+    run = tmp_path / "cut" / "smoke"
+    assert code == 128 + signal.SIGTERM, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert "stopped by SIGTERM" in last and f"resume with: ks-torchrl train resume={run}" in last, last
+    stopped = _counters(run)
+    assert 0 < stopped["frames"] < 4000
+    resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    result = json.loads(resumed.stdout)
+    assert _counters(run) == _counters(tmp_path / "whole" / "smoke")
+    assert result["frames"] == 4000 and result["validations"] == json.loads(whole.stdout)["validations"] == 5
+
+
+def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
+    args = ["recipe=smoke", "logger.backend=none", "loss.algorithm=apg", "apg.iterations=400", "apg.batch=2",
+            "apg.horizon=0.5", "apg.validate_every=0", f"run_dir={tmp_path}"]
+    proc = _start(["train", *args])
+    _wait_for(proc, "apg iteration 10:")
+    proc.send_signal(signal.SIGTERM)
+    code, _, err = _finish(proc)
+    assert code == 128 + signal.SIGTERM, err[-2000:]
+    assert "stopped by SIGTERM at APG iteration" in err.strip().splitlines()[-1]
+    run = tmp_path / "smoke"
+    done = load_checked(run / "checkpoints" / "apg.pt", TRAINING_FORMAT)["loop_iteration"]
+    assert 10 < done < 400
+    resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"APG iteration {done}" in resumed.stderr
+    assert json.loads(resumed.stdout)["updates"] == 400
+
+
+def test_sigterm_stops_the_optimiser_with_its_best_so_far(tmp_path):
+    proc = _start(["optimal", "target=E2", "n=2", "horizon=2", "iters=100000", "--json"])
+    _wait_for(proc, "iteration 50:")
+    proc.send_signal(signal.SIGTERM)
+    code, out, err = _finish(proc)
+    assert code == 128 + signal.SIGTERM, err[-2000:]
+    result = json.loads(out)
+    assert result["interrupted"] == "SIGTERM" and 50 <= result["iters_done"] < 100000
+    assert len(result["time_to_target"]) == 2 and len(result["objective"]) == result["iters_done"]
+
+
+def _children(pid: int) -> list:
+    out = subprocess.run(["ps", "-ww", "-o", "pid=,args=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [(int(line.split(None, 1)[0]), line.split(None, 1)[1]) for line in out.strip().splitlines() if line.strip()]
+
+
+def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_completes(tmp_path):
+    args = SMOKE + ["collector.total_frames=4000", "collector.backend=process", "collector.num_workers=2",
+                    "exploration.param_noise=false", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    proc = _start(["train", *args])
+    _wait_for(proc, "frames 4")
+    workers = [pid for pid, cmd in _children(proc.pid) if "spawn_main" in cmd]
+    assert len(workers) == 2, _children(proc.pid)
+    os.kill(workers[0], signal.SIGKILL)
+    code, _, err = _finish(proc)
+    last = err.strip().splitlines()[-1]
+    run = tmp_path / "smoke"
+    assert code == 75, err[-3000:]
+    assert "collector worker" in last and "exit code -9" in last and f"resume={run}" in last, last
+    assert 0 < _counters(run)["frames"] < 4000   # the checkpoint of the last whole batch
+    resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert json.loads(resumed.stdout)["frames"] == 4000
+
+
+def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
+    first = subprocess.run(CLI + ["train", *SMOKE, "collector.total_frames=800", f"run_dir={tmp_path / 'a'}"],
+                           capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    size = (tmp_path / "a" / "smoke" / "checkpoints" / "latest.pt").stat().st_size
+    limit = size + 200 * 700   # room for the first checkpoint, not for the second (800 more rows of ~800 bytes)
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    proc = subprocess.run(CLI + ["train", *SMOKE, "collector.total_frames=1600", f"run_dir={tmp_path / 'b'}"],
+                          capture_output=True, text=True, timeout=300, preexec_fn=limited)
+    run = tmp_path / "b" / "smoke"
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "could not write" in last and "RLIMIT_FSIZE" in last and "previous one is intact" in last, last
+    assert _counters(run)["frames"] == 800        # the previous checkpoint still loads
+    assert [p.name for p in (run / "checkpoints").iterdir()] == ["latest.pt"]   # no partial file
+    resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert json.loads(resumed.stdout)["frames"] == 1600
+
+
+def test_resume_of_a_live_run_refuses_and_a_stale_lock_is_taken_over(tmp_path):
+    args = SMOKE + ["collector.total_frames=400000", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    first = _start(["train", *args])
+    _wait_for(first, "frames 4")
+    run = tmp_path / "smoke"
+    second = subprocess.run(CLI + ["train", f"resume={run}"], capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2
+    lines = second.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"in use by process {first.pid}" in lines[0], second.stderr
+    assert first.poll() is None   # the first run goes on, unharmed
+    _wait_for(first, "checkpoint at")
+    first.send_signal(signal.SIGKILL)   # killed: its lock file stays behind, its flock is gone
+    first.communicate(timeout=60)
+    assert f"process {first.pid}" in (run / "run.lock").read_text()
+    third = _start(["train", f"resume={run}"])
+    lines = _wait_for(third, "frames ")
+    assert any("took over the lock" in line and str(first.pid) in line for line in lines), lines
+    third.send_signal(signal.SIGTERM)
+    assert _finish(third)[0] == 128 + signal.SIGTERM
+
+
+def test_non_finite_apg_steps_are_skipped_and_counted(monkeypatch, tmp_path):
+    from ks_torchrl.pipeline.config import load_config
+    from ks_torchrl.pipeline.train import APGTrainer
+
+    cfg = load_config("smoke", ["loss.algorithm=apg", "logger.backend=none", "apg.batch=2", "apg.horizon=1.0",
+                                "apg.validate_every=0"])
+    trainer = APGTrainer(cfg, tmp_path, log=lambda *a: None)
+    plant = trainer.env.base_env.plant
+    step = plant.step
+    monkeypatch.setattr(plant, "step", lambda v, a: step(v, a) * float("nan"))   # a blown-up loop
+    before = [p.detach().clone() for p in trainer.actor.parameters()]
+    stats = trainer.step()
+    assert stats["skipped"] == 1 and trainer.apg.iterations == 0
+    assert all(torch.equal(b, p) for b, p in zip(before, trainer.actor.parameters()))
+    monkeypatch.setattr(plant, "step", step)
+    assert trainer.step()["skipped"] == 1 and trainer.apg.iterations == 1
+    with torch.no_grad():
+        next(trainer.actor.parameters()).fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="non-finite actor weights"):
+        trainer.save_policy()
+    assert not (tmp_path / "policy.pt").exists()
+
+
+def test_non_finite_optimiser_iterates_are_skipped(monkeypatch):
+    from ks_torchrl.analysis import optimal
+    from ks_torchrl.pipeline.config import load_config
+
+    calls = {"n": 0}
+    real = optimal.closed_loop
+
+    def sometimes_nan(*args, **kwargs):
+        traj = real(*args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            traj.distances = traj.distances * float("nan")
+        return traj
+
+    monkeypatch.setattr(optimal, "closed_loop", sometimes_nan)
+    r = optimal.open_loop_optimal(load_config("E2"), n=2, horizon=1.0, iters=4)
+    assert r["skipped"] == 1 and len(r["objective"]) == 3
+    assert all(d == d for d in r["final_distance"])   # no NaN reaches the result
+
+
+def test_resident_memory_is_logged_at_the_start_and_at_each_checkpoint(tmp_path):
+    from ks_torchrl.pipeline.train import train
+
+    lines = []
+    result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none"], log=lines.append)
+    memory = result["resident_memory_mb"]
+    assert len(memory) >= 3 and memory[0][0] == 0 and all(rss > 50 for _, rss in memory)
+    assert sum("resident memory" in line for line in lines) == len(memory)
