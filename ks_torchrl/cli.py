@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 
 def _print(result, as_json: bool, text: str | None = None) -> None:
@@ -369,6 +370,66 @@ def cmd_optimal(args) -> int:
     return 0
 
 
+def cmd_mpc(args) -> int:
+    """The full-state receding-horizon controller on the evaluation starts (a reference; uses the model)."""
+    from .analysis.optimal import receding_horizon
+    from .pipeline.checkpoint import git_commit
+    from .pipeline.config import RecipeError, load_config
+
+    valid = {"target", "recipe", "n", "horizon", "iters", "first_iters", "t_end", "lr", "objective", "tau"}
+    named, rest = _split_overrides(args.overrides, valid)
+    try:
+        cfg = load_config(named.get("recipe", named.get("target", "E2")),
+                          ([f"env.target={named['target']}"] if "target" in named else []) + rest)
+        kwargs = {k: v for k, v in (("n", _number(named, "n", int)), ("horizon", _number(named, "horizon", float)),
+                                    ("iters", _number(named, "iters", int)),
+                                    ("first_iters", _number(named, "first_iters", int)),
+                                    ("t_end", _number(named, "t_end", float)), ("lr", _number(named, "lr", float)),
+                                    ("tau", _number(named, "tau", float))) if v is not None}
+        if "objective" in named:
+            kwargs["objective"] = named["objective"]
+        if kwargs.get("n", 1) <= 0 or kwargs.get("t_end", 1) <= 0:
+            raise ValueError(f"n and t_end must be positive, got n={kwargs.get('n')}, t_end={kwargs.get('t_end')}")
+        r = receding_horizon(cfg, **kwargs)
+    except (RecipeError, ValueError) as err:
+        print(f"ks-torchrl mpc: {_one_line(err)}", file=sys.stderr)
+        return 2
+    r["command"] = "ks-torchrl mpc " + " ".join(args.overrides) + (" --json" if args.json else "")
+    r["commit"] = git_commit()
+    text = (f"target {r['target']}: MPC (horizon {r['horizon']:g}, {r['iters']} iterations a step, "
+            f"{r['first_iters']} first): reached within {cfg.eval.success_within:g} from {r['within']}/{r['n']} starts, "
+            f"{r['successes']}/{r['n']} held to t = {r['t_end']:g}; {r['seconds_per_control_step']:.2f} s per control "
+            f"step for the batch, {r['wall_s']:.0f} s in all")
+    _print(r, args.json, text)
+    return 0
+
+
+def cmd_reference(args) -> int:
+    """Per start, the best of several full-knowledge references (JSON files of ``optimal`` and ``mpc``)."""
+    from .analysis.optimal import best_reference
+
+    named, rest = _split_overrides(args.overrides, ("inputs", "within"))
+    if rest or "inputs" not in named:
+        raise SystemExit("reference takes inputs=<a.json,b.json,...> [within=20]")
+    try:
+        refs = {}
+        for path in named["inputs"].split(","):
+            try:
+                refs[path] = json.loads(Path(path).read_text())
+            except (OSError, ValueError) as err:
+                raise ValueError(f"{path}: not a readable JSON reference ({err})") from None
+        r = best_reference(refs, within=float(named.get("within", 20.0)))
+    except ValueError as err:
+        print(f"ks-torchrl reference: {_one_line(err)}", file=sys.stderr)
+        return 2
+    r["command"] = "ks-torchrl reference " + " ".join(args.overrides) + (" --json" if args.json else "")
+    text = (f"target {r['target']}: best of {len(refs)} references per start: within from {r['within']}/{r['n']} "
+            f"starts, reached from {r['reached']}/{r['n']} (" +
+            ", ".join(f"{name}: {v['within']}" for name, v in r["references"].items()) + ")")
+    _print(r, args.json, text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ks-torchrl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -423,6 +484,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_optimal)
+
+    p = sub.add_parser("mpc", help="full-state receding-horizon control (MPC) from the evaluation starts, through "
+                       "the differentiable solver (a reference; uses the model): target=E1|E2|E3 [n=128] [horizon=20] "
+                       "[iters=5] [first_iters=400] [t_end=25] [lr=0.05] [objective=soft_time|log_distance]")
+    p.add_argument("overrides", nargs="*")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_mpc)
+
+    p = sub.add_parser("reference", help="per start, the best of full-knowledge references: "
+                       "inputs=<optimal.json,mpc.json,...> [within=20]")
+    p.add_argument("overrides", nargs="*")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_reference)
 
     p = sub.add_parser("figures", help="the paper's figures and the LQR/LQG comparison: target=E1|E2|E3|all "
                                        "[experiments=a,b] [n=15] [t_end=100] [out=runs/figures] [E2=<policy.pt>]")

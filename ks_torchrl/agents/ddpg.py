@@ -40,22 +40,31 @@ def make_actor_critic(cfg: DictConfig, env):
 
 
 def make_exploration(cfg: DictConfig, actor, env):
-    """Policy for collection: parameter noise (N1) on the actor, then OU action noise (N2)."""
-    x = cfg.exploration
+    """Policy for collection: parameter noise (N1) on the actor, then OU action noise (N2).
+
+    Find the parts by type (:func:`exploration_parts`), not by position."""
+    noise = cfg.exploration
     modules = []
-    if x.param_noise:
+    if noise.param_noise:
         modules.append(ParameterNoiseActor(
-            actor.module, env.batch_size, in_key=cfg.network.actor_key, init_std=x.param_init_std,
-            target_std=x.param_target_std, target_std_end=x.param_target_std_end, anneal_steps=x.param_anneal_batches,
-            adapt_factor=x.param_adapt_factor, resample_every=x.param_resample_every, seed=cfg.seed))
+            actor.module, env.batch_size, in_key=cfg.network.actor_key, init_std=noise.param_init_std,
+            target_std=noise.param_target_std, target_std_end=noise.param_target_std_end, anneal_steps=noise.param_anneal_batches,
+            adapt_factor=noise.param_adapt_factor, resample_every=noise.param_resample_every, seed=cfg.seed))
     else:
         modules.append(actor)
-    if x.ou_sigma > 0:
+    if noise.ou_sigma > 0:
         modules.append(OrnsteinUhlenbeckProcessModule(
-            spec=env.action_spec.clone(), sigma=x.ou_sigma, theta=x.ou_theta, dt=1.0,
-            eps_init=1.0, eps_end=x.ou_sigma_end / x.ou_sigma, annealing_num_steps=max(1, x.ou_anneal_frames),
+            spec=env.action_spec.clone(), sigma=noise.ou_sigma, theta=noise.ou_theta, dt=1.0,
+            eps_init=1.0, eps_end=noise.ou_sigma_end / noise.ou_sigma, annealing_num_steps=max(1, noise.ou_anneal_frames),
             is_init_key="is_init", safe=True))
     return TensorDictSequential(*modules)
+
+
+def exploration_parts(explorer) -> tuple:
+    """``(parameter noise, OU noise)`` modules of :func:`make_exploration`'s policy, ``None`` where absent."""
+    param = next((m for m in explorer if isinstance(m, ParameterNoiseActor)), None)
+    ou = next((m for m in explorer if isinstance(m, OrnsteinUhlenbeckProcessModule)), None)
+    return param, ou
 
 
 def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None):
@@ -64,17 +73,18 @@ def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None
     ``num_workers`` workers, each with its own env of ``num_envs / W`` plants (seeds
     ``seed + 1 + i``) and a copy of ``policy``; the workers step in sync. After each update call
     ``collector.update_policy_weights_()``."""
-    c = cfg.collector
-    total = total_frames if total_frames is not None else c.total_frames
-    if c.num_workers == 0:
-        return Collector(env, policy, frames_per_batch=c.frames_per_batch, total_frames=total,
+    col = cfg.collector
+    total = total_frames if total_frames is not None else col.total_frames
+    if col.num_workers == 0:
+        return Collector(env, policy, frames_per_batch=col.frames_per_batch, total_frames=total,
                          device=cfg.env.device, reset_at_each_iter=False)
-    w = c.num_workers
-    make = [functools.partial(make_env, cfg, batch=cfg.env.num_envs // w, seed=cfg.seed + 1 + i) for i in range(w)]
-    options = ({"ray_init_config": dict(c.ray_init) or None, "remote_configs": {"num_cpus": c.ray_cpus_per_worker}}
-               if c.backend == "ray" else {"cat_results": "stack"})
-    return Collector(make, policy, backend=c.backend, num_collectors=w, sync=True, backend_options=options,
-                     frames_per_batch=c.frames_per_batch, total_frames=total, device=cfg.env.device,
+    workers = col.num_workers
+    make = [functools.partial(make_env, cfg, batch=cfg.env.num_envs // workers, seed=cfg.seed + 1 + i)
+            for i in range(workers)]
+    options = ({"ray_init_config": dict(col.ray_init) or None, "remote_configs": {"num_cpus": col.ray_cpus_per_worker}}
+               if col.backend == "ray" else {"cat_results": "stack"})
+    return Collector(make, policy, backend=col.backend, num_collectors=workers, sync=True, backend_options=options,
+                     frames_per_batch=col.frames_per_batch, total_frames=total, device=cfg.env.device,
                      reset_at_each_iter=False)
 
 
@@ -84,27 +94,43 @@ def buffer_capacity(cfg: DictConfig) -> int:
     return max(1, min(cfg.buffer.size, cfg.collector.total_frames))
 
 
+class ResidentTensorStorage(LazyTensorStorage):
+    """TorchRL's :class:`~torchrl.data.LazyTensorStorage` with its rows made resident when it is
+    allocated (on the first write), not one page at a time as they are written.
+
+    ``LazyTensorStorage`` allocates with ``torch.empty``, so the process's resident memory grows
+    with the rows written (measured: +200 MB, +16 %, between the second and the last checkpoint
+    of a default E2 run) and a run that lacks the memory fails hours in. Zeroing the storage once
+    (0.1 s for 258 MB) makes the whole buffer resident at the start: memory stays flat, and a
+    run without room fails at once.
+    """
+
+    def _init(self, data, *args, **kwargs) -> None:
+        super()._init(data, *args, **kwargs)
+        self._storage.apply_(lambda t: t.zero_())
+
+
 def make_buffer(cfg: DictConfig):
-    b = cfg.buffer
-    storage = LazyTensorStorage(buffer_capacity(cfg), device=cfg.env.device)
+    buf = cfg.buffer
+    storage = ResidentTensorStorage(buffer_capacity(cfg), device=cfg.env.device)
     # buffer.reflect: a share of every sample mirrored by the plant's symmetry (drawn from its own generator)
-    transform = ReflectionAugmentation(p=b.reflect, seed=cfg.seed + 4321) if b.reflect > 0 else None
-    if b.prioritized:
-        return TensorDictPrioritizedReplayBuffer(alpha=b.alpha, beta=b.beta, storage=storage, transform=transform,
+    transform = ReflectionAugmentation(p=buf.reflect, seed=cfg.seed + 4321) if buf.reflect > 0 else None
+    if buf.prioritized:
+        return TensorDictPrioritizedReplayBuffer(alpha=buf.alpha, beta=buf.beta, storage=storage, transform=transform,
                                                  batch_size=cfg.optim.batch_size, priority_key="td_error")
     return TensorDictReplayBuffer(storage=storage, batch_size=cfg.optim.batch_size, transform=transform)
 
 
 def make_optimizer(cfg: DictConfig, loss) -> torch.optim.Optimizer:
     """One Adam with two parameter groups (actor, critic) and their own learning rates."""
-    o = cfg.optim
+    opt = cfg.optim
     actor_params = list(loss.actor_network_params.flatten_keys().values(True, True))
     critic_key = "qvalue_network_params" if hasattr(loss, "qvalue_network_params") else "value_network_params"
     critic_params = list(getattr(loss, critic_key).flatten_keys().values(True, True))
     kwargs = {"capturable": True, "foreach": True} if cfg.cudagraphs and torch.cuda.is_available() \
         else _fast_adam_kwargs()   # a CUDA graph needs an optimizer whose step stays on the device
-    return torch.optim.Adam([{"params": actor_params, "lr": o.actor_lr},
-                             {"params": critic_params, "lr": o.critic_lr}], weight_decay=o.weight_decay,
+    return torch.optim.Adam([{"params": actor_params, "lr": opt.actor_lr},
+                             {"params": critic_params, "lr": opt.critic_lr}], weight_decay=opt.weight_decay,
                             **kwargs)
 
 

@@ -80,14 +80,14 @@ class AsymmetricTD3Loss(TD3Loss):
 
 
 def make_loss(cfg: DictConfig, actor, critic, env):
-    lc = cfg.loss
-    if lc.algorithm == "td3":
+    spec = cfg.loss
+    if spec.algorithm == "td3":
         loss = AsymmetricTD3Loss(actor, critic, action_spec=env.action_spec_unbatched, num_qvalue_nets=2,
-                       policy_noise=lc.td3_policy_noise, noise_clip=lc.td3_noise_clip, loss_function=lc.loss_function)
+                       policy_noise=spec.td3_policy_noise, noise_clip=spec.td3_noise_clip, loss_function=spec.loss_function)
     else:
-        loss = DDPGLoss(actor, critic, loss_function=lc.loss_function, delay_actor=True, delay_value=True)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=lc.gamma)
-    return loss, ForeachSoftUpdate(loss, tau=lc.tau)
+        loss = DDPGLoss(actor, critic, loss_function=spec.loss_function, delay_actor=True, delay_value=True)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=spec.gamma)
+    return loss, ForeachSoftUpdate(loss, tau=spec.tau)
 
 
 __all__ = ["AsymmetricTD3Loss", "ForeachSoftUpdate", "make_loss", "stored_keys"]

@@ -27,8 +27,9 @@ import time as _time
 import torch
 from omegaconf import DictConfig
 
+from ..agents.mpc import MPC
 from ..envs.make import make_env
-from ..pipeline.evaluate import run_policy
+from ..pipeline.evaluate import run_policy, summarise
 from ..plant import OBJECTIVES, closed_loop, first_hit_times
 from ..plant import objective as objective_value
 
@@ -148,4 +149,56 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
             "wall_s": _time.perf_counter() - t0}
 
 
-__all__ = ["closed_loop_actions", "open_loop_optimal", "per_start_ratios"]
+def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters: int = 5, first_iters: int = 400,
+                     t_end: float = 25.0, lr: float = 0.05, objective: str = "soft_time", tau: float = 0.25,
+                     seed: int = 12345, initial=None) -> dict:
+    """The full-state :class:`~ks_torchrl.agents.mpc.MPC` in the evaluation harness, from the same
+    ``n`` starts as :func:`open_loop_optimal` and :func:`~ks_torchrl.pipeline.evaluate.evaluate_policy`.
+
+    Returns the evaluation's statistics over ``t_end`` (successes: below the success distance
+    within ``eval.success_within`` and held to ``t_end``), the first-hit times
+    (``first_hit_times``, as the optimiser reports them) and the cost: seconds per control step
+    for the whole batch, and of the first step's longer optimisation.
+    """
+    plant = make_env(cfg, batch=1, train=False).base_env.plant   # the recipe's plant; run_policy builds the batch
+    mpc = MPC(plant, horizon=horizon, iters=iters, first_iters=first_iters, lr=lr, objective=objective,
+              success_distance=cfg.eval.success_distance, tau=tau)
+    t0 = _time.perf_counter()
+    res = run_policy(cfg, mpc, n, t_end, seed=seed, initial=initial)
+    wall = _time.perf_counter() - t0
+    dt = float(res["time"][1] - res["time"][0])
+    first = first_hit_times(res["distance"][:, 1:], dt, cfg.eval.success_distance)
+    steps = mpc.stats["steps"]
+    return {"target": cfg.env.target, "controller": "mpc", "n": n, "horizon": mpc.steps * dt, "iters": iters,
+            "first_iters": first_iters, "lr": lr, "objective_name": objective, "t_end": float(res["time"][-1]),
+            **summarise(res, cfg.eval), "first_hit_times": first,
+            "within": sum(t is not None and t <= cfg.eval.success_within for t in first),
+            "optimiser_iterations": mpc.stats["iterations"], "skipped": mpc.stats["skipped"],
+            "seconds_per_control_step": mpc.stats["seconds"] / max(steps, 1), "wall_s": wall}
+
+
+def best_reference(references: dict, within: float = 20.0) -> dict:
+    """Per start, the earliest first-hit time of every reference in ``references`` (name -> result
+    of :func:`open_loop_optimal` or :func:`receding_horizon` from the same starts): the strongest
+    full-knowledge reference, ``time_to_target`` per start with the name of the one that gave it."""
+    if not references:
+        raise ValueError("best_reference: no reference given")
+    times = {name: r.get("first_hit_times", r["time_to_target"]) for name, r in references.items()}
+    sizes = {name: len(t) for name, t in times.items()}
+    if len(set(sizes.values())) != 1:
+        raise ValueError(f"best_reference: the references have different numbers of starts: {sizes}")
+    targets = {r["target"] for r in references.values()}
+    if len(targets) != 1:
+        raise ValueError(f"best_reference: the references are of different targets: {sorted(targets)}")
+    best, source = [], []
+    for k in range(next(iter(sizes.values()))):
+        reached = [(t[k], name) for name, t in times.items() if t[k] is not None]
+        best.append(min(reached)[0] if reached else None)
+        source.append(min(reached)[1] if reached else None)
+    return {"target": targets.pop(), "n": len(best), "time_to_target": best, "source": source,
+            "within": sum(t is not None and t <= within for t in best), "reached": sum(t is not None for t in best),
+            "references": {name: {"within": sum(t is not None and t <= within for t in ts),
+                                  "command": references[name].get("command")} for name, ts in times.items()}}
+
+
+__all__ = ["best_reference", "closed_loop_actions", "open_loop_optimal", "per_start_ratios", "receding_horizon"]

@@ -24,44 +24,44 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
              divergence_threshold: float | None = None, bank_seed: int | None = None) -> TransformedEnv:
     """The env of the recipe's system (``env.system``, see :mod:`ks_torchrl.envs.systems`) with its
     observation pipeline (noise, delay, history) and trackers."""
-    e = cfg.env
-    scale = e.reward_scale
-    reward = REWARDS[e.reward](scale)
-    if e.action_cost > 0:
-        reward = WithActionCost(reward, scale * e.action_cost)
-    if e.distance_cost > 0:
-        reward = WithDistanceCost(reward, scale * e.distance_cost)
-    system = get_system(e.system)
+    env_cfg = cfg.env
+    scale = env_cfg.reward_scale
+    reward = REWARDS[env_cfg.reward](scale)
+    if env_cfg.action_cost > 0:
+        reward = WithActionCost(reward, scale * env_cfg.action_cost)
+    if env_cfg.distance_cost > 0:
+        reward = WithDistanceCost(reward, scale * env_cfg.distance_cost)
+    system = get_system(env_cfg.system)
     if initial is None:
         if bank_seed is None:
             bank_seed = TRAIN_BANK_SEED if train else EVAL_BANK_SEED
-        bank = system.initial_bank(bank_seed, e.scheme)
+        bank = system.initial_bank(bank_seed, env_cfg.scheme)
         initial = bank
-        if train and e.near_target_fraction > 0:
-            near = PerturbedState(system.target_state(e.target), amplitude=e.near_target_rms, max_mode=8)
-            initial = Mixture([bank, near], [1 - e.near_target_fraction, e.near_target_fraction])
+        if train and env_cfg.near_target_fraction > 0:
+            near = PerturbedState(system.target_state(env_cfg.target), amplitude=env_cfg.near_target_rms, max_mode=8)
+            initial = Mixture([bank, near], [1 - env_cfg.near_target_fraction, env_cfg.near_target_fraction])
     if include_state is None:
         include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
                          or cfg.network.actor_key == "state")
     # solver options reach the env only when set, so registered envs without them keep working
-    solver_options = {k: e[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False))
-                      if e[k] != default}
+    solver_options = {k: env_cfg[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False))
+                      if env_cfg[k] != default}
     base = system.env_class(
-        target=e.target, batch_size=(batch or e.num_envs,), device=e.device, scheme=e.scheme,
-        dtype=getattr(torch, e.dtype), control_interval=e.control_interval, horizon=horizon or e.horizon,
-        initial=initial, reward=reward, actuator_normalisation=e.actuator_normalisation,
-        action_bound=e.action_bound, include_state=include_state,
-        divergence_threshold=e.divergence_threshold if divergence_threshold is None else divergence_threshold,
-        divergence_penalty=e.divergence_penalty, **solver_options)
+        target=env_cfg.target, batch_size=(batch or env_cfg.num_envs,), device=env_cfg.device, scheme=env_cfg.scheme,
+        dtype=getattr(torch, env_cfg.dtype), control_interval=env_cfg.control_interval, horizon=horizon or env_cfg.horizon,
+        initial=initial, reward=reward, actuator_normalisation=env_cfg.actuator_normalisation,
+        action_bound=env_cfg.action_bound, include_state=include_state,
+        divergence_threshold=env_cfg.divergence_threshold if divergence_threshold is None else divergence_threshold,
+        divergence_penalty=env_cfg.divergence_penalty, **solver_options)
     transforms = [InitTracker(), StepCounter(), RewardSum()]
-    if include_state and e.dtype == "float64":
+    if include_state and env_cfg.dtype == "float64":
         transforms.append(DoubleToFloat(in_keys=["state"]))  # networks are float32
-    if e.sensor_noise > 0:
-        transforms.append(SensorNoise(e.sensor_noise, seed=cfg.seed + 1000 + (0 if train else 1)))
-    if e.observation_delay > 0:
-        transforms.append(ObservationDelay(e.observation_delay))
-    if e.frame_stack > 1:
-        transforms.append(CatFrames(e.frame_stack, dim=-1, in_keys=["observation"], out_keys=["observation"]))
+    if env_cfg.sensor_noise > 0:
+        transforms.append(SensorNoise(env_cfg.sensor_noise, seed=cfg.seed + 1000 + (0 if train else 1)))
+    if env_cfg.observation_delay > 0:
+        transforms.append(ObservationDelay(env_cfg.observation_delay))
+    if env_cfg.frame_stack > 1:
+        transforms.append(CatFrames(env_cfg.frame_stack, dim=-1, in_keys=["observation"], out_keys=["observation"]))
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(cfg.seed if seed is None else seed)
     return env

@@ -23,8 +23,8 @@ from tensordict.nn import CudaGraphModule
 from tqdm import tqdm
 
 from ..agents.apg import APG
-from ..agents.ddpg import (buffer_capacity, make_actor_critic, make_buffer, make_collector, make_exploration,
-                           make_optimizer)
+from ..agents.ddpg import (buffer_capacity, exploration_parts, make_actor_critic, make_buffer, make_collector,
+                           make_exploration, make_optimizer)
 from ..agents.losses import make_loss, stored_keys
 from ..agents.nstep import NStepReturns
 from ..envs.make import make_env
@@ -117,8 +117,7 @@ class Trainer:
         self.env = make_env(cfg, batch=cfg.env.num_envs // workers if workers > 0 else None)
         self.actor, self.critic = make_actor_critic(cfg, self.env)
         self.explorer = make_exploration(cfg, self.actor, self.env)
-        self.param_noise = self.explorer[0] if cfg.exploration.param_noise else None
-        self.ou = self.explorer[-1] if cfg.exploration.ou_sigma > 0 else None
+        self.param_noise, self.ou = exploration_parts(self.explorer)
         self.buffer = make_buffer(cfg)
         self.loss, self.target_update = make_loss(cfg, self.actor, self.critic, self.env)
         self.optimizer = make_optimizer(cfg, self.loss)
@@ -440,21 +439,22 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
     if resume:
         run = RunFolder(resume, cfg)
         if not run.path.is_dir():
-            raise CheckpointError(f"resume={resume}: no such run folder")
+            raise CheckpointError(f"no checkpoint at {run.checkpoint}: there is no run folder {run.path}")
         run.acquire()
-        if run.lock.took_over:
-            log(f"took over the lock of {run.path} left by {run.lock.took_over} (that process is gone)")
-        if run.apg_checkpoint.is_file():
-            apg_ckpt = load_checked(run.apg_checkpoint, TRAINING_FORMAT, required=("config", "actor", "loop_iteration"))
-        if run.checkpoint.is_file() or apg_ckpt is None:
-            ckpt = load_checked(run.checkpoint, TRAINING_FORMAT, required=("config", "loss", "buffer", "frames"))
-        cfg = saved_config((ckpt or apg_ckpt)["config"])
-        run.cfg = cfg
-        log(f"resuming {run.path} at " + (f"{ckpt['frames']} frames, {ckpt['updates']} updates" if ckpt else "")
-            + (f"{', ' if ckpt else ''}APG iteration {apg_ckpt['loop_iteration']}" if apg_ckpt else ""))
     else:
         run = RunFolder.new(cfg)
     try:
+        if resume:
+            if run.lock.took_over:
+                log(f"took over the lock of {run.path} left by {run.lock.took_over} (that process is gone)")
+            if run.apg_checkpoint.is_file():
+                apg_ckpt = load_checked(run.apg_checkpoint, TRAINING_FORMAT, required=("config", "actor", "loop_iteration"))
+            if run.checkpoint.is_file() or apg_ckpt is None:
+                ckpt = load_checked(run.checkpoint, TRAINING_FORMAT, required=("config", "loss", "buffer", "frames"))
+            cfg = saved_config((ckpt or apg_ckpt)["config"])
+            run.cfg = cfg
+            log(f"resuming {run.path} at " + (f"{ckpt['frames']} frames, {ckpt['updates']} updates" if ckpt else "")
+                + (f"{', ' if ckpt else ''}APG iteration {apg_ckpt['loop_iteration']}" if apg_ckpt else ""))
         with StopRequest() as stop:
             return _train(cfg, run, ckpt, apg_ckpt, stop, log)
     finally:
