@@ -333,6 +333,7 @@ def cmd_optimal(args) -> int:
         n, horizon = 15 if n is None else n, 20.0 if horizon is None else horizon
         controller = _warm_start_controller(cfg, named["warm_start"]) if "warm_start" in named else None
         warm = closed_loop_actions(controller[0], controller[1], n, horizon)["action"] if controller else None
+        _threads(cfg)
         with StopRequest() as stop:   # SIGTERM/SIGINT: the iterations stop, the best so far is reported
             r = open_loop_optimal(cfg, n=n, horizon=horizon, iters=int(named.get("iters", 400)),
                                   lr=float(named.get("lr", 0.05)), warm_start=warm,
@@ -370,6 +371,15 @@ def cmd_optimal(args) -> int:
     return 0
 
 
+def _threads(cfg) -> None:
+    """The recipe's ``threads`` (``threads=1`` beside another job: oversubscribed cores slow torch's
+    parallel kernels several times over)."""
+    import torch
+
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+
+
 def cmd_mpc(args) -> int:
     """The full-state receding-horizon controller on the evaluation starts (a reference; uses the model)."""
     from .analysis.optimal import receding_horizon
@@ -390,6 +400,7 @@ def cmd_mpc(args) -> int:
             kwargs["objective"] = named["objective"]
         if kwargs.get("n", 1) <= 0 or kwargs.get("t_end", 1) <= 0:
             raise ValueError(f"n and t_end must be positive, got n={kwargs.get('n')}, t_end={kwargs.get('t_end')}")
+        _threads(cfg)
         r = receding_horizon(cfg, **kwargs)
     except (RecipeError, ValueError) as err:
         print(f"ks-torchrl mpc: {_one_line(err)}", file=sys.stderr)
