@@ -217,8 +217,9 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
     delay); ``"all"`` runs them for E1, E2 and E3 (noise and delay for E2 only, as the paper's
     future-work question is asked of π_E2). ``policies`` maps targets to policy files
     (default: the shipped policies). ``time_ecdf`` runs DDPG, LQR and LQG from ``ecdf_n``
-    evaluation starts; ``references`` is a folder of ``ks-torchrl optimal`` JSON files named
-    ``<target>_n<ecdf_n>.json`` whose runs join the figure as the full-knowledge reference.
+    evaluation starts; ``references`` is a folder of reference JSON files: ``<target>_best_n<ecdf_n>.json``
+    (``ks-torchrl reference``, the best per start) or else ``<target>_n<ecdf_n>.json``
+    (``ks-torchrl optimal``), whose times join the figure as the full-knowledge reference.
     """
     unknown = set(experiments) - set(EXPERIMENTS)
     if unknown:
@@ -251,8 +252,10 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
             summary[f"noise_delay_{t}"] = {k: {c: v if c == "levels" else [_row(t, c, s) for s in v]
                                                for c, v in d.items()} for k, d in study.items()}
         if "time_ecdf" in experiments:
-            ref = Path(references) / f"{t}_n{ecdf_n}.json" if references else None
-            ref = ref if ref is not None and ref.is_file() else None
+            # the strongest reference: the best per start of every reference (``ks-torchrl reference``) where there is one
+            names = (f"{t}_best_n{ecdf_n}.json", f"{t}_n{ecdf_n}.json")
+            ref = next((Path(references) / name for name in names if references and (Path(references) / name).is_file()),
+                       None)
             log(f"time to target {t}: DDPG, LQR, LQG from {ecdf_n} starts" + (f", reference {ref}" if ref else ""))
             study = X.time_to_target_study(policies[t], n=ecdf_n, t_end=t_end, reference=ref)
             written[f"time_ecdf_{t}"] = fig_time_ecdf(study, t, out, t_end=t_end)
