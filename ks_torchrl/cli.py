@@ -401,7 +401,7 @@ def cmd_mpc(args) -> int:
         if kwargs.get("n", 1) <= 0 or kwargs.get("t_end", 1) <= 0:
             raise ValueError(f"n and t_end must be positive, got n={kwargs.get('n')}, t_end={kwargs.get('t_end')}")
         _threads(cfg)
-        r = receding_horizon(cfg, **kwargs)
+        r = receding_horizon(cfg, **kwargs, log=lambda *a: print(*a, file=sys.stderr))
     except (RecipeError, ValueError) as err:
         print(f"ks-torchrl mpc: {_one_line(err)}", file=sys.stderr)
         return 2

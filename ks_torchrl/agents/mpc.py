@@ -34,7 +34,8 @@ class MPC(TensorDictModuleBase):
 
     ``horizon``: time units planned ahead; ``iters``: Adam iterations per control step on the
     shifted plan; ``first_iters``: iterations of the first step's plan (from zero actuation);
-    ``objective``, ``success_distance``, ``tau``: as in :mod:`~ks_torchrl.plant.objectives`.
+    ``objective``, ``success_distance``, ``tau``: as in :mod:`~ks_torchrl.plant.objectives`;
+    ``log``: a callable that gets a progress line every ``log_every`` control steps.
     A batch of another size, or ``reset()``, starts a new plan. ``stats`` counts the control
     steps, the iterations, the non-finite iterations skipped and the seconds spent.
 
@@ -50,7 +51,7 @@ class MPC(TensorDictModuleBase):
 
     def __init__(self, plant: Plant, horizon: float = 5.0, iters: int = 5, first_iters: int = 100, lr: float = 0.05,
                  objective: str = "soft_time", success_distance: float = 0.1, tau: float = 0.25,
-                 state_key: str = "state"):
+                 state_key: str = "state", log=None, log_every: int = 20):
         super().__init__()
         for name, value in (("horizon", horizon), ("first_iters", first_iters), ("lr", lr), ("tau", tau)):
             if not value > 0:
@@ -62,6 +63,7 @@ class MPC(TensorDictModuleBase):
         self.steps = int(math.ceil(horizon / plant.control_dt))
         self.iters, self.first_iters, self.lr = int(iters), int(first_iters), float(lr)
         self.objective_name, self.success_distance, self.tau = objective, float(success_distance), float(tau)
+        self.log, self.log_every = log, max(1, int(log_every))
         self._objective(torch.ones(1, 1))   # an unknown objective is named before any step
         self.reset()
 
@@ -105,6 +107,10 @@ class MPC(TensorDictModuleBase):
         td.set("action", action.to(torch.float32).reshape(*td.batch_size, self.plant.n_actuators))
         self.stats["steps"] += 1
         self.stats["seconds"] += time.perf_counter() - t0
+        if self.log is not None and self.stats["steps"] % self.log_every == 0:
+            d = self.plant.distance(state)[..., 0]
+            self.log(f"MPC step {self.stats['steps']}: {float((d < self.success_distance).float().mean()):.0%} of the "
+                     f"batch below {self.success_distance:g}, {self.stats['seconds'] / self.stats['steps']:.2f} s a step")
         return td
 
 

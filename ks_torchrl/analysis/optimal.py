@@ -151,7 +151,7 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
 
 def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters: int = 5, first_iters: int = 400,
                      t_end: float = 25.0, lr: float = 0.05, objective: str = "soft_time", tau: float = 0.25,
-                     seed: int = 12345, initial=None) -> dict:
+                     seed: int = 12345, initial=None, log=None) -> dict:
     """The full-state :class:`~ks_torchrl.agents.mpc.MPC` in the evaluation harness, from the same
     ``n`` starts as :func:`open_loop_optimal` and :func:`~ks_torchrl.pipeline.evaluate.evaluate_policy`.
 
@@ -162,7 +162,7 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
     """
     plant = make_env(cfg, batch=1, train=False).base_env.plant   # the recipe's plant; run_policy builds the batch
     mpc = MPC(plant, horizon=horizon, iters=iters, first_iters=first_iters, lr=lr, objective=objective,
-              success_distance=cfg.eval.success_distance, tau=tau)
+              success_distance=cfg.eval.success_distance, tau=tau, log=log)
     t0 = _time.perf_counter()
     res = run_policy(cfg, mpc, n, t_end, seed=seed, initial=initial)
     wall = _time.perf_counter() - t0
