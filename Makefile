@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 setup: $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto
+	$(BIN)/python -m pytest -q -n auto --dist worksteal
 
 train: $(STAMP)
 	$(BIN)/ks-torchrl train recipe=$(TARGET) $(if $(RESUME),resume=$(RESUME)) $(ARGS)

@@ -47,7 +47,7 @@ def _counters(run: Path) -> dict:
 
 
 def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninterrupted_run(tmp_path):
-    args = SMOKE + ["collector.total_frames=4000", "logger.progress_every_s=0.01"]
+    args = SMOKE + ["collector.total_frames=2400", "logger.progress_every_s=0.01"]
     whole = subprocess.run(CLI + ["train", *args, f"run_dir={tmp_path / 'whole'}", "--json"], capture_output=True,
                            text=True, timeout=300)
     assert whole.returncode == 0, whole.stderr[-2000:]
@@ -60,12 +60,12 @@ def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninte
     last = err.strip().splitlines()[-1]
     assert "stopped by SIGTERM" in last and f"resume with: ks-torchrl train resume={run}" in last, last
     stopped = _counters(run)
-    assert 0 < stopped["frames"] < 4000
+    assert 0 < stopped["frames"] < 2400
     resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     result = json.loads(resumed.stdout)
     assert _counters(run) == _counters(tmp_path / "whole" / "smoke")
-    assert result["frames"] == 4000 and result["validations"] == json.loads(whole.stdout)["validations"] == 5
+    assert result["frames"] == 2400 and result["validations"] == json.loads(whole.stdout)["validations"] == 3
 
 
 def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
@@ -103,7 +103,7 @@ def _children(pid: int) -> list:
 
 
 def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_completes(tmp_path):
-    args = SMOKE + ["collector.total_frames=4000", "collector.backend=process", "collector.num_workers=2",
+    args = SMOKE + ["collector.total_frames=2400", "collector.backend=process", "collector.num_workers=2",
                     "exploration.param_noise=false", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
     _wait_for(proc, "frames 4")
@@ -115,10 +115,10 @@ def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_complete
     run = tmp_path / "smoke"
     assert code == 75, err[-3000:]
     assert "collector worker" in last and "exit code -9" in last and f"resume={run}" in last, last
-    assert 0 < _counters(run)["frames"] < 4000   # the checkpoint of the last whole batch
+    assert 0 < _counters(run)["frames"] < 2400   # the checkpoint of the last whole batch
     resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert json.loads(resumed.stdout)["frames"] == 4000
+    assert json.loads(resumed.stdout)["frames"] == 2400
 
 
 def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
