@@ -216,3 +216,23 @@ def test_resident_memory_is_logged_at_the_start_and_at_each_checkpoint(tmp_path)
     memory = result["resident_memory_mb"]
     assert len(memory) >= 3 and memory[0][0] == 0 and all(rss > 50 for _, rss in memory)
     assert sum("resident memory" in line for line in lines) == len(memory)
+
+
+def test_a_signal_that_also_ends_the_workers_is_a_stop_not_a_lost_worker(tmp_path):
+    # SLURM and a terminal signal the whole process group: the workers die of it too
+    args = SMOKE + ["collector.total_frames=2400", "collector.backend=process", "collector.num_workers=2",
+                    "exploration.param_noise=false", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    proc = _start(["train", *args], start_new_session=True)
+    _wait_for(proc, "frames 4")
+    os.killpg(proc.pid, signal.SIGTERM)
+    code, _, err = _finish(proc)
+    assert code == 128 + signal.SIGTERM, err[-3000:]
+    assert "stopped by SIGTERM" in err.strip().splitlines()[-1]
+    assert 0 < _counters(tmp_path / "smoke")["frames"] < 2400
+
+
+def test_old_shipped_policy_names_still_load():
+    from ks_torchrl.pipeline.evaluate import load_policy
+
+    cfg, _, _ = load_policy("E2_seed")
+    assert cfg.env.actuator_normalisation == "std"

@@ -51,9 +51,10 @@ def save_atomic(obj: dict, path: Path) -> None:
     stays complete until the new one is. A failed write (a full disk, a file-size limit) leaves
     no partial file behind and raises :class:`CheckpointWriteError` in one line."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
         with os.fdopen(fd, "wb") as fh:
             torch.save(obj, fh)
             fh.flush()
@@ -65,7 +66,7 @@ def save_atomic(obj: dict, path: Path) -> None:
         kept = "the previous one is intact" if path.exists() else "there was none before"
         raise CheckpointWriteError(f"could not write {path} ({reason}); {kept}") from None
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
 
 

@@ -178,8 +178,13 @@ def validation_score(cfg: DictConfig, actor, bank_seed: int) -> tuple:
         {"val/successes": res["successes"], "val/final_distance": res["final_distance_mean"]}
 
 
+#: Shipped policies that were renamed: the old name still loads the same file.
+RENAMED_POLICIES = {"E1_seed": "E1_std", "E2_seed": "E2_std", "E3_seed": "E3_std"}
+
+
 def shipped_policy(name: str):
-    """Path of the policy shipped for target ``name`` (E1, E2, E3), or ``None``."""
+    """Path of the policy shipped for target ``name`` (E1, E2, E3, E1_std, ...), or ``None``."""
+    name = RENAMED_POLICIES.get(name, name)
     path = resources.files("ks_torchrl.data").joinpath("policies", f"{name}.pt")
     return Path(str(path)) if path.is_file() else None
 

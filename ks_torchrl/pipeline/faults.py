@@ -83,7 +83,7 @@ class StopRequest:
 
     def __exit__(self, *exc) -> None:
         for s, handler in self._previous.items():
-            signal.signal(s, handler)
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)   # None: a handler set from C
         self._previous = {}
 
     @property

@@ -57,7 +57,11 @@ class RunFolder:
             path = root / f"{cfg.name}-{k}"
         path.mkdir(parents=True)
         run = cls(path, cfg).acquire()
-        OmegaConf.save(cfg, path / "config.yaml")
+        try:
+            OmegaConf.save(cfg, path / "config.yaml")
+        except BaseException:
+            run.lock.release()
+            raise
         return run
 
     @property

@@ -231,6 +231,10 @@ class Trainer:
             self._loop(collector, bar)
         except WorkerLost as err:   # the trainer's state is that of the last whole batch: keep it
             path = self.save_checkpoint()
+            if self.stop is not None and self.stop.requested:   # a signal to the process group also ended the workers
+                raise Interrupted(self.stop.signum, f"stopped by {self.stop.name} at {self.frames}/{cfg.collector.total_frames} "
+                                  f"frames, {self.updates} updates; checkpoint in {path}; resume with: "
+                                  f"{self.run.resume_command()}") from None
             raise WorkerLost(f"{err}; checkpoint at {self.frames} frames in {path}; resume with: "
                              f"{self.run.resume_command()}") from None
         finally:

@@ -56,7 +56,8 @@ class StateList(InitialCondition):
     def __init__(self, states, size: int | None = None):
         states = torch.as_tensor(states)
         expected = f"(n, {size})" if size is not None else "(n, N)"
-        if states.dim() != 2 or states.shape[0] == 0 or (size is not None and states.shape[1] != size):
+        if states.dim() != 2 or states.shape[0] == 0 or states.shape[1] == 0 or (size is not None
+                                                                                 and states.shape[1] != size):
             raise ValueError(f"states must have shape {expected} (one start of the "
                              f"{size if size is not None else 'N'} grid values a row), got {tuple(states.shape)}")
         if states.is_complex() or not (states.is_floating_point() or states.dtype in (
