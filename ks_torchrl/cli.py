@@ -317,14 +317,13 @@ def _warm_start_controller(cfg, name: str):
 def cmd_optimal(args) -> int:
     from .analysis.optimal import closed_loop_actions, open_loop_optimal, per_start_ratios
     from .pipeline.checkpoint import CheckpointError, git_commit
-    from .pipeline.config import RecipeError, load_config
+    from .pipeline.config import RecipeError
     from .pipeline.faults import StopRequest
 
     valid = {"target", "recipe", "n", "horizon", "iters", "lr", "warm_start", "objective", "tau"}
     named, rest = _split_overrides(args.overrides, valid)   # the rest: recipe overrides (env.action_bound=1)
     try:
-        cfg = load_config(named.get("recipe", named.get("target", "E2")),
-                          ([f"env.target={named['target']}"] if "target" in named else []) + rest)
+        cfg = _target_config(named, rest)
     except RecipeError as err:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
@@ -371,6 +370,14 @@ def cmd_optimal(args) -> int:
     return 0
 
 
+def _target_config(named: dict, rest: list):
+    """The recipe of ``optimal`` and ``mpc``: ``recipe=`` (default: the target's), ``target=`` and overrides."""
+    from .pipeline.config import load_config
+
+    return load_config(named.get("recipe", named.get("target", "E2")),
+                       ([f"env.target={named['target']}"] if "target" in named else []) + rest)
+
+
 def _threads(cfg) -> None:
     """The recipe's ``threads`` (``threads=1`` beside another job: oversubscribed cores slow torch's
     parallel kernels several times over)."""
@@ -384,13 +391,12 @@ def cmd_mpc(args) -> int:
     """The full-state receding-horizon controller on the evaluation starts (a reference; uses the model)."""
     from .analysis.optimal import receding_horizon
     from .pipeline.checkpoint import git_commit
-    from .pipeline.config import RecipeError, load_config
+    from .pipeline.config import RecipeError
 
     valid = {"target", "recipe", "n", "horizon", "iters", "first_iters", "t_end", "lr", "objective", "tau"}
     named, rest = _split_overrides(args.overrides, valid)
     try:
-        cfg = load_config(named.get("recipe", named.get("target", "E2")),
-                          ([f"env.target={named['target']}"] if "target" in named else []) + rest)
+        cfg = _target_config(named, rest)
         kwargs = {k: v for k, v in (("n", _number(named, "n", int)), ("horizon", _number(named, "horizon", float)),
                                     ("iters", _number(named, "iters", int)),
                                     ("first_iters", _number(named, "first_iters", int)),
@@ -441,6 +447,12 @@ def cmd_reference(args) -> int:
     return 0
 
 
+def _key_value_args(p) -> None:
+    """The arguments of a command that takes ``key=value`` words and ``--json``."""
+    p.add_argument("overrides", nargs="*")
+    p.add_argument("--json", action="store_true")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ks-torchrl", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -484,35 +496,30 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help=eval_help, description=eval_help + "; starts= runs the same protocol from "
                        "the rows of an (n, N) array (N = 64 grid values; n defaults to all rows), save_starts= "
                        "writes the (n, N) float64 starts a run used")
-    p.add_argument("overrides", nargs="*")
-    p.add_argument("--json", action="store_true")
+    _key_value_args(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("optimal", help="open-loop optimal control from the evaluation starts, through the "
                        "differentiable solver: target=E1|E2|E3 [n=15] [horizon=20] [iters=400] [lr=0.05] "
                        "[warm_start=E2|<policy.pt>|lqr|lqg] [objective=log_distance|soft_time] [tau=0.25] "
                        "[recipe key=value ...]")
-    p.add_argument("overrides", nargs="*")
-    p.add_argument("--json", action="store_true")
+    _key_value_args(p)
     p.set_defaults(func=cmd_optimal)
 
     p = sub.add_parser("mpc", help="full-state receding-horizon control (MPC) from the evaluation starts, through "
                        "the differentiable solver (a reference; uses the model): target=E1|E2|E3 [n=128] [horizon=20] "
                        "[iters=5] [first_iters=400] [t_end=25] [lr=0.05] [objective=soft_time|log_distance]")
-    p.add_argument("overrides", nargs="*")
-    p.add_argument("--json", action="store_true")
+    _key_value_args(p)
     p.set_defaults(func=cmd_mpc)
 
     p = sub.add_parser("reference", help="per start, the best of full-knowledge references: "
                        "inputs=<optimal.json,mpc.json,...> [within=20]")
-    p.add_argument("overrides", nargs="*")
-    p.add_argument("--json", action="store_true")
+    _key_value_args(p)
     p.set_defaults(func=cmd_reference)
 
     p = sub.add_parser("figures", help="the paper's figures and the LQR/LQG comparison: target=E1|E2|E3|all "
                                        "[experiments=a,b] [n=15] [t_end=100] [out=runs/figures] [E2=<policy.pt>]")
-    p.add_argument("overrides", nargs="*")
-    p.add_argument("--json", action="store_true")
+    _key_value_args(p)
     p.set_defaults(func=cmd_figures)
     return parser
 

@@ -192,9 +192,9 @@ def best_reference(references: dict, within: float = 20.0) -> dict:
         raise ValueError(f"best_reference: the references are of different targets: {sorted(targets)}")
     best, source = [], []
     for k in range(next(iter(sizes.values()))):
-        reached = [(t[k], name) for name, t in times.items() if t[k] is not None]
-        best.append(min(reached)[0] if reached else None)
-        source.append(min(reached)[1] if reached else None)
+        time, name = min(((t[k], name) for name, t in times.items() if t[k] is not None), default=(None, None))
+        best.append(time)
+        source.append(name)
     return {"target": targets.pop(), "n": len(best), "time_to_target": best, "source": source,
             "within": sum(t is not None and t <= within for t in best), "reached": sum(t is not None for t in best),
             "references": {name: {"within": sum(t is not None and t <= within for t in ts),
