@@ -92,9 +92,11 @@ class MPC(TensorDictModuleBase):
             self.stats["iterations"] += 1
         return theta.detach()
 
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
+    def act(self, state: torch.Tensor) -> torch.Tensor:
+        """The first action of the plan re-optimised from ``state`` ``(B, N)``, in the plant's dtype
+        (a batch of another size starts a new plan)."""
         t0 = time.perf_counter()
-        state = td.get(self.in_keys[0]).to(self.plant.dtype).reshape(-1, self.plant.grid_size)
+        state = state.to(self.plant.dtype).reshape(-1, self.plant.grid_size)
         if self.plan is None or self.plan.shape[0] != state.shape[0]:
             theta = torch.zeros(state.shape[0], self.steps, self.plant.n_actuators, dtype=self.plant.dtype,
                                 device=state.device)
@@ -103,14 +105,17 @@ class MPC(TensorDictModuleBase):
             theta, iters = torch.cat([self.plan[:, 1:], self.plan[:, -1:]], dim=1), self.iters
         with torch.enable_grad():
             self.plan = self.optimise(state, theta, iters)
-        action = self.plant.action_bound * torch.tanh(self.plan[:, 0])
-        td.set("action", action.to(torch.float32).reshape(*td.batch_size, self.plant.n_actuators))
         self.stats["steps"] += 1
         self.stats["seconds"] += time.perf_counter() - t0
         if self.log is not None and self.stats["steps"] % self.log_every == 0:
             d = self.plant.distance(state)[..., 0]
             self.log(f"MPC step {self.stats['steps']}: {float((d < self.success_distance).float().mean()):.0%} of the "
                      f"batch below {self.success_distance:g}, {self.stats['seconds'] / self.stats['steps']:.2f} s a step")
+        return self.plant.action_bound * torch.tanh(self.plan[:, 0])
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        action = self.act(td.get(self.in_keys[0]))
+        td.set("action", action.to(torch.float32).reshape(*td.batch_size, self.plant.n_actuators))
         return td
 
 

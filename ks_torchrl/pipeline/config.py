@@ -60,7 +60,7 @@ class NetworkConfig:
 
 @dataclass
 class LossConfig:
-    algorithm: str = "ddpg"             # ddpg | td3 | apg (analytic policy gradient, no critic)
+    algorithm: str = "ddpg"             # ddpg | td3 | apg (analytic policy gradient, no critic) | distill (DAgger of the MPC)
     gamma: float = 0.99
     n_steps: int = 1                    # >1: n-step returns (NStepReturns on TorchRL's MultiStep)
     tau: float = 0.005                  # SoftUpdate rate of the target networks
@@ -82,6 +82,28 @@ class ApgConfig:
     objective: str = "log_distance"     # log_distance | soft_time (the minimum-time surrogate of `optimal`)
     finetune: bool = False              # with loss.algorithm=ddpg|td3: APG fine-tuning of the final policy (ignored by apg)
     tau: float = 0.25                   # soft_time's width in log distance
+
+
+@dataclass
+class DistillConfig:
+    """``loss.algorithm=distill``: the sensor actor distilled from the full-state MPC by DAgger
+    (agents/dagger.py, pipeline/distill.py). Uses the model (the MPC teacher)."""
+    labels: str = ""                    # a labels file (a run's labels.pt) or a shipped target (E1): fitted first
+    rounds: int = 4                     # DAgger rounds, each labelling `starts` x `steps` visited states by the MPC
+    starts: int = 64                    # training-bank starts per round
+    steps: int = 80                     # control steps per round's rollouts
+    beta: float = 0.5                   # teacher share of round r: 1 in round 0 (no labels given), then beta ** r
+    fit_updates: int = 4000             # regression steps after each round (and on the given labels)
+    batch: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    reflect: float = 0.5                # share of each regression batch mirrored by v(x) -> -v(-x) (ks only)
+    max_pairs: int = 200000
+    mpc_horizon: float = 20.0           # the teacher (agents/mpc.py): time units planned ahead
+    mpc_iters: int = 5                  # Adam iterations per control step on the shifted plan
+    mpc_first_iters: int = 400          # iterations of each round's first plan (from zero actuation)
+    mpc_lr: float = 0.05
+    mpc_objective: str = "soft_time"
 
 
 @dataclass
@@ -164,6 +186,7 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     apg: ApgConfig = field(default_factory=ApgConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -262,7 +285,29 @@ def validate(cfg: DictConfig) -> None:
         if not torch.cuda.is_available():
             raise RecipeError(f"env.device={device!r} but CUDA is not available on this machine")
     choice("collector.backend", cfg.collector.backend, ("process", "ray"))
-    choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3", "apg"))
+    choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3", "apg", "distill"))
+    if cfg.loss.algorithm == "distill":
+        d = cfg.distill
+        if cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0:
+            raise RecipeError(f"loss.algorithm=distill does not model sensor noise or delay (env.sensor_noise="
+                              f"{cfg.env.sensor_noise}, env.observation_delay={cfg.env.observation_delay})")
+        if cfg.network.actor_key != "observation":
+            raise RecipeError(f"loss.algorithm=distill trains the sensor actor; network.actor_key="
+                              f"{cfg.network.actor_key!r} is not supported")
+        for key in ("starts", "steps", "batch", "lr", "max_pairs", "mpc_horizon", "mpc_first_iters", "mpc_lr"):
+            if not d[key] > 0:
+                raise RecipeError(f"distill.{key}={d[key]} must be positive")
+        for key in ("rounds", "fit_updates", "mpc_iters", "weight_decay"):
+            if d[key] < 0:
+                raise RecipeError(f"distill.{key}={d[key]} must be >= 0")
+        if d.rounds == 0 and not d.labels:
+            raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
+        for key in ("beta", "reflect"):
+            if not 0 <= d[key] <= 1:
+                raise RecipeError(f"distill.{key}={d[key]} must be in [0, 1]")
+        if d.reflect > 0 and cfg.env.system != "ks":
+            raise RecipeError(f"distill.reflect={d.reflect} needs env.system=ks, not {cfg.env.system!r}")
+        choice("distill.mpc_objective", d.mpc_objective, ("log_distance", "soft_time"))
     if cfg.loss.algorithm == "apg" or cfg.apg.finetune:
         what = "loss.algorithm=apg" if cfg.loss.algorithm == "apg" else "apg.finetune=true"
         if cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0:

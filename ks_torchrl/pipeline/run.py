@@ -23,6 +23,13 @@ CHECKPOINT = Path("checkpoints") / "latest.pt"
 APG_CHECKPOINT = Path("checkpoints") / "apg.pt"
 
 
+def setup(cfg: DictConfig) -> None:
+    """What every trainer does first: the recipe's threads and the global seed."""
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+
+
 class RunFolder:
     """Files of one run: policies, the best validation so far, the checkpoint path, ``eval.json``.
 
@@ -114,4 +121,4 @@ class RunFolder:
                            project=cfg.logger.project, mode=cfg.logger.wandb_mode)
 
 
-__all__ = ["APG_CHECKPOINT", "CHECKPOINT", "RunFolder"]
+__all__ = ["APG_CHECKPOINT", "CHECKPOINT", "RunFolder", "setup"]

@@ -31,16 +31,10 @@ from ..envs.make import make_env
 from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, VERSION, CheckpointError, load_checked,
                          restore_training_state, training_state)
 from .config import load_config, saved_config
+from .distill import DISTILL_CHECKPOINT, DistillTrainer
 from .evaluate import evaluate_policy, load_policy
 from .faults import Interrupted, StopRequest, WorkerLost, resident_memory_mb
-from .run import RunFolder
-
-
-def setup(cfg: DictConfig) -> None:
-    """What every trainer does first: the recipe's threads and the global seed."""
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
+from .run import RunFolder, setup
 
 
 def check_finite(batch) -> None:
@@ -453,12 +447,15 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
                 log(f"took over the lock of {run.path} left by {run.lock.took_over} (that process is gone)")
             if run.apg_checkpoint.is_file():
                 apg_ckpt = load_checked(run.apg_checkpoint, TRAINING_FORMAT, required=("config", "actor", "loop_iteration"))
-            if run.checkpoint.is_file() or apg_ckpt is None:
+            distill = run.path / DISTILL_CHECKPOINT
+            if run.checkpoint.is_file() or (apg_ckpt is None and not distill.is_file()):
                 ckpt = load_checked(run.checkpoint, TRAINING_FORMAT, required=("config", "loss", "buffer", "frames"))
-            cfg = saved_config((ckpt or apg_ckpt)["config"])
+            saved = ckpt or apg_ckpt or load_checked(distill, TRAINING_FORMAT, required=("config", "actor", "round"))
+            cfg = saved_config(saved["config"])
             run.cfg = cfg
             log(f"resuming {run.path} at " + (f"{ckpt['frames']} frames, {ckpt['updates']} updates" if ckpt else "")
-                + (f"{', ' if ckpt else ''}APG iteration {apg_ckpt['loop_iteration']}" if apg_ckpt else ""))
+                + (f"{', ' if ckpt else ''}APG iteration {apg_ckpt['loop_iteration']}" if apg_ckpt else "")
+                + ("" if ckpt or apg_ckpt else f"distillation round {saved['round']}"))
         with StopRequest() as stop:
             return _train(cfg, run, ckpt, apg_ckpt, stop, log)
     finally:
@@ -466,6 +463,8 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
 
 
 def _train(cfg: DictConfig, run: RunFolder, ckpt, apg_ckpt, stop: StopRequest, log) -> dict:
+    if cfg.loss.algorithm == "distill":
+        return _distill(cfg, run, apg_ckpt, stop, log)
     if cfg.loss.algorithm == "apg":
         trainer = APGTrainer(cfg, run, log=log, stop=stop)
         if apg_ckpt is not None:
@@ -506,24 +505,47 @@ def evaluate_run(run: RunFolder, actor, stats: dict, log, extra=None) -> dict:
     return run.write_eval(result)
 
 
-def _finetune_apg(trainer: Trainer, stats: dict, apg_ckpt, log) -> dict:
-    """``apg.finetune=true``: the final DDPG/TD3 actor fine-tuned through the differentiable closed
-    loop by :class:`APGTrainer` (``apg.*``). The DDPG policies are kept as ``policy_ddpg.pt`` and
-    ``policy_ddpg_best.pt``, the final one evaluated (``eval.json["ddpg"]``); ``policy.pt`` is the
-    fine-tuned actor and ``policy_best.pt`` the best on the validation bank of the DDPG actor and
-    the fine-tuning's validations."""
+def _distill(cfg: DictConfig, run: RunFolder, apg_ckpt, stop: StopRequest, log) -> dict:
+    """``loss.algorithm=distill``: DAgger of the MPC into the sensor actor
+    (:class:`~ks_torchrl.pipeline.distill.DistillTrainer`), then with ``apg.finetune=true`` its
+    fine-tuning by APG (the distilled policies kept as ``policy_distill.pt`` and
+    ``policy_distill_best.pt``, the final one evaluated in ``eval.json["distill"]``)."""
+    trainer = DistillTrainer(cfg, run, log=log, stop=stop)
+    if trainer.checkpoint.is_file():
+        trainer.load_state_dict(load_checked(trainer.checkpoint, TRAINING_FORMAT, required=("config", "actor", "round")))
+        log(f"resuming the distillation after round {trainer.round}")
+    if apg_ckpt is None or not cfg.apg.finetune:
+        stats = trainer.train()
+    else:   # the distillation was complete when the fine-tuning was stopped
+        stats = {"frames": 0, "updates": trainer.dagger.updates, "wall_s": 0.0, "rounds": trainer.round,
+                 "pairs": len(trainer.dagger.buffer), "validations": trainer.validations, "history": trainer.history}
+    log(f"distilled in {stats['wall_s']:.0f} s: {stats['rounds']} rounds, {stats['pairs']} labelled pairs, "
+        f"{stats['updates']} regression steps; policy in {run.path / 'policy.pt'}")
+    extra = {"distill_rounds": stats["history"], "distill_pairs": stats["pairs"], "distill_wall_s": stats["wall_s"]}
+    if not cfg.apg.finetune:
+        return evaluate_run(run, trainer.actor, stats, log, extra=extra)
+    return _finetune_apg(trainer, stats, apg_ckpt, log, stage="distill", extra=extra)
+
+
+def _finetune_apg(trainer, stats: dict, apg_ckpt, log, stage: str = "ddpg", extra=None) -> dict:
+    """``apg.finetune=true``: the final DDPG/TD3 (or distilled, ``stage="distill"``) actor
+    fine-tuned through the differentiable closed loop by :class:`APGTrainer` (``apg.*``). The
+    stage's policies are kept as ``policy_<stage>.pt`` and ``policy_<stage>_best.pt``, the final
+    one evaluated (``eval.json[<stage>]``); ``policy.pt`` is the fine-tuned actor and
+    ``policy_best.pt`` the best on the validation bank of the stage's actor and the fine-tuning's
+    validations."""
     cfg, run = trainer.cfg, trainer.run
     ddpg = evaluate_policy(cfg, trainer.actor)
-    ddpg.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"], policy="policy_ddpg.pt")
-    log(f"DDPG policy before fine-tuning: {ddpg['successes']}/{ddpg['n']} within "
+    ddpg.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"], policy=f"policy_{stage}.pt")
+    log(f"{stage} policy before fine-tuning: {ddpg['successes']}/{ddpg['n']} within "
         f"{cfg.eval.success_within:g}; fine-tuning by APG for {cfg.apg.iterations} iterations")
     for name in ("policy", "policy_best"):
-        kept = run.path / f"{name.replace('policy', 'policy_ddpg')}.pt"
+        kept = run.path / f"{name.replace('policy', f'policy_{stage}')}.pt"
         if (run.path / f"{name}.pt").exists() and not kept.exists():   # a resumed run keeps the first ones
             (run.path / f"{name}.pt").replace(kept)
     run.best_score = None
     apg = APGTrainer(cfg, run, log=log, stop=trainer.stop)
-    apg.load_weights(trainer.actor.state_dict(), trainer.critic.state_dict(), "the DDPG run")
+    apg.load_weights(trainer.actor.state_dict(), trainer.critic.state_dict(), f"the {stage} stage")
     if apg_ckpt is not None:   # a resumed fine-tuning goes on from its own checkpoint
         apg.load_state_dict(apg_ckpt)
     elif cfg.apg.validate_every > 0:   # the fine-tuned best starts as the DDPG policy: never worse than it
@@ -532,10 +554,12 @@ def _finetune_apg(trainer: Trainer, stats: dict, apg_ckpt, log) -> dict:
     log(f"fine-tuned {apg_stats['iterations']} APG iterations in {apg_stats['wall_s']:.0f} s; "
         f"policy in {run.path / 'policy.pt'}")
     total = {**stats, "wall_s": stats["wall_s"] + apg_stats["wall_s"]}
-    result = evaluate_run(run, apg.actor, total, log, extra={"ddpg": ddpg, "apg_iterations": apg_stats["iterations"],
+    result = evaluate_run(run, apg.actor, total, log, extra={stage: ddpg, "apg_iterations": apg_stats["iterations"],
                                                              "apg_skipped": apg_stats["skipped"],
-                                                             "apg_wall_s": apg_stats["wall_s"]})
-    trainer.log_scalars({"eval/success_rate": result["success_rate"], "eval/ddpg_success_rate": ddpg["success_rate"]})
+                                                             "apg_wall_s": apg_stats["wall_s"], **(extra or {})})
+    if hasattr(trainer, "log_scalars"):
+        trainer.log_scalars({"eval/success_rate": result["success_rate"],
+                             f"eval/{stage}_success_rate": ddpg["success_rate"]})
     return result
 
 

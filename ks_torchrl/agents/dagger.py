@@ -1,0 +1,149 @@
+r"""Distillation of a full-state teacher into the sensor policy by dataset aggregation (DAgger,
+Ross, Gordon & Bagnell 2011). It uses the model when the teacher does (the MPC of
+:mod:`~ks_torchrl.agents.mpc`: the solver's dynamics, its gradients and the true state).
+
+One round, from a batch of starts :math:`v_0`:
+
+.. math:: o_k = \mathrm{sensors}(v_k),\quad a^\star_k = \pi^\star(v_k),\quad
+          a_k = \begin{cases} a^\star_k & \text{with probability } \beta\\
+                               \pi_\theta(o_{k-F+1},\dots,o_k) & \text{otherwise}\end{cases},\quad
+          v_{k+1} = \Phi(v_k, a_k):
+
+the plant runs under the mixture of the teacher and the student (round 0: :math:`\beta = 1`,
+the teacher's own trajectories; later rounds: the states that the student itself visits), each
+visited state is labelled with the teacher's action :math:`a^\star_k`, the pairs
+:math:`(o_{k-F+1..k}, a^\star_k)` join a TorchRL replay buffer, and the student regresses on
+everything gathered so far, :math:`\min_\theta \mathbb{E}\,|\pi_\theta(o) - a^\star|^2`.
+The teacher runs along the trajectory that is actually taken, so a receding-horizon teacher's
+plan is refined from the state each label is for (its warm start stays valid, since it is
+re-optimised from that state).
+
+The history is that of :func:`~ks_torchrl.plant.closed_loop` and of TorchRL's ``CatFrames`` in
+the env, so the distilled actor runs unchanged in the env. The replay buffer is TorchRL's; the
+aggregation loop is written here because TorchRL has no imitation-learning trainer.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from ..plant import Plant
+
+
+class DAgger:
+    """Student ``policy`` (a module: float32 sensor history ``(B, F * n_sensors)`` -> amplitudes)
+    distilled from ``teacher``: a callable on the full state ``(B, N)`` -> amplitudes, or an
+    object with such an ``act`` method (an :class:`~ks_torchrl.agents.mpc.MPC`), whose ``reset()``
+    is called at the start of each round.
+
+    ``buffer``: a TorchRL replay buffer of labelled pairs (``"observation"``, ``"state"``,
+    ``"action"``: the teacher's label, ``"distance"``); a ``LazyTensorStorage`` of ``max_size``
+    rows by default, sampled in batches of ``batch_size``. ``weight_decay``: Adam's (AdamW).
+
+    Examples:
+        >>> import torch
+        >>> from ks_torchrl.envs import KuramotoSivashinskyEnv
+        >>> plant = KuramotoSivashinskyEnv(target="E2").plant
+        >>> student = torch.nn.Sequential(torch.nn.Linear(8, 4), torch.nn.Tanh())
+        >>> teacher = lambda v: torch.zeros(v.shape[0], 4, dtype=v.dtype)
+        >>> dagger = DAgger(plant, student, teacher, frames=2, batch_size=8)
+        >>> stats = dagger.collect(plant.target.expand(3, -1) + 0.1, steps=4, beta=1.0)
+        >>> len(dagger.buffer), stats["teacher_share"]
+        (12, 1.0)
+        >>> dagger.fit(5)["updates"]
+        5
+    """
+
+    def __init__(self, plant: Plant, policy: torch.nn.Module, teacher, frames: int = 1, buffer=None,
+                 max_size: int = 200_000, batch_size: int = 256, lr: float = 1e-3, weight_decay: float = 0.0,
+                 grad_clip: float = 1.0, seed: int = 0):
+        if not (isinstance(batch_size, int) and batch_size > 0):
+            raise ValueError(f"DAgger: batch_size={batch_size!r} must be a positive integer")
+        if not lr > 0:
+            raise ValueError(f"DAgger: lr={lr!r} must be positive")
+        self.plant, self.policy, self.teacher, self.frames = plant, policy, teacher, max(1, int(frames))
+        self.buffer = buffer if buffer is not None else TensorDictReplayBuffer(
+            storage=LazyTensorStorage(max_size), batch_size=batch_size)
+        self.optimizer = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=weight_decay)
+        self.grad_clip = float(grad_clip)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.updates = self.rounds = 0
+
+    @torch.no_grad()
+    def collect(self, starts: torch.Tensor, steps: int, beta: float) -> dict:
+        """One round from ``starts`` ``(B, N)``: ``steps`` control steps under the mixture with
+        teacher share ``beta``; the labelled pairs join the buffer. Returns the round's figures:
+        pairs added, the share of teacher actions applied, the student's error on the new labels
+        before any fit on them (``r2_before``: the DAgger test error), and the final distances."""
+        if not 0 <= beta <= 1:
+            raise ValueError(f"DAgger: beta={beta!r} must be in [0, 1]")
+        if not (isinstance(steps, int) and steps >= 1):
+            raise ValueError(f"DAgger: steps={steps!r} must be a positive integer")
+        plant = self.plant
+        if hasattr(self.teacher, "reset"):
+            self.teacher.reset()
+        act = getattr(self.teacher, "act", self.teacher)
+        v = starts.to(plant.device, plant.dtype)
+        history = [plant.observe(v).float()] * self.frames
+        obs, states, labels, students, dist, applied_teacher = [], [], [], [], [], 0
+        for _ in range(steps):
+            o = torch.cat(history[-self.frames:], dim=-1)
+            label = act(v).float().clamp(-plant.action_bound, plant.action_bound)
+            student = self.policy(o).float().clamp(-plant.action_bound, plant.action_bound)
+            use_teacher = torch.rand(v.shape[0], 1, generator=self.generator) < beta
+            a = torch.where(use_teacher, label, student)
+            applied_teacher += int(use_teacher.sum())
+            obs.append(o), states.append(v.float()), labels.append(label), students.append(student)
+            dist.append(plant.distance(v)[..., 0].float())
+            v = plant.step(v, a)
+            history.append(plant.observe(v).float())
+        label, student = torch.stack(labels, 1), torch.stack(students, 1)
+        keep = torch.isfinite(label).all(-1) & torch.stack([torch.isfinite(o).all(-1) for o in obs], 1)
+        td = TensorDict(observation=torch.stack(obs, 1), state=torch.stack(states, 1), action=label,
+                        distance=torch.stack(dist, 1), batch_size=[v.shape[0], steps])[keep]
+        self.buffer.extend(td)   # only finite rows: a blown-up state never enters the buffer
+        self.rounds += 1
+        final = plant.distance(v)[..., 0]
+        return {"pairs": int(keep.sum()), "buffer": len(self.buffer),
+                "teacher_share": applied_teacher / (steps * v.shape[0]),
+                "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
+
+    def loss(self, batch) -> torch.Tensor:
+        return (self.policy(batch["observation"]) - batch["action"]).pow(2).sum(-1).mean()
+
+    def fit(self, updates: int) -> dict:
+        """``updates`` AdamW steps of the student on batches sampled from the buffer."""
+        if len(self.buffer) == 0:
+            raise RuntimeError("DAgger.fit: the buffer is empty; collect a round first")
+        losses = []
+        for _ in range(updates):
+            loss = self.loss(self.buffer.sample())
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip)
+            self.optimizer.step()
+            losses.append(float(loss.detach()))
+            self.updates += 1
+        return {"updates": updates, "loss": sum(losses[-50:]) / max(1, len(losses[-50:]))}
+
+    @torch.no_grad()
+    def r2(self, data=None) -> float:
+        """The student's :func:`r2_score` on ``data`` (all of the buffer by default)."""
+        data = self.buffer[: len(self.buffer)] if data is None else data
+        return r2_score(self.policy(data["observation"]), data["action"])
+
+
+def r2_score(prediction: torch.Tensor, label: torch.Tensor) -> float:
+    """Coefficient of determination of ``prediction`` for ``label`` (rows), over all components:
+    ``1 - sum |p - y|^2 / sum |y - mean y|^2``."""
+    if label.numel() == 0:
+        return float("nan")
+    label = label.reshape(-1, label.shape[-1]).double()
+    prediction = prediction.reshape(label.shape).double()
+    residual = (prediction - label).pow(2).sum()
+    total = (label - label.mean(0)).pow(2).sum()
+    return float(1 - residual / total) if total > 0 else float("nan")
+
+
+__all__ = ["DAgger", "r2_score"]
