@@ -43,7 +43,7 @@ def test_default_plant_is_the_variance_reading_and_std_recipes_keep_the_first(ta
 
 
 def test_unknown_recipe_lists_recipes():
-    with pytest.raises(RecipeError, match="valid recipes: E1, E1_peak, E1_std, E2, E2_std, E3, E3_std, base"):
+    with pytest.raises(RecipeError, match="valid recipes: E1, E1_peak, E1_std, E1_teacher, E2, E2_std, E2_teacher, E3, E3_std, E3_teacher, base"):
         load_config("E7")
 
 

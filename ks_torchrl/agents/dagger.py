@@ -37,9 +37,10 @@ class DAgger:
     object with such an ``act`` method (an :class:`~ks_torchrl.agents.mpc.MPC`), whose ``reset()``
     is called at the start of each round.
 
-    ``buffer``: a TorchRL replay buffer of labelled pairs (``"observation"``, ``"state"``,
-    ``"action"``: the teacher's label, ``"distance"``); a ``LazyTensorStorage`` of ``max_size``
-    rows by default, sampled in batches of ``batch_size``. ``weight_decay``: Adam's (AdamW).
+    ``buffer``: a TorchRL replay buffer of labelled pairs (``"observation"``, ``"action"``: the
+    teacher's label, ``"distance"``, and with ``store_state`` the full ``"state"``); a
+    ``LazyTensorStorage`` of ``max_size`` rows by default, sampled in batches of ``batch_size``.
+    ``weight_decay``: Adam's (AdamW).
 
     Examples:
         >>> import torch
@@ -57,7 +58,7 @@ class DAgger:
 
     def __init__(self, plant: Plant, policy: torch.nn.Module, teacher, frames: int = 1, buffer=None,
                  max_size: int = 200_000, batch_size: int = 256, lr: float = 1e-3, weight_decay: float = 0.0,
-                 grad_clip: float = 1.0, seed: int = 0):
+                 grad_clip: float = 1.0, seed: int = 0, store_state: bool = True):
         if not (isinstance(batch_size, int) and batch_size > 0):
             raise ValueError(f"DAgger: batch_size={batch_size!r} must be a positive integer")
         if not lr > 0:
@@ -66,7 +67,7 @@ class DAgger:
         self.buffer = buffer if buffer is not None else TensorDictReplayBuffer(
             storage=LazyTensorStorage(max_size), batch_size=batch_size)
         self.optimizer = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=weight_decay)
-        self.grad_clip = float(grad_clip)
+        self.grad_clip, self.store_state = float(grad_clip), bool(store_state)
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = self.rounds = 0
 
@@ -100,8 +101,11 @@ class DAgger:
             history.append(plant.observe(v).float())
         label, student = torch.stack(labels, 1), torch.stack(students, 1)
         keep = torch.isfinite(label).all(-1) & torch.stack([torch.isfinite(o).all(-1) for o in obs], 1)
-        td = TensorDict(observation=torch.stack(obs, 1), state=torch.stack(states, 1), action=label,
-                        distance=torch.stack(dist, 1), batch_size=[v.shape[0], steps])[keep]
+        td = TensorDict(observation=torch.stack(obs, 1), action=label, distance=torch.stack(dist, 1),
+                        batch_size=[v.shape[0], steps])
+        if self.store_state:
+            td["state"] = torch.stack(states, 1)
+        td = td[keep]
         self.buffer.extend(td)   # only finite rows: a blown-up state never enters the buffer
         self.rounds += 1
         final = plant.distance(v)[..., 0]
@@ -127,10 +131,15 @@ class DAgger:
             self.updates += 1
         return {"updates": updates, "loss": sum(losses[-50:]) / max(1, len(losses[-50:]))}
 
+    def pairs(self):
+        """Every labelled pair gathered, as stored (read from the storage: indexing the buffer
+        would apply its sampling transforms, e.g. a reflection)."""
+        return self.buffer.storage[: len(self.buffer)]
+
     @torch.no_grad()
     def r2(self, data=None) -> float:
-        """The student's :func:`r2_score` on ``data`` (all of the buffer by default)."""
-        data = self.buffer[: len(self.buffer)] if data is None else data
+        """The student's :func:`r2_score` on ``data`` (all the pairs gathered by default)."""
+        data = self.pairs() if data is None else data
         return r2_score(self.policy(data["observation"]), data["action"])
 
 

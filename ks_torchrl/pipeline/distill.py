@@ -63,8 +63,7 @@ def load_labels(source: str, n_obs: int, n_act: int) -> TensorDict:
     return td
 
 
-def save_labels(path: Path, buffer, cfg: DictConfig, commit: str) -> Path:
-    data = buffer[: len(buffer)]
+def save_labels(path: Path, data: TensorDict, cfg: DictConfig, commit: str) -> Path:
     save_atomic({"format": LABELS_FORMAT, "version": VERSION, "commit": commit, "target": cfg.env.target,
                  "distill": OmegaConf.to_container(cfg.distill), **{k: data[k].contiguous() for k in LABEL_KEYS}}, path)
     return path
@@ -97,10 +96,11 @@ class DistillTrainer:
         self.teacher = MPC(self.plant, horizon=d.mpc_horizon, iters=d.mpc_iters, first_iters=d.mpc_first_iters,
                            lr=d.mpc_lr, objective=d.mpc_objective, success_distance=cfg.eval.success_distance,
                            tau=cfg.apg.tau)
-        transform = ReflectionAugmentation(d.reflect, state_keys=(), seed=cfg.seed) if d.reflect > 0 else None
-        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.max_pairs), batch_size=d.batch, transform=transform)
+        self.reflection = ReflectionAugmentation(d.reflect, state_keys=(), seed=cfg.seed) if d.reflect > 0 else None
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.max_pairs), batch_size=d.batch, transform=self.reflection)
         self.dagger = DAgger(self.plant, self.actor.module, self.teacher, frames=cfg.env.frame_stack, buffer=buffer,
-                             batch_size=d.batch, lr=d.lr, weight_decay=d.weight_decay, seed=cfg.seed)
+                             batch_size=d.batch, lr=d.lr, weight_decay=d.weight_decay, seed=cfg.seed,
+                             store_state=False)   # labels files hold the student's inputs, not the states
         n_obs, n_act = self.env.observation_spec["observation"].shape[-1], self.env.action_spec.shape[-1]
         if d.labels:
             self.dagger.buffer.extend(load_labels(d.labels, n_obs, n_act))
@@ -112,13 +112,14 @@ class DistillTrainer:
         return self.run.path / DISTILL_CHECKPOINT
 
     def state_dict(self) -> dict:
-        data = self.dagger.buffer[: len(self.dagger.buffer)]
+        data = self.dagger.pairs()
         return {"format": TRAINING_FORMAT, "version": VERSION, "stage": "distill", "commit": self.run.commit,
                 "config": OmegaConf.to_container(self.cfg), "round": self.round, "validations": self.validations,
                 "updates": self.dagger.updates, "history": self.history, "actor": self.actor.state_dict(),
                 "critic": self.critic.state_dict(), "optimizer": self.dagger.optimizer.state_dict(),
                 "labels": {k: data[k] for k in LABEL_KEYS}, "torch_rng": torch.get_rng_state(),
                 "env_rng": self.env.base_env.rng.get_state(), "mix_rng": self.dagger.generator.get_state(),
+                "reflect_rng": None if self.reflection is None else self.reflection.generator.get_state(),
                 "best_score": self.run.best_score}
 
     def load_state_dict(self, ckpt: dict) -> None:
@@ -134,6 +135,8 @@ class DistillTrainer:
         torch.set_rng_state(ckpt["torch_rng"])
         self.env.base_env.rng.set_state(ckpt["env_rng"])
         self.dagger.generator.set_state(ckpt["mix_rng"])
+        if self.reflection is not None and ckpt.get("reflect_rng") is not None:
+            self.reflection.generator.set_state(ckpt["reflect_rng"])
         self.round, self.validations, self.history = ckpt["round"], ckpt["validations"], ckpt["history"]
         self.dagger.updates, self.run.best_score = ckpt["updates"], ckpt["best_score"]
 
@@ -173,7 +176,7 @@ class DistillTrainer:
                      "teacher_s": self.teacher.stats["seconds"], "wall_s": time.perf_counter() - t_round}
             entry.update(self.validate())
             self.history.append(entry)
-            save_labels(self.run.path / "labels.pt", self.dagger.buffer, self.cfg, self.run.commit)
+            save_labels(self.run.path / "labels.pt", self.dagger.pairs(), self.cfg, self.run.commit)
             self.save_checkpoint()
             self.log("distill round " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                                                   for k, v in entry.items()))

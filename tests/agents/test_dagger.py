@@ -1,0 +1,111 @@
+"""DAgger: the rollouts follow the teacher/student mixture, the labels are the teacher's, the
+regression learns them, and nothing non-finite is stored."""
+import pytest
+import torch
+
+from ks_torchrl.agents.dagger import DAgger, r2_score
+from ks_torchrl.envs import get_system, make_env
+from ks_torchrl.pipeline.config import load_config
+from ks_torchrl.plant import closed_loop
+
+FRAMES = 2
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return make_env(load_config("E2"), batch=1, train=False).base_env.plant
+
+
+def _starts(plant, n=4, amplitude=0.5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return plant.target.expand(n, -1) + amplitude * torch.randn(n, plant.grid_size, generator=g, dtype=plant.dtype)
+
+
+class LinearTeacher:
+    """A full-state feedback a = clip(K (s(v) - s(v_T))) that an observation-history student can represent."""
+
+    def __init__(self, plant, seed=1):
+        self.plant = plant
+        self.K = 0.3 * torch.randn(4, 4, generator=torch.Generator().manual_seed(seed), dtype=plant.dtype)
+        self.resets = 0
+
+    def reset(self):
+        self.resets += 1
+
+    def act(self, v):
+        return ((self.plant.observe(v) - self.plant.observe(self.plant.target)) @ self.K.T).clamp(-0.5, 0.5)
+
+
+def _student(seed=0):
+    torch.manual_seed(seed)
+    return torch.nn.Sequential(torch.nn.Linear(4 * FRAMES, 64), torch.nn.Tanh(), torch.nn.Linear(64, 4))
+
+
+@pytest.mark.parametrize("beta", [0.0, 1.0])
+def test_rollout_follows_the_student_or_the_teacher_and_labels_with_the_teacher(plant, beta):
+    teacher, student = LinearTeacher(plant), _student()
+    dagger = DAgger(plant, student, teacher, frames=FRAMES, batch_size=16)
+    v0 = _starts(plant)
+    dagger.collect(v0, steps=6, beta=beta)
+    assert teacher.resets == 1 and len(dagger.buffer) == 4 * 6
+    with torch.no_grad():
+        if beta == 1.0:   # the teacher's own trajectory
+            states, v = [v0], v0
+            for _ in range(6):
+                v = plant.step(v, teacher.act(v))
+                states.append(v)
+            states = torch.stack(states[:-1], 1)
+        else:             # the student's closed loop, as the env would run it
+            ref = closed_loop(plant, v0, 6, policy=lambda o: student(o), frames=FRAMES)
+            states = ref.states[:, :-1]
+    stored = dagger.pairs()
+    torch.testing.assert_close(stored["state"].reshape(4, 6, -1), states.float(), rtol=1e-5, atol=1e-5)
+    labels = teacher.act(states.reshape(-1, plant.grid_size)).float()
+    torch.testing.assert_close(stored["action"], labels, rtol=1e-5, atol=1e-6)
+    if beta == 0.0:   # the inputs are the env's frame history of the student's loop
+        last = ref.observations[:, :-1].float()
+        torch.testing.assert_close(stored["observation"].reshape(4, 6, -1)[..., -4:], last)
+
+
+@pytest.mark.parametrize("broken", [False, True])
+def test_aggregation_and_regression_learn_the_teacher(plant, broken, monkeypatch):
+    teacher = LinearTeacher(plant)
+    dagger = DAgger(plant, _student(), teacher, frames=FRAMES, batch_size=64, lr=3e-3)
+    if broken:   # a loss that pushes the student away from the labels
+        monkeypatch.setattr(DAgger, "loss", lambda self, b: -(self.policy(b["observation"]) - b["action"]).pow(2).mean())
+    for r in range(3):
+        stats = dagger.collect(_starts(plant, n=8, seed=r), steps=10, beta=1.0 if r == 0 else 0.5 ** r)
+        dagger.fit(300)
+    held_out = DAgger(plant, dagger.policy, teacher, frames=FRAMES)
+    held_out.collect(_starts(plant, n=8, seed=99), steps=10, beta=0.0)
+    score = held_out.r2()
+    if broken:
+        assert score < 0.5, score
+    else:   # measured: R2 0.97-0.99 on states of the student's own loop from unseen starts
+        assert score > 0.9, score
+    assert stats["pairs"] == 80 and len(dagger.buffer) == 240
+
+
+def test_non_finite_labels_never_enter_the_buffer(plant):
+    def teacher(v):
+        a = torch.zeros(v.shape[0], 4, dtype=v.dtype)
+        a[0] = float("nan")   # the teacher's plan for the first start blew up
+        return a
+    dagger = DAgger(plant, _student(), teacher, frames=FRAMES)
+    stats = dagger.collect(_starts(plant, n=3), steps=4, beta=0.0)
+    stored = dagger.pairs()
+    assert stats["pairs"] == len(dagger.buffer) == 2 * 4
+    assert all(torch.isfinite(v).all() for v in stored.values(True, True))
+
+
+def test_r2_score_and_bad_settings(plant):
+    y = torch.randn(50, 4)
+    assert r2_score(y, y) == pytest.approx(1.0)
+    assert r2_score(y.mean(0).expand(50, -1), y) == pytest.approx(0.0, abs=1e-12)
+    dagger = DAgger(plant, _student(), LinearTeacher(plant), frames=FRAMES)
+    with pytest.raises(ValueError, match="beta=1.5"):
+        dagger.collect(_starts(plant), steps=2, beta=1.5)
+    with pytest.raises(RuntimeError, match="buffer is empty"):
+        dagger.fit(1)
+    with pytest.raises(ValueError, match="batch_size=0"):
+        DAgger(plant, _student(), LinearTeacher(plant), batch_size=0)

@@ -1,0 +1,98 @@
+"""``loss.algorithm=distill``: recipe checks, the labels file, resume after a stop, the APG fine-tuning stage."""
+import json
+import signal
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from ks_torchrl.pipeline.checkpoint import TRAINING_FORMAT, load_checked
+from ks_torchrl.pipeline.config import RecipeError, load_config
+from ks_torchrl.pipeline.distill import DistillTrainer, load_labels, shipped_labels
+from ks_torchrl.pipeline.run import RunFolder
+
+CLI = [sys.executable, "-m", "ks_torchrl.cli"]
+TINY = ["loss.algorithm=distill", "distill.starts=2", "distill.steps=3", "distill.fit_updates=4",
+        "distill.mpc_horizon=0.5", "distill.mpc_first_iters=2", "distill.mpc_iters=1", "logger.backend=none"]
+
+
+def _cfg(tmp_path, *extra):
+    return load_config("smoke", [*TINY, f"run_dir={tmp_path}", *extra])
+
+
+@pytest.mark.parametrize("override, message", [
+    ("distill.rounds=0", "distill.rounds=0 needs distill.labels"),
+    ("distill.beta=1.5", "distill.beta=1.5 must be in"),
+    ("distill.starts=0", "distill.starts=0 must be positive"),
+    ("distill.mpc_objective=fast", "distill.mpc_objective='fast' is not valid"),
+    ("env.sensor_noise=0.1", "does not model sensor noise"),
+    ("distill.teacher=lqr", "distill.teacher"),
+])
+def test_bad_distill_settings_fail_before_training(override, message):
+    with pytest.raises(RecipeError, match=message):
+        load_config("smoke", [*TINY, override])
+
+
+def test_labels_written_by_a_run_are_fitted_by_the_next(tmp_path):
+    cfg = _cfg(tmp_path / "a", "distill.rounds=2")
+    stats = DistillTrainer(cfg, RunFolder.new(cfg), log=lambda *a: None).train()
+    assert stats["rounds"] == 2 and stats["pairs"] == 2 * 2 * 3
+    labels = tmp_path / "a" / "smoke" / "labels.pt"
+    n_obs = 4 * cfg.env.frame_stack
+    data = load_labels(str(labels), n_obs, 4)
+    assert data.batch_size == torch.Size([12]) and torch.isfinite(data["action"]).all()
+    assert data["action"].abs().max() <= cfg.env.action_bound
+    # rounds=0: the given labels only, no teacher call
+    cfg2 = _cfg(tmp_path / "b", "distill.rounds=0", f"distill.labels={labels}")
+    trainer = DistillTrainer(cfg2, RunFolder.new(cfg2), log=lambda *a: None)
+    out = trainer.train()
+    assert out["pairs"] == 12 and out["updates"] == 4 and trainer.teacher.stats["steps"] == 0
+    # labels of another actor's size: one line naming it
+    with pytest.raises(ValueError, match="the recipe's actor has 8 and 4"):
+        load_labels(str(labels), 8, 4)
+    with pytest.raises(ValueError, match="no such labels file"):
+        load_labels(str(tmp_path / "missing.pt"), n_obs, 4)
+
+
+def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path):
+    whole_cfg = _cfg(tmp_path / "whole", "distill.rounds=2")
+    whole = DistillTrainer(whole_cfg, RunFolder.new(whole_cfg), log=lambda *a: None)
+    whole.train()
+
+    class StopAfterFirst:
+        requested, signum, name = True, signal.SIGTERM, "SIGTERM"
+    cfg = _cfg(tmp_path / "cut", "distill.rounds=2")
+    run = RunFolder.new(cfg)
+    from ks_torchrl.pipeline.faults import Interrupted
+    with pytest.raises(Interrupted, match="after distillation round 1/2"):
+        DistillTrainer(cfg, run, log=lambda *a: None, stop=StopAfterFirst()).train()
+    ckpt = load_checked(run.path / "checkpoints" / "distill.pt", TRAINING_FORMAT)
+    resumed = DistillTrainer(cfg, run, log=lambda *a: None)
+    resumed.load_state_dict(ckpt)
+    stats = resumed.train()
+    assert stats["rounds"] == 2 and stats["pairs"] == whole.dagger.buffer.__len__()
+    for key, value in whole.actor.state_dict().items():
+        torch.testing.assert_close(resumed.actor.state_dict()[key], value, msg=key)
+
+
+def test_distill_then_apg_through_the_command_keeps_both_policies(tmp_path):
+    proc = subprocess.run(CLI + ["train", "recipe=smoke", *TINY, "distill.rounds=1", "apg.finetune=true",
+                                 "apg.iterations=2", "apg.batch=2", "apg.horizon=0.5", f"run_dir={tmp_path}", "--json"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    run = tmp_path / "smoke"
+    assert (run / "policy_distill.pt").is_file() and (run / "policy.pt").is_file() and (run / "labels.pt").is_file()
+    assert result["distill"]["policy"] == "policy_distill.pt" and result["apg_iterations"] == 2
+    assert result["distill_rounds"][0]["pairs"] == 6
+
+
+def test_shipped_labels_fit_the_default_recipes():
+    for target in ("E1", "E2", "E3"):
+        path = shipped_labels(target)
+        if path is None:
+            continue
+        cfg = load_config(target)
+        data = load_labels(target, 4 * cfg.env.frame_stack, 4)
+        assert len(data) > 1000 and torch.isfinite(data["observation"]).all()
