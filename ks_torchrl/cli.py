@@ -236,7 +236,7 @@ def cmd_evaluate(args) -> int:
     from .envs.systems import get_system
     from .pipeline.evaluate import evaluate_policy, load_policy
 
-    valid = ("checkpoint", "target", "n", "t_end", "bank", "starts", "save_starts")
+    valid = ("checkpoint", "target", "n", "t_end", "bank", "starts", "save_starts", "reference")
     named, rest = _split_overrides(args.overrides, valid)
     if rest:
         raise SystemExit(f"unknown arguments {rest}; evaluate takes {', '.join(f'{k}=' for k in valid)}")
@@ -264,10 +264,20 @@ def cmd_evaluate(args) -> int:
             _save_starts(named["save_starts"], result.pop("starts"))
             result["save_starts"] = named["save_starts"]
         result = {**result, **({"starts": named["starts"]} if initial is not None else {"bank": bank})}
+        if "reference" in named:   # start by start against a full-knowledge reference of the same starts
+            from .analysis.optimal import against_reference
+            result["reference"] = {"file": named["reference"],
+                                   **against_reference(result, _read_json(named["reference"], "reference"))}
     except (CheckpointError, ValueError) as err:
         print(f"ks-torchrl evaluate: {_one_line(err)}", file=sys.stderr)
         return 2
-    _print(result, args.json, _eval_text(result))
+    text = _eval_text(result)
+    if "reference" in result:
+        r = result["reference"]
+        ratio = "-" if r["ratio_median"] is None else f"{r['ratio_median']:.2f} (p90 {r['ratio_p90']:.2f})"
+        text += (f"\nagainst {r['file']}: {r['within']} within against the reference's {r['reference_within']} "
+                 f"(80 %: {r['bar_80']}); per-start time ratio median {ratio} over {r['both_reached']} starts")
+    _print(result, args.json, text)
     return 0
 
 
@@ -421,6 +431,13 @@ def cmd_mpc(args) -> int:
     return 0
 
 
+def _read_json(path: str, key: str = "") -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{key + '=' if key else ''}{path}: not a readable JSON reference ({err})") from None
+
+
 def cmd_reference(args) -> int:
     """Per start, the best of several full-knowledge references (JSON files of ``optimal`` and ``mpc``)."""
     from .analysis.optimal import best_reference
@@ -429,12 +446,7 @@ def cmd_reference(args) -> int:
     if rest or "inputs" not in named:
         raise SystemExit("reference takes inputs=<a.json,b.json,...> [within=20]")
     try:
-        refs = {}
-        for path in named["inputs"].split(","):
-            try:
-                refs[path] = json.loads(Path(path).read_text())
-            except (OSError, ValueError) as err:
-                raise ValueError(f"{path}: not a readable JSON reference ({err})") from None
+        refs = {path: _read_json(path) for path in named["inputs"].split(",")}
         r = best_reference(refs, within=float(named.get("within", 20.0)))
     except ValueError as err:
         print(f"ks-torchrl reference: {_one_line(err)}", file=sys.stderr)

@@ -227,3 +227,22 @@ def test_startup_silences_only_the_two_irrelevant_messages():
     assert out.returncode == 0, out.stderr
     assert "inline_inbuilt_nn_modules" not in out.stderr and "CUDA_HOME" not in out.stderr
     assert "another future warning" in out.stderr and "another cpp_extension line" in out.stderr
+
+
+def test_evaluate_against_a_reference_counts_and_ratios_start_by_start(tmp_path, capsys):
+    """reference= compares per start with a reference JSON of the same starts: a reference twice as
+    fast on every start gives ratio 2; a reference of another size is one line."""
+    assert main(["evaluate", "checkpoint=E2", "n=6", "t_end=30", "--json"]) == 0
+    own = json.loads(capsys.readouterr().out)
+    half = [None if t is None else t / 2 for t in own["time_to_target"]]
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps({"target": "E2", "n": 6, "time_to_target": half}))
+    assert main(["evaluate", "checkpoint=E2", "n=6", "t_end=30", f"reference={ref}", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)["reference"]
+    reached = sum(t is not None for t in own["time_to_target"])
+    assert reached > 0 and r["both_reached"] == reached and r["ratio_median"] == pytest.approx(2.0)
+    assert r["reference_within"] == sum(t is not None and t <= 20 for t in half) and r["faster"] == 0
+    assert r["within"] == own["successes"]
+    assert main(["evaluate", "checkpoint=E2", "n=5", "t_end=30", f"reference={ref}"]) == 2
+    err = capsys.readouterr().err
+    assert "the reference has 6 per-start times, the evaluation 5 starts" in err and err.count("\n") == 1

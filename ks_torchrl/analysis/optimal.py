@@ -57,6 +57,24 @@ def per_start_ratios(times, reference) -> dict:
             "faster": sum(t < r for t, r in pairs)}
 
 
+def against_reference(result: dict, reference: dict) -> dict:
+    """A controller's evaluation ``result`` (of :func:`~ks_torchrl.pipeline.evaluate.evaluate_policy`)
+    start by start against a reference JSON of the same starts (``docs/optimal/<T>_best_n128.json``):
+    both within-``success_within`` counts, the share of the reference's, the 80 % bar, and the
+    per-start time ratios (:func:`per_start_ratios`)."""
+    ref_times = reference.get("time_to_target")
+    if not isinstance(ref_times, list) or len(ref_times) != result["n"]:
+        raise ValueError(f"the reference has {len(ref_times) if isinstance(ref_times, list) else 'no'} per-start "
+                         f"times, the evaluation {result['n']} starts: evaluate on the reference's starts (n=)")
+    if reference.get("target", result["target"]) != result["target"]:
+        raise ValueError(f"the reference is for {reference['target']}, the policy for {result['target']}")
+    within = float(result.get("success_within", 20.0))
+    ref_within = sum(t is not None and t <= within for t in ref_times)
+    return {"reference_within": ref_within, "within": result["successes"],
+            "share_of_reference": result["successes"] / ref_within if ref_within else None,
+            "bar_80": math.ceil(0.8 * ref_within), **per_start_ratios(result["time_to_target"], ref_times)}
+
+
 def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters: int = 400,
                       lr: float = 0.05, seed: int = 12345, initial=None, log=None, warm_start=None,
                       objective: str = "log_distance", tau: float = 0.25, stop=None) -> dict:
@@ -201,4 +219,4 @@ def best_reference(references: dict, within: float = 20.0) -> dict:
                                   "command": references[name].get("command")} for name, ts in times.items()}}
 
 
-__all__ = ["best_reference", "closed_loop_actions", "open_loop_optimal", "per_start_ratios", "receding_horizon"]
+__all__ = ["against_reference", "best_reference", "closed_loop_actions", "open_loop_optimal", "per_start_ratios", "receding_horizon"]
