@@ -65,7 +65,7 @@ def load_labels(source: str, n_obs: int, n_act: int) -> TensorDict:
 
 def save_labels(path: Path, data: TensorDict, cfg: DictConfig, commit: str) -> Path:
     save_atomic({"format": LABELS_FORMAT, "version": VERSION, "commit": commit, "target": cfg.env.target,
-                 "distill": OmegaConf.to_container(cfg.distill), **{k: data[k].contiguous() for k in LABEL_KEYS}}, path)
+                 "distill": OmegaConf.to_container(cfg.distill), **{k: data[k].clone() for k in LABEL_KEYS}}, path)
     return path
 
 
