@@ -330,7 +330,7 @@ def cmd_optimal(args) -> int:
     from .pipeline.config import RecipeError
     from .pipeline.faults import StopRequest
 
-    valid = {"target", "recipe", "n", "horizon", "iters", "lr", "warm_start", "objective", "tau"}
+    valid = {"target", "recipe", "n", "horizon", "iters", "lr", "warm_start", "objective", "tau", "bank"}
     named, rest = _split_overrides(args.overrides, valid)   # the rest: recipe overrides (env.action_bound=1)
     try:
         cfg = _target_config(named, rest)
@@ -340,6 +340,11 @@ def cmd_optimal(args) -> int:
     try:
         n, horizon = _number(named, "n", int), _number(named, "horizon", float)
         n, horizon = 15 if n is None else n, 20.0 if horizon is None else horizon
+        from .envs.make import bank_seed_of
+        bank = named.get("bank", "evaluation")
+        bank_seed = bank_seed_of(bank)
+        if bank != "evaluation" and "warm_start" in named:
+            raise ValueError(f"warm_start= runs on the evaluation bank; bank={bank} takes the zero start only")
         controller = _warm_start_controller(cfg, named["warm_start"]) if "warm_start" in named else None
         warm = closed_loop_actions(controller[0], controller[1], n, horizon)["action"] if controller else None
         _threads(cfg)
@@ -348,7 +353,8 @@ def cmd_optimal(args) -> int:
                                   lr=float(named.get("lr", 0.05)), warm_start=warm,
                                   objective=named.get("objective", "log_distance"),
                                   tau=float(named.get("tau", 0.25)), log=lambda *a: print(*a, file=sys.stderr),
-                                  stop=stop)
+                                  stop=stop, bank_seed=bank_seed)
+            r["bank"] = bank
     except (ValueError, CheckpointError) as err:
         print(f"ks-torchrl optimal: {err}", file=sys.stderr)
         return 2
@@ -514,7 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("optimal", help="open-loop optimal control from the evaluation starts, through the "
                        "differentiable solver: target=E1|E2|E3 [n=15] [horizon=20] [iters=400] [lr=0.05] "
                        "[warm_start=E2|<policy.pt>|lqr|lqg] [objective=log_distance|soft_time] [tau=0.25] "
-                       "[recipe key=value ...]")
+                       "[bank=evaluation|validation|fresh] [recipe key=value ...]")
     _key_value_args(p)
     p.set_defaults(func=cmd_optimal)
 

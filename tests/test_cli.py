@@ -246,3 +246,26 @@ def test_evaluate_against_a_reference_counts_and_ratios_start_by_start(tmp_path,
     assert main(["evaluate", "checkpoint=E2", "n=5", "t_end=30", f"reference={ref}"]) == 2
     err = capsys.readouterr().err
     assert "the reference has 6 per-start times, the evaluation 5 starts" in err and err.count("\n") == 1
+
+
+def test_optimal_on_the_fresh_bank_starts_where_evaluate_does(capsys):
+    """bank=fresh: the optimiser starts from the states of ``evaluate bank=fresh`` (its first
+    iterate, zero actuation for one control step, lands where the plant takes those states), and a
+    warm start there is refused in one line."""
+    import torch
+
+    from ks_torchrl.analysis.optimal import open_loop_optimal
+    from ks_torchrl.envs import make_env
+    from ks_torchrl.pipeline.evaluate import evaluate_policy, load_policy
+
+    cfg, actor, _ = load_policy("E2")
+    r = open_loop_optimal(cfg, n=3, horizon=0.25, iters=1, bank_seed=3)
+    plant = make_env(cfg, batch=1, train=False).base_env.plant
+    for bank_seed, same in ((3, True), (1, False)):
+        starts = evaluate_policy(cfg, actor, n=3, t_end=0.25, bank_seed=bank_seed, return_starts=True)["starts"]
+        d = plant.distance(plant.step(starts, torch.zeros(3, 4, dtype=starts.dtype)))[..., 0]
+        assert torch.allclose(d, torch.tensor(r["final_distance"], dtype=d.dtype), atol=1e-10) == same
+    assert main(["optimal", "target=E2", "n=2", "horizon=0.5", "iters=1", "bank=fresh", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["bank"] == "fresh"
+    assert main(["optimal", "target=E2", "n=3", "bank=fresh", "warm_start=E2"]) == 2
+    assert "warm_start= runs on the evaluation bank" in capsys.readouterr().err

@@ -77,7 +77,8 @@ def against_reference(result: dict, reference: dict) -> dict:
 
 def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters: int = 400,
                       lr: float = 0.05, seed: int = 12345, initial=None, log=None, warm_start=None,
-                      objective: str = "log_distance", tau: float = 0.25, stop=None) -> dict:
+                      objective: str = "log_distance", tau: float = 0.25, stop=None,
+                      bank_seed: int | None = None) -> dict:
     r"""Optimise open-loop actuation from ``n`` evaluation starts of ``cfg``'s system and target.
 
     Returns per start the earliest time :math:`d < 0.1` was reached in any iterate
@@ -112,7 +113,7 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
     if objective not in OBJECTIVES:
         raise ValueError(f"open_loop_optimal: unknown objective {objective!r}; valid: {', '.join(OBJECTIVES)}")
     env = make_env(cfg, batch=n, train=False, initial=initial, seed=seed, include_state=True,
-                   divergence_threshold=1e6)
+                   divergence_threshold=1e6, bank_seed=bank_seed)
     env.reset()
     plant = env.base_env.plant
     v0 = env.base_env.state   # the solver's own dtype; the TensorDict's "state" is float32
