@@ -88,11 +88,11 @@ def test_distill_then_apg_through_the_command_keeps_both_policies(tmp_path):
     assert result["distill_rounds"][0]["pairs"] == 6
 
 
-def test_shipped_labels_fit_the_default_recipes():
-    for target in ("E1", "E2", "E3"):
-        path = shipped_labels(target)
-        if path is None:
-            continue
+def test_shipped_labels_load_by_target_name_and_hold_bounded_teacher_actions():
+    for target in ("E1", "E3"):
+        assert shipped_labels(target) is not None, target
         cfg = load_config(target)
         data = load_labels(target, 4 * cfg.env.frame_stack, 4)
-        assert len(data) > 1000 and torch.isfinite(data["observation"]).all()
+        assert len(data) == 5 * 64 * 80 and torch.isfinite(data["observation"]).all()
+        assert data["action"].abs().max() <= cfg.env.action_bound and data["action"].std() > 0.05
+    assert shipped_labels("E2") is None
