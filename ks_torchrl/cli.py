@@ -267,7 +267,8 @@ def cmd_evaluate(args) -> int:
         if "reference" in named:   # start by start against a full-knowledge reference of the same starts
             from .analysis.optimal import against_reference
             result["reference"] = {"file": named["reference"],
-                                   **against_reference(result, _read_json(named["reference"], "reference"))}
+                                   **against_reference(result, _read_json(named["reference"], "reference"),
+                                                     within=cfg.eval.success_within)}
     except (CheckpointError, ValueError) as err:
         print(f"ks-torchrl evaluate: {_one_line(err)}", file=sys.stderr)
         return 2

@@ -96,3 +96,21 @@ def test_shipped_labels_load_by_target_name_and_hold_bounded_teacher_actions():
         assert len(data) == 5 * 64 * 80 and torch.isfinite(data["observation"]).all()
         assert data["action"].abs().max() <= cfg.env.action_bound and data["action"].std() > 0.05
     assert shipped_labels("E2") is None
+
+
+def test_resume_through_the_command_finds_the_distillation_checkpoint(tmp_path):
+    """``train(resume=)`` of a distillation finds ``distill.pt`` (no ``latest.pt`` exists), and a
+    labels-only distillation followed by APG resumes with its fitted actor, not a fresh one."""
+    from ks_torchrl.pipeline.train import train
+    first = train("smoke", [*TINY, "distill.rounds=1", f"run_dir={tmp_path / 'a'}"], log=lambda *a: None)
+    run = tmp_path / "a" / "smoke"
+    assert not (run / "checkpoints" / "latest.pt").exists() and (run / "checkpoints" / "distill.pt").is_file()
+    again = train("smoke", [f"resume={run}"], log=lambda *a: None)
+    assert again["distill_pairs"] == first["distill_pairs"] == 6
+    labels = run / "labels.pt"
+    args = [*TINY, "distill.rounds=0", f"distill.labels={labels}", "apg.finetune=true", "apg.iterations=2",
+            "apg.batch=2", "apg.horizon=0.5", "apg.validate_every=1", f"run_dir={tmp_path / 'b'}"]
+    whole = train("smoke", args, log=lambda *a: None)
+    resumed = train("smoke", [f"resume={tmp_path / 'b' / 'smoke'}"], log=lambda *a: None)
+    assert whole["distill"]["updates"] == resumed["distill"]["updates"] == 4
+    assert resumed["distill"]["final_distance"] == whole["distill"]["final_distance"]

@@ -40,7 +40,8 @@ class DAgger:
     ``buffer``: a TorchRL replay buffer of labelled pairs (``"observation"``, ``"action"``: the
     teacher's label, ``"distance"``, and with ``store_state`` the full ``"state"``); a
     ``LazyTensorStorage`` of ``max_size`` rows by default, sampled in batches of ``batch_size``.
-    ``weight_decay``: Adam's (AdamW).
+    ``weight_decay``: Adam's (AdamW). A start whose state is no longer finite or whose distance
+    exceeds ``divergence_threshold`` (the env's episode end) is no longer labelled.
 
     Examples:
         >>> import torch
@@ -58,16 +59,20 @@ class DAgger:
 
     def __init__(self, plant: Plant, policy: torch.nn.Module, teacher, frames: int = 1, buffer=None,
                  max_size: int = 200_000, batch_size: int = 256, lr: float = 1e-3, weight_decay: float = 0.0,
-                 grad_clip: float = 1.0, seed: int = 0, store_state: bool = True):
+                 grad_clip: float = 1.0, seed: int = 0, store_state: bool = True,
+                 divergence_threshold: float = float("inf")):
         if not (isinstance(batch_size, int) and batch_size > 0):
             raise ValueError(f"DAgger: batch_size={batch_size!r} must be a positive integer")
         if not lr > 0:
             raise ValueError(f"DAgger: lr={lr!r} must be positive")
+        if not (isinstance(frames, int) and frames >= 1):
+            raise ValueError(f"DAgger: frames={frames!r} must be a positive integer")
         self.plant, self.policy, self.teacher, self.frames = plant, policy, teacher, max(1, int(frames))
         self.buffer = buffer if buffer is not None else TensorDictReplayBuffer(
             storage=LazyTensorStorage(max_size), batch_size=batch_size)
         self.optimizer = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=weight_decay)
         self.grad_clip, self.store_state = float(grad_clip), bool(store_state)
+        self.divergence_threshold = float(divergence_threshold)
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = self.rounds = 0
 
@@ -87,20 +92,24 @@ class DAgger:
         act = getattr(self.teacher, "act", self.teacher)
         v = starts.to(plant.device, plant.dtype)
         history = [plant.observe(v).float()] * self.frames
-        obs, states, labels, students, dist, applied_teacher = [], [], [], [], [], 0
+        obs, states, labels, students, dist, alive, applied_teacher = [], [], [], [], [], [], 0
+        ok = torch.ones(v.shape[0], dtype=torch.bool, device=v.device)
         for _ in range(steps):
             o = torch.cat(history[-self.frames:], dim=-1)
+            d = plant.distance(v)[..., 0]
+            ok = ok & torch.isfinite(v).all(-1) & (d <= self.divergence_threshold)   # once diverged, never labelled
             label = act(v).float().clamp(-plant.action_bound, plant.action_bound)
             student = self.policy(o).float().clamp(-plant.action_bound, plant.action_bound)
-            use_teacher = torch.rand(v.shape[0], 1, generator=self.generator) < beta
+            use_teacher = (torch.rand(v.shape[0], 1, generator=self.generator) < beta).to(v.device)
             a = torch.where(use_teacher, label, student)
             applied_teacher += int(use_teacher.sum())
             obs.append(o), states.append(v.float()), labels.append(label), students.append(student)
-            dist.append(plant.distance(v)[..., 0].float())
+            dist.append(d.float()), alive.append(ok)
             v = plant.step(v, a)
             history.append(plant.observe(v).float())
         label, student = torch.stack(labels, 1), torch.stack(students, 1)
-        keep = torch.isfinite(label).all(-1) & torch.stack([torch.isfinite(o).all(-1) for o in obs], 1)
+        keep = (torch.stack(alive, 1) & torch.isfinite(label).all(-1)
+                & torch.stack([torch.isfinite(o).all(-1) for o in obs], 1))
         td = TensorDict(observation=torch.stack(obs, 1), action=label, distance=torch.stack(dist, 1),
                         batch_size=[v.shape[0], steps])
         if self.store_state:
@@ -109,7 +118,7 @@ class DAgger:
         self.buffer.extend(td)   # only finite rows: a blown-up state never enters the buffer
         self.rounds += 1
         final = plant.distance(v)[..., 0]
-        return {"pairs": int(keep.sum()), "buffer": len(self.buffer),
+        return {"pairs": int(keep.sum()), "buffer": len(self.buffer), "diverged": int((~ok).sum()),
                 "teacher_share": applied_teacher / (steps * v.shape[0]),
                 "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
 
@@ -117,12 +126,18 @@ class DAgger:
         return (self.policy(batch["observation"]) - batch["action"]).pow(2).sum(-1).mean()
 
     def fit(self, updates: int) -> dict:
-        """``updates`` AdamW steps of the student on batches sampled from the buffer."""
+        """``updates`` AdamW steps of the student on batches sampled from the buffer; a non-finite
+        loss stops the fit before it reaches the weights (``FloatingPointError``)."""
         if len(self.buffer) == 0:
             raise RuntimeError("DAgger.fit: the buffer is empty; collect a round first")
+        if not (isinstance(updates, int) and updates >= 1):
+            raise ValueError(f"DAgger.fit: updates={updates!r} must be a positive integer")
         losses = []
         for _ in range(updates):
             loss = self.loss(self.buffer.sample())
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"DAgger.fit: non-finite regression loss at update {self.updates}; "
+                                         "the student's weights were not changed by it")
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip)

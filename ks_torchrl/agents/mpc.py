@@ -37,7 +37,9 @@ class MPC(TensorDictModuleBase):
     ``objective``, ``success_distance``, ``tau``: as in :mod:`~ks_torchrl.plant.objectives`;
     ``log``: a callable that gets a progress line every ``log_every`` control steps.
     A batch of another size, or ``reset()``, starts a new plan. ``stats`` counts the control
-    steps, the iterations, the non-finite iterations skipped and the seconds spent.
+    steps, the iterations, the non-finite iterations skipped (every row's prediction blew up), the
+    row-iterations without a gradient (a row whose prediction blew up, while the others move) and
+    the seconds spent.
 
     Examples:
         >>> from ks_torchrl.envs import KuramotoSivashinskyEnv, PerturbedState, get_system
@@ -69,7 +71,7 @@ class MPC(TensorDictModuleBase):
 
     def reset(self) -> None:
         self.plan = None
-        self.stats = {"steps": 0, "iterations": 0, "skipped": 0, "seconds": 0.0}
+        self.stats = {"steps": 0, "iterations": 0, "skipped": 0, "rows_skipped": 0, "seconds": 0.0}
 
     def _objective(self, d: torch.Tensor) -> torch.Tensor:
         return objective(self.objective_name, d, self.success_distance, self.tau)
@@ -85,9 +87,18 @@ class MPC(TensorDictModuleBase):
             opt.zero_grad()
             if torch.isfinite(loss):
                 loss.backward()
-            if not (torch.isfinite(loss) and theta.grad is not None and torch.isfinite(theta.grad).all()):
-                self.stats["skipped"] += 1   # a blown-up prediction: this iteration changes nothing
+            else:   # rows are independent: a row whose prediction blew up is left out of the mean
+                finite = torch.isfinite(d).all(-1)
+                if finite.any():
+                    self._objective(d[finite]).backward()
+            grad = theta.grad
+            bad = None if grad is None else ~torch.isfinite(grad).flatten(1).all(-1)
+            if grad is None or bool(bad.all()):
+                self.stats["skipped"] += 1   # every prediction blew up: this iteration changes nothing
                 continue
+            if bool(bad.any()):   # those rows get no gradient this iteration (the others move)
+                grad[bad] = 0.0
+                self.stats["rows_skipped"] += int(bad.sum())
             opt.step()
             self.stats["iterations"] += 1
         return theta.detach()

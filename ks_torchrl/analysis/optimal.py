@@ -57,18 +57,23 @@ def per_start_ratios(times, reference) -> dict:
             "faster": sum(t < r for t, r in pairs)}
 
 
-def against_reference(result: dict, reference: dict) -> dict:
+def against_reference(result: dict, reference: dict, within: float = 20.0) -> dict:
     """A controller's evaluation ``result`` (of :func:`~ks_torchrl.pipeline.evaluate.evaluate_policy`)
     start by start against a reference JSON of the same starts (``docs/optimal/<T>_best_n128.json``):
-    both within-``success_within`` counts, the share of the reference's, the 80 % bar, and the
-    per-start time ratios (:func:`per_start_ratios`)."""
+    both within-``within`` counts (the controller's: its successes, reached within ``within`` and
+    held; the reference's: first hits), the share of the reference's, the 80 % bar, and the
+    per-start time ratios (:func:`per_start_ratios`; the controller's time is the one from which it
+    stays below, which for a controller that holds is its first hit but for one that leaves and
+    returns is later)."""
     ref_times = reference.get("time_to_target")
     if not isinstance(ref_times, list) or len(ref_times) != result["n"]:
         raise ValueError(f"the reference has {len(ref_times) if isinstance(ref_times, list) else 'no'} per-start "
                          f"times, the evaluation {result['n']} starts: evaluate on the reference's starts (n=)")
     if reference.get("target", result["target"]) != result["target"]:
         raise ValueError(f"the reference is for {reference['target']}, the policy for {result['target']}")
-    within = float(result.get("success_within", 20.0))
+    if reference.get("bank", "evaluation") != result.get("bank", "evaluation"):
+        raise ValueError(f"the reference is on the {reference.get('bank', 'evaluation')} bank, the evaluation on "
+                         f"the {result.get('bank', 'evaluation')} bank")
     ref_within = sum(t is not None and t <= within for t in ref_times)
     return {"reference_within": ref_within, "within": result["successes"],
             "share_of_reference": result["successes"] / ref_within if ref_within else None,
@@ -79,7 +84,8 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
                       lr: float = 0.05, seed: int = 12345, initial=None, log=None, warm_start=None,
                       objective: str = "log_distance", tau: float = 0.25, stop=None,
                       bank_seed: int | None = None) -> dict:
-    r"""Optimise open-loop actuation from ``n`` evaluation starts of ``cfg``'s system and target.
+    r"""Optimise open-loop actuation from ``n`` evaluation starts of ``cfg``'s system and target
+    (or of the attractor bank ``bank_seed``, as :func:`~ks_torchrl.pipeline.evaluate.evaluate_policy` draws them).
 
     Returns per start the earliest time :math:`d < 0.1` was reached in any iterate
     (``time_to_target``, ``None`` if never), and the final distance, the minimum distance and

@@ -18,6 +18,24 @@ from ..envs.systems import SYSTEMS
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
 
 RECIPE_DIR = Path(__file__).resolve().parents[2] / "recipes"
+LABELS_DIR = Path(__file__).resolve().parents[1] / "data" / "labels"
+
+
+def shipped_labels(name: str) -> Path | None:
+    """Path of the DAgger labels shipped for target ``name`` (``ks_torchrl/data/labels/<name>.pt``), or ``None``."""
+    path = LABELS_DIR / f"{name}.pt"
+    return path if name and "/" not in name and path.is_file() else None
+
+
+def labels_file(source: str) -> Path:
+    """The labels file ``distill.labels`` names: a path, or a shipped target's labels."""
+    if Path(source).is_file():
+        return Path(source).resolve()
+    shipped = shipped_labels(source)
+    if shipped is None:
+        raise RecipeError(f"distill.labels={source!r}: no such labels file or shipped target "
+                          f"(shipped: {', '.join(sorted(p.stem for p in LABELS_DIR.glob('*.pt'))) or 'none'})")
+    return shipped
 
 
 @dataclass
@@ -88,11 +106,11 @@ class ApgConfig:
 class DistillConfig:
     """``loss.algorithm=distill``: the sensor actor distilled from the full-state MPC by DAgger
     (agents/dagger.py, pipeline/distill.py). Uses the model (the MPC teacher)."""
-    labels: str = ""                    # a labels file (a run's labels.pt) or a shipped target (E1): fitted first
+    labels: str = ""                    # a labels file (a run's labels.pt) or a shipped target (E1, E3): fitted first
     rounds: int = 4                     # DAgger rounds, each labelling `starts` x `steps` visited states by the MPC
     starts: int = 64                    # training-bank starts per round
     steps: int = 80                     # control steps per round's rollouts
-    beta: float = 0.5                   # teacher share of round r: 1 in round 0 (no labels given), then beta ** r
+    beta: float = 0.5                   # teacher share of round r: beta ** r, 1 in round 0; with labels given beta ** (r + 1)
     fit_updates: int = 4000             # regression steps after each round (and on the given labels)
     batch: int = 256
     lr: float = 1e-3
@@ -302,6 +320,11 @@ def validate(cfg: DictConfig) -> None:
                 raise RecipeError(f"distill.{key}={d[key]} must be >= 0")
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
+        if d.labels:
+            labels_file(d.labels)   # a missing file fails here, before a run folder exists
+        if d.rounds * d.starts * d.steps > d.max_pairs:
+            raise RecipeError(f"distill.max_pairs={d.max_pairs} is below the {d.rounds * d.starts * d.steps} pairs "
+                              f"of {d.rounds} rounds of {d.starts} x {d.steps}: older pairs would be overwritten")
         for key in ("beta", "reflect"):
             if not 0 <= d[key] <= 1:
                 raise RecipeError(f"distill.{key}={d[key]} must be in [0, 1]")

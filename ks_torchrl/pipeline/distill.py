@@ -9,13 +9,14 @@ labels and the checkpoint) -> the final policy. ``apg.finetune=true`` then fine-
 distilled actor by APG (:func:`ks_torchrl.pipeline.train.train`).
 
 The labelling is the cost (one MPC step per visited state); ``ks-torchrl train recipe=<T>_teacher``
-runs the rounds and writes ``labels.pt`` into its run folder, and the shipped
-``ks_torchrl/data/labels/<T>.pt`` let the default recipes fit on them in seconds (``distill.rounds=0``).
+runs the rounds and writes ``labels.pt`` into its run folder, and with the shipped
+``ks_torchrl/data/labels/<T>.pt`` (E1, E3) ``loss.algorithm=distill distill.labels=<T>
+distill.rounds=0`` fits them in seconds. The policy files of a distillation hold the recipe's
+critic untrained (only the actor is distilled).
 """
 from __future__ import annotations
 
 import time
-from importlib import resources
 from pathlib import Path
 
 import torch
@@ -30,7 +31,7 @@ from ..envs.make import TRAIN_BANK_SEED, make_env
 from ..envs.systems import get_system
 from ..transforms import ReflectionAugmentation
 from .checkpoint import TRAINING_FORMAT, VERSION, CheckpointError, save_atomic
-from .config import load_config  # noqa: F401  (the docstring example)
+from .config import RecipeError, labels_file, load_config, shipped_labels  # noqa: F401  (load_config: the example)
 from .faults import Interrupted, StopRequest
 from .run import RunFolder, setup
 
@@ -39,27 +40,25 @@ DISTILL_CHECKPOINT = Path("checkpoints") / "distill.pt"
 LABEL_KEYS = ("observation", "action", "distance")
 
 
-def shipped_labels(name: str) -> Path | None:
-    """Path of the labels shipped for target ``name`` (``ks_torchrl/data/labels/<name>.pt``), or ``None``."""
-    path = resources.files("ks_torchrl.data").joinpath("labels", f"{name}.pt")
-    return Path(str(path)) if path.is_file() else None
-
-
-def load_labels(source: str, n_obs: int, n_act: int) -> TensorDict:
+def load_labels(source: str, n_obs: int, n_act: int, target: str | None = None) -> TensorDict:
     """The labelled pairs of a labels file (or of a shipped target's, ``"E1"``), checked against
-    the actor's input and output sizes."""
-    path = Path(source)
-    if not path.exists() and shipped_labels(source) is not None:
-        path = shipped_labels(source)
-    if not path.is_file():
-        raise ValueError(f"distill.labels={source!r}: no such labels file or shipped target")
-    data = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(data, dict) or data.get("format") != LABELS_FORMAT:
-        raise ValueError(f"distill.labels={source!r}: {path} is not a labels file")
+    the actor's input and output sizes, the recipe's target, and for finite values; every problem
+    is one :class:`~ks_torchrl.pipeline.config.RecipeError` line naming the value."""
+    path = labels_file(source)
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:   # truncated, foreign, unpicklable: one line
+        raise RecipeError(f"distill.labels={source!r}: {path} cannot be read ({type(err).__name__})") from None
+    if not isinstance(data, dict) or data.get("format") != LABELS_FORMAT or any(k not in data for k in LABEL_KEYS):
+        raise RecipeError(f"distill.labels={source!r}: {path} is not a labels file")
+    if target is not None and data.get("target", target) != target:
+        raise RecipeError(f"distill.labels={source!r}: labels of {data['target']}, the recipe's target is {target}")
     td = TensorDict({k: data[k] for k in LABEL_KEYS}, batch_size=[data["action"].shape[0]])
     if td["observation"].shape[-1] != n_obs or td["action"].shape[-1] != n_act:
-        raise ValueError(f"distill.labels={source!r}: pairs of {td['observation'].shape[-1]} inputs and "
-                         f"{td['action'].shape[-1]} actions, the recipe's actor has {n_obs} and {n_act}")
+        raise RecipeError(f"distill.labels={source!r}: pairs of {td['observation'].shape[-1]} inputs and "
+                          f"{td['action'].shape[-1]} actions, the recipe's actor has {n_obs} and {n_act}")
+    if not all(torch.isfinite(v).all() for v in td.values()):
+        raise RecipeError(f"distill.labels={source!r}: {path} holds non-finite pairs")
     return td
 
 
@@ -69,10 +68,16 @@ def save_labels(path: Path, data: TensorDict, cfg: DictConfig, commit: str) -> P
     return path
 
 
+def _finite(x: float):
+    """``x``, or ``None`` where it is not finite (JSON has no NaN)."""
+    return x if x == x and abs(x) != float("inf") else None
+
+
 class DistillTrainer:
     """The DAgger rounds of ``distill.*`` on the recipe's plant and actor; same validation, policy
     files and evaluation as the other trainers. Its state (actor, optimizer, round, the labels
-    gathered) is written to ``checkpoints/distill.pt`` after each round and on a stop.
+    gathered) is written to ``checkpoints/distill.pt`` after the fit of given labels and after each
+    round; a stop (SIGTERM, SIGINT) is honoured after the round in progress.
 
     Examples:
         >>> import tempfile
@@ -97,13 +102,19 @@ class DistillTrainer:
                            lr=d.mpc_lr, objective=d.mpc_objective, success_distance=cfg.eval.success_distance,
                            tau=cfg.apg.tau)
         self.reflection = ReflectionAugmentation(d.reflect, state_keys=(), seed=cfg.seed) if d.reflect > 0 else None
-        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.max_pairs), batch_size=d.batch, transform=self.reflection)
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.max_pairs, device=cfg.env.device), batch_size=d.batch,
+                                        transform=self.reflection)
         self.dagger = DAgger(self.plant, self.actor.module, self.teacher, frames=cfg.env.frame_stack, buffer=buffer,
                              batch_size=d.batch, lr=d.lr, weight_decay=d.weight_decay, seed=cfg.seed,
-                             store_state=False)   # labels files hold the student's inputs, not the states
+                             store_state=False,   # labels files hold the student's inputs, not the states
+                             divergence_threshold=cfg.env.divergence_threshold)
         n_obs, n_act = self.env.observation_spec["observation"].shape[-1], self.env.action_spec.shape[-1]
-        if d.labels:
-            self.dagger.buffer.extend(load_labels(d.labels, n_obs, n_act))
+        if d.labels and not self.checkpoint.is_file():   # a resumed run takes its pairs from the checkpoint
+            given = load_labels(d.labels, n_obs, n_act, cfg.env.target)
+            if len(given) + d.rounds * d.starts * d.steps > d.max_pairs:
+                raise RecipeError(f"distill.max_pairs={d.max_pairs} is below the {len(given)} given pairs and the "
+                                  f"{d.rounds * d.starts * d.steps} of the rounds")
+            self.dagger.buffer.extend(given.to(cfg.env.device))
         self.round, self.validations, self.history = 0, 0, []
 
     # -- checkpoints -----------------------------------------------------------------------------
@@ -117,7 +128,7 @@ class DistillTrainer:
                 "config": OmegaConf.to_container(self.cfg), "round": self.round, "validations": self.validations,
                 "updates": self.dagger.updates, "history": self.history, "actor": self.actor.state_dict(),
                 "critic": self.critic.state_dict(), "optimizer": self.dagger.optimizer.state_dict(),
-                "labels": {k: data[k] for k in LABEL_KEYS}, "torch_rng": torch.get_rng_state(),
+                "labels": {k: data[k].clone() for k in LABEL_KEYS}, "torch_rng": torch.get_rng_state(),
                 "env_rng": self.env.base_env.rng.get_state(), "mix_rng": self.dagger.generator.get_state(),
                 "reflect_rng": None if self.reflection is None else self.reflection.generator.get_state(),
                 "best_score": self.run.best_score}
@@ -145,7 +156,8 @@ class DistillTrainer:
 
     # -- the rounds --------------------------------------------------------------------------------
     def beta(self, r: int) -> float:
-        """Teacher share of round ``r``: 1 in round 0 (unless labels were given), then ``distill.beta ** r``."""
+        """Teacher share of round ``r``: ``distill.beta ** r`` (1 in round 0); with labels given (their
+        round 0 is behind them) ``distill.beta ** (r + 1)``."""
         d = self.cfg.distill
         return 1.0 if (r == 0 and not d.labels) else d.beta ** (r if not d.labels else r + 1)
 
@@ -162,6 +174,7 @@ class DistillTrainer:
                      f"R2 {self.dagger.r2():.3f}, {time.perf_counter() - t0:.0f} s")
             if d.rounds == 0:
                 self.log(f"distill: validation {self.validate()}")
+            self.save_checkpoint()
         while self.round < d.rounds:
             r, t_round = self.round, time.perf_counter()
             base = self.env.base_env
@@ -170,8 +183,9 @@ class DistillTrainer:
             fit = self.dagger.fit(d.fit_updates)
             self.round += 1
             final = torch.tensor(stats["final_distance"])
-            entry = {"round": r, "beta": self.beta(r), "pairs": stats["pairs"], "buffer": stats["buffer"],
-                     "r2_before": stats["r2_before"], "r2_after": self.dagger.r2(), "loss": fit["loss"],
+            entry = {"round": r, "beta": self.beta(r), "teacher_share": stats["teacher_share"], "pairs": stats["pairs"],
+                     "buffer": stats["buffer"], "diverged": stats["diverged"], "r2_before": _finite(stats["r2_before"]),
+                     "r2_after": _finite(self.dagger.r2()), "loss": fit["loss"], "teacher_skipped": self.teacher.stats["skipped"],
                      "reached": int((final < self.cfg.eval.success_distance).sum()),
                      "teacher_s": self.teacher.stats["seconds"], "wall_s": time.perf_counter() - t_round}
             entry.update(self.validate())
@@ -185,6 +199,7 @@ class DistillTrainer:
                                   f"{self.round}/{d.rounds}; checkpoint in {self.checkpoint}; resume with: "
                                   f"{self.run.resume_command()}")
         self.run.save_policy(self.actor, self.critic, 0, self.dagger.updates)
+        self.save_checkpoint()
         return {"rounds": self.round, "pairs": len(self.dagger.buffer), "updates": self.dagger.updates, "frames": 0,
                 "validations": self.validations, "wall_s": time.perf_counter() - t0, "history": self.history}
 

@@ -75,3 +75,22 @@ def test_mpc_and_reference_commands(tmp_path, capsys):
     assert "n and t_end must be positive" in capsys.readouterr().err
     assert main(["reference", f"inputs={tmp_path / 'missing.json'}"]) == 2
     assert "not a readable JSON reference" in capsys.readouterr().err
+
+
+def test_a_blown_up_row_does_not_freeze_the_other_plans(monkeypatch):
+    """Rows are independent: a start whose prediction is non-finite keeps its plan while the
+    others are optimised (before, one such row skipped every iteration for the whole batch)."""
+    from ks_torchrl.agents import mpc as mpc_module
+    real = mpc_module.closed_loop
+
+    def first_row_blows_up(*args, **kwargs):
+        traj = real(*args, **kwargs)
+        traj.distances = torch.cat([traj.distances[:1] * float("nan"), traj.distances[1:]])
+        return traj
+    monkeypatch.setattr(mpc_module, "closed_loop", first_row_blows_up)
+    plant = make_env(load_config("E2"), batch=1, train=False).base_env.plant
+    controller = MPC(plant, horizon=1.0, iters=2, first_iters=4)
+    starts = NEAR.sample(3, torch.Generator().manual_seed(0)).to(plant.dtype)
+    controller.act(starts)
+    assert controller.stats["skipped"] == 0 and controller.stats["iterations"] == 4
+    assert controller.plan[0].abs().max() == 0 and controller.plan[1:].abs().min(-1).values.max() > 0
