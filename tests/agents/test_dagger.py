@@ -62,9 +62,11 @@ def test_rollout_follows_the_student_or_the_teacher_and_labels_with_the_teacher(
     torch.testing.assert_close(stored["state"].reshape(4, 6, -1), states.float(), rtol=1e-5, atol=1e-5)
     labels = teacher.act(states.reshape(-1, plant.grid_size)).float()
     torch.testing.assert_close(stored["action"], labels, rtol=1e-5, atol=1e-6)
-    if beta == 0.0:   # the inputs are the env's frame history of the student's loop
-        last = ref.observations[:, :-1].float()
-        torch.testing.assert_close(stored["observation"].reshape(4, 6, -1)[..., -4:], last)
+    if beta == 0.0:   # the inputs are the frame history of the student's loop, oldest first, padded
+        readings = ref.observations.float()   # with the first reading (as CatFrames builds it in the env)
+        padded = torch.cat([readings[:, :1].expand(-1, FRAMES - 1, -1), readings], 1)
+        history = torch.stack([padded[:, k:k + FRAMES].reshape(4, -1) for k in range(6)], 1)
+        torch.testing.assert_close(stored["observation"].reshape(4, 6, -1), history)
 
 
 @pytest.mark.parametrize("broken", [False, True])
