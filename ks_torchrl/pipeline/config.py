@@ -312,10 +312,11 @@ def validate(cfg: DictConfig) -> None:
         if cfg.network.actor_key != "observation":
             raise RecipeError(f"loss.algorithm=distill trains the sensor actor; network.actor_key="
                               f"{cfg.network.actor_key!r} is not supported")
-        for key in ("starts", "steps", "batch", "lr", "max_pairs", "mpc_horizon", "mpc_first_iters", "mpc_lr"):
+        for key in ("starts", "steps", "batch", "lr", "max_pairs", "fit_updates", "mpc_horizon", "mpc_first_iters",
+                    "mpc_lr"):
             if not d[key] > 0:
                 raise RecipeError(f"distill.{key}={d[key]} must be positive")
-        for key in ("rounds", "fit_updates", "mpc_iters", "weight_decay"):
+        for key in ("rounds", "mpc_iters", "weight_decay"):
             if d[key] < 0:
                 raise RecipeError(f"distill.{key}={d[key]} must be >= 0")
         if d.rounds == 0 and not d.labels:
