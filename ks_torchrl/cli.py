@@ -327,6 +327,7 @@ def _warm_start_controller(cfg, name: str):
 
 def cmd_optimal(args) -> int:
     from .analysis.optimal import closed_loop_actions, open_loop_optimal, per_start_ratios
+    from .envs.make import bank_seed_of
     from .pipeline.checkpoint import CheckpointError, git_commit
     from .pipeline.config import RecipeError
     from .pipeline.faults import StopRequest
@@ -341,7 +342,6 @@ def cmd_optimal(args) -> int:
     try:
         n, horizon = _number(named, "n", int), _number(named, "horizon", float)
         n, horizon = 15 if n is None else n, 20.0 if horizon is None else horizon
-        from .envs.make import bank_seed_of
         bank = named.get("bank", "evaluation")
         bank_seed = bank_seed_of(bank)
         if bank != "evaluation" and "warm_start" in named:

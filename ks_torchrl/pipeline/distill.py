@@ -159,7 +159,7 @@ class DistillTrainer:
         """Teacher share of round ``r``: ``distill.beta ** r`` (1 in round 0); with labels given (their
         round 0 is behind them) ``distill.beta ** (r + 1)``."""
         d = self.cfg.distill
-        return 1.0 if (r == 0 and not d.labels) else d.beta ** (r if not d.labels else r + 1)
+        return d.beta ** (r + 1 if d.labels else r)
 
     def validate(self) -> dict:
         self.validations += 1
@@ -200,8 +200,12 @@ class DistillTrainer:
                                   f"{self.run.resume_command()}")
         self.run.save_policy(self.actor, self.critic, 0, self.dagger.updates)
         self.save_checkpoint()
+        return self.summary(time.perf_counter() - t0)
+
+    def summary(self, wall_s: float = 0.0) -> dict:
+        """What the distillation did so far, in the trainers' statistics keys."""
         return {"rounds": self.round, "pairs": len(self.dagger.buffer), "updates": self.dagger.updates, "frames": 0,
-                "validations": self.validations, "wall_s": time.perf_counter() - t0, "history": self.history}
+                "validations": self.validations, "wall_s": wall_s, "history": self.history}
 
 
 __all__ = ["DISTILL_CHECKPOINT", "DistillTrainer", "LABELS_FORMAT", "load_labels", "save_labels", "shipped_labels"]

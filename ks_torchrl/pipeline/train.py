@@ -433,7 +433,7 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
     """
     cfg = load_config(recipe, [o for o in overrides if not o.startswith("resume=")])
     resume = next((o.split("=", 1)[1] for o in overrides if o.startswith("resume=")), "") or cfg.resume
-    ckpt = apg_ckpt = None
+    ckpt = apg_ckpt = distill_ckpt = None
     if resume:
         run = RunFolder(resume, cfg)
         if not run.path.is_dir():
@@ -450,21 +450,23 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
             distill = run.path / DISTILL_CHECKPOINT
             if run.checkpoint.is_file() or (apg_ckpt is None and not distill.is_file()):
                 ckpt = load_checked(run.checkpoint, TRAINING_FORMAT, required=("config", "loss", "buffer", "frames"))
-            saved = ckpt or apg_ckpt or load_checked(distill, TRAINING_FORMAT, required=("config", "actor", "round"))
+            if distill.is_file():
+                distill_ckpt = load_checked(distill, TRAINING_FORMAT, required=("config", "actor", "round"))
+            saved = ckpt or apg_ckpt or distill_ckpt
             cfg = saved_config(saved["config"])
             run.cfg = cfg
             log(f"resuming {run.path} at " + (f"{ckpt['frames']} frames, {ckpt['updates']} updates" if ckpt else "")
                 + (f"{', ' if ckpt else ''}APG iteration {apg_ckpt['loop_iteration']}" if apg_ckpt else "")
                 + ("" if ckpt or apg_ckpt else f"distillation round {saved['round']}"))
         with StopRequest() as stop:
-            return _train(cfg, run, ckpt, apg_ckpt, stop, log)
+            return _train(cfg, run, ckpt, apg_ckpt, stop, log, distill_ckpt)
     finally:
         run.lock.release()
 
 
-def _train(cfg: DictConfig, run: RunFolder, ckpt, apg_ckpt, stop: StopRequest, log) -> dict:
+def _train(cfg: DictConfig, run: RunFolder, ckpt, apg_ckpt, stop: StopRequest, log, distill_ckpt=None) -> dict:
     if cfg.loss.algorithm == "distill":
-        return _distill(cfg, run, apg_ckpt, stop, log)
+        return _distill(cfg, run, distill_ckpt, apg_ckpt, stop, log)
     if cfg.loss.algorithm == "apg":
         trainer = APGTrainer(cfg, run, log=log, stop=stop)
         if apg_ckpt is not None:
@@ -505,20 +507,19 @@ def evaluate_run(run: RunFolder, actor, stats: dict, log, extra=None) -> dict:
     return run.write_eval(result)
 
 
-def _distill(cfg: DictConfig, run: RunFolder, apg_ckpt, stop: StopRequest, log) -> dict:
+def _distill(cfg: DictConfig, run: RunFolder, distill_ckpt, apg_ckpt, stop: StopRequest, log) -> dict:
     """``loss.algorithm=distill``: DAgger of the MPC into the sensor actor
     (:class:`~ks_torchrl.pipeline.distill.DistillTrainer`), then with ``apg.finetune=true`` its
     fine-tuning by APG (the distilled policies kept as ``policy_distill.pt`` and
     ``policy_distill_best.pt``, the final one evaluated in ``eval.json["distill"]``)."""
     trainer = DistillTrainer(cfg, run, log=log, stop=stop)
-    if trainer.checkpoint.is_file():
-        trainer.load_state_dict(load_checked(trainer.checkpoint, TRAINING_FORMAT, required=("config", "actor", "round")))
+    if distill_ckpt is not None:
+        trainer.load_state_dict(distill_ckpt)
         log(f"resuming the distillation after round {trainer.round}")
     if apg_ckpt is None or not cfg.apg.finetune:
         stats = trainer.train()
     else:   # the distillation was complete when the fine-tuning was stopped
-        stats = {"frames": 0, "updates": trainer.dagger.updates, "wall_s": 0.0, "rounds": trainer.round,
-                 "pairs": len(trainer.dagger.buffer), "validations": trainer.validations, "history": trainer.history}
+        stats = trainer.summary()
     log(f"distilled in {stats['wall_s']:.0f} s: {stats['rounds']} rounds, {stats['pairs']} labelled pairs, "
         f"{stats['updates']} regression steps; policy in {run.path / 'policy.pt'}")
     extra = {"distill_rounds": stats["history"], "distill_pairs": stats["pairs"], "distill_wall_s": stats["wall_s"]}
@@ -535,9 +536,9 @@ def _finetune_apg(trainer, stats: dict, apg_ckpt, log, stage: str = "ddpg", extr
     ``policy_best.pt`` the best on the validation bank of the stage's actor and the fine-tuning's
     validations."""
     cfg, run = trainer.cfg, trainer.run
-    ddpg = evaluate_policy(cfg, trainer.actor)
-    ddpg.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"], policy=f"policy_{stage}.pt")
-    log(f"{stage} policy before fine-tuning: {ddpg['successes']}/{ddpg['n']} within "
+    before = evaluate_policy(cfg, trainer.actor)
+    before.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"], policy=f"policy_{stage}.pt")
+    log(f"{stage} policy before fine-tuning: {before['successes']}/{before['n']} within "
         f"{cfg.eval.success_within:g}; fine-tuning by APG for {cfg.apg.iterations} iterations")
     for name in ("policy", "policy_best"):
         kept = run.path / f"{name.replace('policy', f'policy_{stage}')}.pt"
@@ -554,12 +555,12 @@ def _finetune_apg(trainer, stats: dict, apg_ckpt, log, stage: str = "ddpg", extr
     log(f"fine-tuned {apg_stats['iterations']} APG iterations in {apg_stats['wall_s']:.0f} s; "
         f"policy in {run.path / 'policy.pt'}")
     total = {**stats, "wall_s": stats["wall_s"] + apg_stats["wall_s"]}
-    result = evaluate_run(run, apg.actor, total, log, extra={stage: ddpg, "apg_iterations": apg_stats["iterations"],
+    result = evaluate_run(run, apg.actor, total, log, extra={stage: before, "apg_iterations": apg_stats["iterations"],
                                                              "apg_skipped": apg_stats["skipped"],
                                                              "apg_wall_s": apg_stats["wall_s"], **(extra or {})})
     if hasattr(trainer, "log_scalars"):
         trainer.log_scalars({"eval/success_rate": result["success_rate"],
-                             f"eval/{stage}_success_rate": ddpg["success_rate"]})
+                             f"eval/{stage}_success_rate": before["success_rate"]})
     return result
 
 
