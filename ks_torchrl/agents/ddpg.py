@@ -5,6 +5,10 @@ Following TorchRL's sota-implementations, a user swaps one part by replacing one
 from __future__ import annotations
 
 import functools
+import multiprocessing
+import os
+import threading
+import time
 
 import torch
 from omegaconf import DictConfig
@@ -67,6 +71,32 @@ def exploration_parts(explorer) -> tuple:
     return param, ou
 
 
+def watch_parent(poll_s: float = 1.0) -> None:
+    """In a collector worker process: exit as soon as the process that started it is gone (killed
+    with SIGKILL, say), as the workers of PyTorch's ``DataLoader`` do, so that no worker outlives
+    its run. Does nothing in a process without a ``multiprocessing`` parent (the training process,
+    a Ray actor: Ray ends its own) or when already watching."""
+    if multiprocessing.parent_process() is None or getattr(watch_parent, "watching", False):
+        return
+    watch_parent.watching = True
+    ppid = os.getppid()
+
+    def watch():
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != ppid:   # re-parented: the parent died
+                os._exit(1)
+
+    threading.Thread(target=watch, name="ks_torchrl-parent-watch", daemon=True).start()
+
+
+def make_worker_env(cfg: DictConfig, batch: int, seed: int):
+    """The env of one collector worker (:func:`~ks_torchrl.envs.make.make_env`), built in the
+    worker's process, which from then on ends with its parent (:func:`watch_parent`)."""
+    watch_parent()
+    return make_env(cfg, batch=batch, seed=seed)
+
+
 def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None):
     """TorchRL's generic ``Collector``: over ``env`` in this process (``collector.num_workers = 0``),
     or on ``collector.backend`` ("process": local processes, "ray": a Ray cluster) with W =
@@ -79,7 +109,7 @@ def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None
         return Collector(env, policy, frames_per_batch=col.frames_per_batch, total_frames=total,
                          device=cfg.env.device, reset_at_each_iter=False)
     workers = col.num_workers
-    make = [functools.partial(make_env, cfg, batch=cfg.env.num_envs // workers, seed=cfg.seed + 1 + i)
+    make = [functools.partial(make_worker_env, cfg, batch=cfg.env.num_envs // workers, seed=cfg.seed + 1 + i)
             for i in range(workers)]
     options = ({"ray_init_config": dict(col.ray_init) or None, "remote_configs": {"num_cpus": col.ray_cpus_per_worker}}
                if col.backend == "ray" else {"cat_results": "stack"})

@@ -167,6 +167,10 @@ class CollectorConfig:
     backend: str = "process"            # for num_workers > 0: process (local) | ray
     ray_init: dict = field(default_factory=dict)   # ray.init arguments, e.g. {address: auto} for a cluster
     ray_cpus_per_worker: float = 1.0
+    # with workers: a call into them (a batch, a weight sync) that takes longer than
+    # max(stall_floor_s, stall_factor x the median batch time) is a stuck worker (exit 75)
+    stall_factor: float = 20.0
+    stall_floor_s: float = 60.0
 
 
 @dataclass
@@ -364,6 +368,9 @@ def validate(cfg: DictConfig) -> None:
         raise RecipeError(f"collector.num_workers={workers} must be >= 0")
     if workers > 0 and cfg.env.num_envs % workers:
         raise RecipeError(f"env.num_envs={cfg.env.num_envs} must be a multiple of collector.num_workers={workers}")
+    for key in ("stall_factor", "stall_floor_s"):
+        if not cfg.collector[key] > 0:
+            raise RecipeError(f"collector.{key}={cfg.collector[key]} must be positive")
     if workers > 0 and cfg.exploration.param_noise:
         raise RecipeError(f"collector.num_workers={workers} needs exploration.param_noise=false: the parameter "
                           "noise of each plant and its adaptation live in the training process")

@@ -35,6 +35,7 @@ from .distill import DISTILL_CHECKPOINT, DistillTrainer
 from .evaluate import evaluate_policy, load_policy
 from .faults import Interrupted, StopRequest, WorkerLost, resident_memory_mb
 from .run import RunFolder, setup
+from .watchdog import CollectionStopped, CollectorWatchdog
 
 
 def check_finite(batch) -> None:
@@ -153,20 +154,19 @@ class Trainer:
         self.log_scalars({"resident_memory_mb": rss})
 
     def _collect(self, collector):
-        """The collector's batches; a dead worker becomes :class:`WorkerLost` (one line)."""
-        try:
-            yield from collector
-        except Exception as err:   # TorchRL names the worker and its exit code; Ray raises its own errors
-            if self.cfg.collector.num_workers == 0:
-                raise
-            raise WorkerLost(f"a collector worker died ({type(err).__name__}: {str(err).strip().splitlines()[0]})") from None
+        """The direct collector's batches (its env steps in this process, so nothing can hang)."""
+        yield from collector
 
-    def _sync_weights(self, collector) -> None:
-        try:
-            collector.update_policy_weights_()
-        except Exception as err:
-            raise WorkerLost(f"a collector worker died while its weights were sent ({type(err).__name__}: "
-                             f"{str(err).strip().splitlines()[0]})") from None
+    def _watch(self, collector) -> CollectorWatchdog:
+        """The watchdog over a worker collector (:mod:`ks_torchrl.pipeline.watchdog`)."""
+        col = self.cfg.collector
+        return CollectorWatchdog(collector, col.backend, stop=self.stop, stall_factor=col.stall_factor,
+                                 stall_floor_s=col.stall_floor_s)
+
+    def _stopped(self, path, what: str = "") -> Interrupted:
+        return Interrupted(self.stop.signum, f"stopped by {self.stop.name}{what} at {self.frames}/"
+                           f"{self.cfg.collector.total_frames} frames, {self.updates} updates; checkpoint in {path}; "
+                           f"resume with: {self.run.resume_command()}")
 
     def save_policy(self, name: str = "policy.pt") -> Path:
         return self.run.save_policy(self.actor, self.critic, self.frames, self.updates, name)
@@ -213,44 +213,50 @@ class Trainer:
                 self.logger.log_scalar(key, value, step=self.frames)
 
     def train(self) -> dict:
+        """The loop over the collector until ``collector.total_frames``; with collector workers, each
+        call into them is watched (:class:`~ks_torchrl.pipeline.watchdog.CollectorWatchdog`): a
+        dead or stuck worker is :class:`WorkerLost` and a signal :class:`Interrupted`, each after
+        the checkpoint of the last whole batch, and the workers end with the run however it ends."""
         cfg = self.cfg
         total = cfg.collector.total_frames
         collector = make_collector(cfg, self.env, self.explorer, total_frames=max(total - self.frames, 1))
-        if cfg.collector.num_workers > 0:
-            collector.update_policy_weights_(self.explorer)   # workers start from the trainer's weights
+        watchdog = self._watch(collector) if cfg.collector.num_workers > 0 else None
         bar = tqdm(total=total, initial=self.frames, unit="frame", dynamic_ncols=True, file=sys.stderr, disable=None)
         t0 = time.perf_counter()
         self._log_memory("start")
         try:
-            self._loop(collector, bar)
+            if watchdog is not None:
+                watchdog.update_policy_weights_(self.explorer)   # workers start from the trainer's weights
+            self._loop(watchdog.batches() if watchdog is not None else self._collect(collector), bar, watchdog)
+        except CollectionStopped:   # a signal while the run waited for its workers: the last whole batch is kept
+            raise self._stopped(self.save_checkpoint(), " while collecting") from None
         except WorkerLost as err:   # the trainer's state is that of the last whole batch: keep it
             path = self.save_checkpoint()
             if self.stop is not None and self.stop.requested:   # a signal to the process group also ended the workers
-                raise Interrupted(self.stop.signum, f"stopped by {self.stop.name} at {self.frames}/{cfg.collector.total_frames} "
-                                  f"frames, {self.updates} updates; checkpoint in {path}; resume with: "
-                                  f"{self.run.resume_command()}") from None
+                raise self._stopped(path) from None
             raise WorkerLost(f"{err}; checkpoint at {self.frames} frames in {path}; resume with: "
                              f"{self.run.resume_command()}") from None
         finally:
             bar.close()
-            try:
+            if watchdog is not None:
+                watchdog.close()
+            else:
                 collector.shutdown()
-            except Exception:   # a collector whose worker died may fail to shut down: nothing left to save
-                pass
         self.save_checkpoint()
         self.save_policy()
         return {"frames": self.frames, "updates": self.updates, "validations": self.validations,
                 "wall_s": time.perf_counter() - t0, "memory_mb": self.memory}
 
-    def _loop(self, collector, bar) -> None:
-        """Collect, check, store, update, adapt the noise, validate, log, checkpoint; stop when asked."""
+    def _loop(self, batches, bar, watchdog=None) -> None:
+        """Collect, check, store, update, adapt the noise, validate, log, checkpoint; stop when asked;
+        send the new weights to the collector's workers (through ``watchdog``) for the next batch."""
         cfg, total = self.cfg, self.cfg.collector.total_frames
         next_checkpoint = (self.frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         every_val = cfg.eval.every_frames
         next_val = (self.frames // every_val + 1) * every_val if every_val > 0 else None
         progress = Progress(self.log, cfg.logger.progress_every_s, total, bar.disable)
         t0, frames0 = time.perf_counter(), self.frames
-        for batch in self._collect(collector):
+        for batch in batches:
             if self.frames >= total:
                 break
             check_finite(batch)
@@ -265,10 +271,9 @@ class Trainer:
             self.batches += 1
             if self.ou is not None:
                 self.ou.step(batch.numel())
-            if self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size:
+            updated = self.frames >= cfg.collector.init_random_frames and len(self.buffer) >= cfg.optim.batch_size
+            if updated:
                 metrics.update(self.update())
-                if cfg.collector.num_workers > 0:
-                    self._sync_weights(collector)
             if self.param_noise is not None:
                 key = cfg.network.actor_key
                 metrics["param_noise_distance"] = self.param_noise.adapt(
@@ -289,10 +294,9 @@ class Trainer:
                 self.save_checkpoint()
                 next_checkpoint += cfg.checkpoint_every
             if self.stop is not None and self.stop.requested:   # a safe point: the batch is stored and learned from
-                path = self.save_checkpoint()
-                raise Interrupted(self.stop.signum, f"stopped by {self.stop.name} at {self.frames}/{total} frames, "
-                                  f"{self.updates} updates; checkpoint in {path}; resume with: "
-                                  f"{self.run.resume_command()}")
+                raise self._stopped(self.save_checkpoint())
+            if updated and watchdog is not None:   # the batch is whole: a fault from here on loses nothing
+                watchdog.update_policy_weights_()
 
 
 class Progress:
