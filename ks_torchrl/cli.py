@@ -124,6 +124,24 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_convert(args) -> int:
+    """Training checkpoints written before ks_torchrl stored only plain types, rewritten as plain
+    types (:func:`~ks_torchrl.pipeline.checkpoint.convert_checkpoint`); read without running code."""
+    from .pipeline.checkpoint import CheckpointError, convert_checkpoint
+
+    results = []
+    for path in args.paths:
+        try:
+            results.append(convert_checkpoint(path))
+        except CheckpointError as err:
+            print(f"ks-torchrl convert: {_one_line(err)}", file=sys.stderr)
+            return 2
+    text = "\n".join(f"{r['path']}: converted (the original kept as {r['kept']})" if r["converted"]
+                     else f"{r['path']}: holds only plain types already, left as it is" for r in results)
+    _print(results, args.json, text)
+    return 0
+
+
 def cmd_recipe(args) -> int:
     """The resolved recipe: what ``train`` builds from the same arguments (``load_config``)."""
     from omegaconf import OmegaConf
@@ -505,6 +523,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     recipe_help = ("print the resolved recipe that `ks-torchrl train` would use: "
                    "ks-torchrl recipe <name> [key=value ...] (YAML; JSON with --json)")
+    convert_help = ("rewrite training checkpoints written before ks_torchrl stored only plain types, so that they "
+                    "resume (read without running code; the original kept as <file>.before-convert)")
+    p = sub.add_parser("convert", help=convert_help, description=convert_help)
+    p.add_argument("paths", nargs="+", help="checkpoint files (checkpoints/latest.pt of a run folder)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_convert)
+
     p = sub.add_parser("recipe", help=recipe_help, description=recipe_help)
     p.add_argument("overrides", nargs="*", metavar="<name> | key=value")
     p.add_argument("--json", action="store_true")

@@ -1,4 +1,17 @@
+"""Suite-wide settings, and the processes the suite starts.
+
+Every test runs with ``KS_TORCHRL_TEST=<suite>:<worker>:<n>`` in its environment, so every process it
+starts (a ``ks-torchrl`` subprocess, its collector workers, a Ray cluster) carries the tag in
+``/proc/<pid>/environ``, whatever started it. The teardown of each test, passed or failed, kills
+the process group of every process with the test's tag, and the session checks at its end that no
+process with the suite's tag is alive (it fails the run and names them if one is).
+"""
 import os
+import signal
+import time
+import uuid
+
+import pytest
 
 os.environ.setdefault("WANDB_MODE", "disabled")
 
@@ -11,3 +24,82 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     import torch
 
     torch.set_num_threads(1)
+
+TAG = "KS_TORCHRL_TEST"
+SUITE = "KS_TORCHRL_TEST_SUITE"
+
+
+def tagged(tag: str, prefix: bool = False) -> list:
+    """``(pid, pgid, command line)`` of every live process (but this one) tagged ``tag``, or with a tag
+    that starts with ``tag`` where ``prefix``."""
+    needle = f"{TAG}={tag}".encode()
+    match = (lambda item: item.startswith(needle)) if prefix else (lambda item: item == needle)
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/{entry}/environ", "rb") as fh:
+                env = fh.read()
+            if not any(match(item) for item in env.split(b"\0")):
+                continue
+            with open(f"/proc/{entry}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace").strip()
+            found.append((int(entry), os.getpgid(int(entry)), cmd[:200]))
+        except (OSError, ProcessLookupError):   # gone meanwhile, or a zombie
+            continue
+    return found
+
+
+def kill_tagged(tag: str, prefix: bool = False, grace_s: float = 0.0) -> list:
+    """SIGKILL the process groups (and the processes) of :func:`tagged`; what was found alive (after
+    up to ``grace_s`` seconds for them to end by themselves)."""
+    deadline = time.monotonic() + grace_s
+    alive = tagged(tag, prefix)
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.2)
+        alive = tagged(tag, prefix)
+    own = os.getpgid(0)
+    for pid, pgid, _ in alive:
+        try:
+            if pgid != own:
+                os.killpg(pgid, signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    return alive
+
+
+def pytest_configure(config):
+    os.environ.setdefault(SUITE, uuid.uuid4().hex[:12])   # the controller's; xdist workers inherit it
+
+
+_count = {"n": 0}
+
+
+@pytest.fixture(autouse=True)
+def process_tag(monkeypatch):
+    """This test's tag (see the module's docstring); its processes are killed at its teardown."""
+    _count["n"] += 1
+    tag = f"{os.environ[SUITE]}:{os.environ.get('PYTEST_XDIST_WORKER', 'main')}:{_count['n']}"
+    monkeypatch.setenv(TAG, tag)
+    yield tag
+    kill_tagged(tag)
+
+
+@pytest.fixture
+def survivors(process_tag):
+    """``survivors()``: the live processes this test has started (see :func:`tagged`)."""
+    return lambda: tagged(process_tag)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if hasattr(session.config, "workerinput"):   # an xdist worker: the controller checks once for all
+        return
+    left = kill_tagged(os.environ[SUITE] + ":", prefix=True, grace_s=5.0)
+    if left:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        lines = [f"{len(left)} process(es) started by the suite were still alive at its end (now killed):"]
+        lines += [f"  pid {pid} (group {pgid}): {cmd}" for pid, pgid, cmd in left]
+        (reporter.write_line if reporter else print)("\n".join(lines))
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED

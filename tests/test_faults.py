@@ -1,6 +1,10 @@
 """Faults of long runs on shared machines and clusters, with real signals, processes and write limits:
-pre-emption (SIGTERM) and resume, a collector worker killed, a file-size limit while a
-checkpoint is written, two processes on one run folder, non-finite model-based steps, memory."""
+pre-emption (SIGTERM) and resume, a collector worker killed or stopped, the training process
+killed, a file-size limit while a checkpoint is written, two processes on one run folder,
+non-finite model-based steps, memory.
+
+Every run starts in its own session (process group); the suite's fixtures kill the group at each
+test's teardown, and the fault tests check that no process of the run outlives it."""
 import json
 import os
 import resource
@@ -19,8 +23,17 @@ CLI = [sys.executable, "-m", "ks_torchrl.cli"]
 SMOKE = ["recipe=smoke", "logger.backend=none", "eval.every_frames=800", "checkpoint_every=800"]
 
 
+WORKERS = ["collector.backend=process", "collector.num_workers=2", "exploration.param_noise=false"]
+
+
 def _start(args, **kwargs):
+    kwargs.setdefault("start_new_session", True)
     return subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def _run(args, timeout: float = 120.0, **kwargs):
+    return subprocess.run(CLI + args, capture_output=True, text=True, timeout=timeout, start_new_session=True,
+                          **kwargs)
 
 
 def _wait_for(proc, needle: str, timeout: float = 120.0) -> list:
@@ -36,7 +49,7 @@ def _wait_for(proc, needle: str, timeout: float = 120.0) -> list:
     raise AssertionError(f"{needle!r} never appeared:\n{''.join(lines)}")
 
 
-def _finish(proc, timeout: float = 300.0):
+def _finish(proc, timeout: float = 90.0):
     out, err = proc.communicate(timeout=timeout)
     return proc.returncode, out, err
 
@@ -48,8 +61,7 @@ def _counters(run: Path) -> dict:
 
 def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninterrupted_run(tmp_path):
     args = SMOKE + ["collector.total_frames=2400", "logger.progress_every_s=0.01"]
-    whole = subprocess.run(CLI + ["train", *args, f"run_dir={tmp_path / 'whole'}", "--json"], capture_output=True,
-                           text=True, timeout=300)
+    whole = _run(["train", *args, f"run_dir={tmp_path / 'whole'}", "--json"])
     assert whole.returncode == 0, whole.stderr[-2000:]
     proc = _start(["train", *args, f"run_dir={tmp_path / 'cut'}"])
     _wait_for(proc, "frames 4")   # a progress line of the loop: the run is past its start
@@ -61,7 +73,7 @@ def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninte
     assert "stopped by SIGTERM" in last and f"resume with: ks-torchrl train resume={run}" in last, last
     stopped = _counters(run)
     assert 0 < stopped["frames"] < 2400
-    resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
+    resumed = _run(["train", f"resume={run}", "--json"])
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     result = json.loads(resumed.stdout)
     assert _counters(run) == _counters(tmp_path / "whole" / "smoke")
@@ -80,7 +92,7 @@ def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
     run = tmp_path / "smoke"
     done = load_checked(run / "checkpoints" / "apg.pt", TRAINING_FORMAT)["loop_iteration"]
     assert 10 < done < 400
-    resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
+    resumed = _run(["train", f"resume={run}", "--json"])
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert f"APG iteration {done}" in resumed.stderr
     assert json.loads(resumed.stdout)["updates"] == 400
@@ -102,28 +114,84 @@ def _children(pid: int) -> list:
     return [(int(line.split(None, 1)[0]), line.split(None, 1)[1]) for line in out.strip().splitlines() if line.strip()]
 
 
-def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_completes(tmp_path):
-    args = SMOKE + ["collector.total_frames=2400", "collector.backend=process", "collector.num_workers=2",
-                    "exploration.param_noise=false", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
-    proc = _start(["train", *args])
-    _wait_for(proc, "frames 4")
+def _workers(proc) -> list:
     workers = [pid for pid, cmd in _children(proc.pid) if "spawn_main" in cmd]
     assert len(workers) == 2, _children(proc.pid)
-    os.kill(workers[0], signal.SIGKILL)
+    return workers
+
+
+def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_completes(tmp_path, survivors):
+    args = SMOKE + ["collector.total_frames=2400", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    proc = _start(["train", *args])
+    _wait_for(proc, "frames 4")
+    os.kill(_workers(proc)[0], signal.SIGKILL)
+    t0 = time.monotonic()
     code, _, err = _finish(proc)
     last = err.strip().splitlines()[-1]
     run = tmp_path / "smoke"
     assert code == 75, err[-3000:]
-    assert "collector worker" in last and "exit code -9" in last and f"resume={run}" in last, last
+    assert time.monotonic() - t0 < 60
+    assert "collector worker 0" in last and "exit code -9" in last and f"resume={run}" in last, last
+    assert not survivors()   # the other worker ended with its run
     assert 0 < _counters(run)["frames"] < 2400   # the checkpoint of the last whole batch
-    resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
+    resumed = _run(["train", f"resume={run}", "--json"])
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert json.loads(resumed.stdout)["frames"] == 2400
 
 
+def test_a_stopped_worker_does_not_make_the_run_deaf_to_sigterm(tmp_path, survivors):
+    args = SMOKE + ["collector.total_frames=2400", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    proc = _start(["train", *args])
+    _wait_for(proc, "frames 4")
+    os.kill(_workers(proc)[1], signal.SIGSTOP)   # alive, but never answers again: a frozen node
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    t0 = time.monotonic()
+    code, _, err = _finish(proc)
+    run = tmp_path / "smoke"
+    assert code == 128 + signal.SIGTERM, err[-3000:]
+    assert time.monotonic() - t0 < 60
+    last = err.strip().splitlines()[-1]
+    assert "stopped by SIGTERM" in last and f"resume={run}" in last, last
+    assert not survivors()   # the stopped worker was killed, not left behind
+    frames = _counters(run)["frames"]
+    assert 0 < frames < 2400
+    resumed = _run(["train", f"resume={run}", "--json"])
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert json.loads(resumed.stdout)["frames"] == 2400
+
+
+def test_a_stuck_worker_ends_the_run_after_the_stall_limit(tmp_path, survivors):
+    args = SMOKE + ["collector.total_frames=4000", *WORKERS, "logger.progress_every_s=0.01",
+                    "collector.stall_floor_s=2", "collector.stall_factor=5", f"run_dir={tmp_path}"]
+    proc = _start(["train", *args])
+    _wait_for(proc, "frames 4")
+    os.kill(_workers(proc)[0], signal.SIGSTOP)
+    t0 = time.monotonic()
+    code, _, err = _finish(proc)
+    assert code == 75, err[-3000:]
+    assert time.monotonic() - t0 < 30
+    last = err.strip().splitlines()[-1]
+    assert "collector worker is stuck" in last and "collector.stall_floor_s=2" in last and "resume=" in last, last
+    assert not survivors()
+    assert 0 < _counters(tmp_path / "smoke")["frames"] < 4000
+
+
+def test_the_workers_end_when_their_run_is_killed(tmp_path, survivors):
+    args = SMOKE + ["collector.total_frames=400000", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    proc = _start(["train", *args])
+    _wait_for(proc, "frames 4")
+    workers = _workers(proc)
+    proc.send_signal(signal.SIGKILL)   # no handler runs: only the workers' own watch can end them
+    proc.communicate(timeout=30)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(pid in {p for p, _, _ in survivors()} for pid in workers):
+        time.sleep(0.2)
+    assert not survivors()
+
+
 def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
-    first = subprocess.run(CLI + ["train", *SMOKE, "collector.total_frames=800", f"run_dir={tmp_path / 'a'}"],
-                           capture_output=True, text=True, timeout=300)
+    first = _run(["train", *SMOKE, "collector.total_frames=800", f"run_dir={tmp_path / 'a'}"])
     assert first.returncode == 0, first.stderr[-2000:]
     size = (tmp_path / "a" / "smoke" / "checkpoints" / "latest.pt").stat().st_size
     limit = size + 200 * 700   # room for the first checkpoint, not for the second (800 more rows of ~800 bytes)
@@ -131,15 +199,14 @@ def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
     def limited():
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    proc = subprocess.run(CLI + ["train", *SMOKE, "collector.total_frames=1600", f"run_dir={tmp_path / 'b'}"],
-                          capture_output=True, text=True, timeout=300, preexec_fn=limited)
+    proc = _run(["train", *SMOKE, "collector.total_frames=1600", f"run_dir={tmp_path / 'b'}"], preexec_fn=limited)
     run = tmp_path / "b" / "smoke"
     last = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "could not write" in last and "RLIMIT_FSIZE" in last and "previous one is intact" in last, last
     assert _counters(run)["frames"] == 800        # the previous checkpoint still loads
     assert [p.name for p in (run / "checkpoints").iterdir()] == ["latest.pt"]   # no partial file
-    resumed = subprocess.run(CLI + ["train", f"resume={run}", "--json"], capture_output=True, text=True, timeout=300)
+    resumed = _run(["train", f"resume={run}", "--json"])
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert json.loads(resumed.stdout)["frames"] == 1600
 
@@ -149,7 +216,7 @@ def test_resume_of_a_live_run_refuses_and_a_stale_lock_is_taken_over(tmp_path):
     first = _start(["train", *args])
     _wait_for(first, "frames 4")
     run = tmp_path / "smoke"
-    second = subprocess.run(CLI + ["train", f"resume={run}"], capture_output=True, text=True, timeout=120)
+    second = _run(["train", f"resume={run}"])
     assert second.returncode == 2
     lines = second.stderr.strip().splitlines()
     assert len(lines) == 1 and f"in use by process {first.pid}" in lines[0], second.stderr
@@ -220,9 +287,8 @@ def test_resident_memory_is_logged_at_the_start_and_at_each_checkpoint(tmp_path)
 
 def test_a_signal_that_also_ends_the_workers_is_a_stop_not_a_lost_worker(tmp_path):
     # SLURM and a terminal signal the whole process group: the workers die of it too
-    args = SMOKE + ["collector.total_frames=2400", "collector.backend=process", "collector.num_workers=2",
-                    "exploration.param_noise=false", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
-    proc = _start(["train", *args], start_new_session=True)
+    args = SMOKE + ["collector.total_frames=2400", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    proc = _start(["train", *args])
     _wait_for(proc, "frames 4")
     os.killpg(proc.pid, signal.SIGTERM)
     code, _, err = _finish(proc)
