@@ -8,6 +8,7 @@ process with the suite's tag is alive (it fails the run and names them if one is
 """
 import os
 import signal
+import tempfile
 import time
 import uuid
 
@@ -71,7 +72,12 @@ def kill_tagged(tag: str, prefix: bool = False, grace_s: float = 0.0) -> list:
 
 
 def pytest_configure(config):
-    os.environ.setdefault(SUITE, uuid.uuid4().hex[:12])   # the controller's; xdist workers inherit it
+    if SUITE not in os.environ:   # the controller (or a run without xdist): xdist workers inherit both
+        os.environ[SUITE] = uuid.uuid4().hex[:12]
+        # the suite's processes share one bank cache (ks_torchrl.plant.initial), left out of the home folder
+        if "KS_TORCHRL_CACHE" not in os.environ:
+            config._ks_cache = tempfile.TemporaryDirectory(prefix="ks_torchrl_cache_")
+            os.environ["KS_TORCHRL_CACHE"] = config._ks_cache.name
 
 
 _count = {"n": 0}
@@ -103,3 +109,6 @@ def pytest_sessionfinish(session, exitstatus):
         lines += [f"  pid {pid} (group {pgid}): {cmd}" for pid, pgid, cmd in left]
         (reporter.write_line if reporter else print)("\n".join(lines))
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
+    cache = getattr(session.config, "_ks_cache", None)
+    if cache is not None:
+        cache.cleanup()

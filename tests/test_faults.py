@@ -20,7 +20,7 @@ import torch
 from ks_torchrl.pipeline.checkpoint import TRAINING_FORMAT, load_checked
 
 CLI = [sys.executable, "-m", "ks_torchrl.cli"]
-SMOKE = ["recipe=smoke", "logger.backend=none", "eval.every_frames=800", "checkpoint_every=800"]
+SMOKE = ["recipe=smoke", "logger.backend=none", "eval.every_frames=400", "eval.validation_n=2", "checkpoint_every=400"]
 
 
 WORKERS = ["collector.backend=process", "collector.num_workers=2", "exploration.param_noise=false"]
@@ -36,7 +36,7 @@ def _run(args, timeout: float = 120.0, **kwargs):
                           **kwargs)
 
 
-def _wait_for(proc, needle: str, timeout: float = 120.0) -> list:
+def _wait_for(proc, needle: str, timeout: float = 60.0) -> list:
     """Lines of ``proc``'s stderr up to the first one holding ``needle``."""
     lines, t0 = [], time.time()
     while time.time() - t0 < timeout:
@@ -49,7 +49,7 @@ def _wait_for(proc, needle: str, timeout: float = 120.0) -> list:
     raise AssertionError(f"{needle!r} never appeared:\n{''.join(lines)}")
 
 
-def _finish(proc, timeout: float = 90.0):
+def _finish(proc, timeout: float = 60.0):
     out, err = proc.communicate(timeout=timeout)
     return proc.returncode, out, err
 
@@ -60,7 +60,7 @@ def _counters(run: Path) -> dict:
 
 
 def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninterrupted_run(tmp_path):
-    args = SMOKE + ["collector.total_frames=2400", "logger.progress_every_s=0.01"]
+    args = SMOKE + ["collector.total_frames=1200", "logger.progress_every_s=0.01"]
     whole = _run(["train", *args, f"run_dir={tmp_path / 'whole'}", "--json"])
     assert whole.returncode == 0, whole.stderr[-2000:]
     proc = _start(["train", *args, f"run_dir={tmp_path / 'cut'}"])
@@ -72,12 +72,12 @@ def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninte
     last = err.strip().splitlines()[-1]
     assert "stopped by SIGTERM" in last and f"resume with: ks-torchrl train resume={run}" in last, last
     stopped = _counters(run)
-    assert 0 < stopped["frames"] < 2400
+    assert 0 < stopped["frames"] < 1200
     resumed = _run(["train", f"resume={run}", "--json"])
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     result = json.loads(resumed.stdout)
     assert _counters(run) == _counters(tmp_path / "whole" / "smoke")
-    assert result["frames"] == 2400 and result["validations"] == json.loads(whole.stdout)["validations"] == 3
+    assert result["frames"] == 1200 and result["validations"] == json.loads(whole.stdout)["validations"] == 3
 
 
 def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
@@ -121,7 +121,7 @@ def _workers(proc) -> list:
 
 
 def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_completes(tmp_path, survivors):
-    args = SMOKE + ["collector.total_frames=2400", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    args = SMOKE + ["collector.total_frames=1200", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
     _wait_for(proc, "frames 4")
     os.kill(_workers(proc)[0], signal.SIGKILL)
@@ -133,14 +133,14 @@ def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_complete
     assert time.monotonic() - t0 < 60
     assert "collector worker 0" in last and "exit code -9" in last and f"resume={run}" in last, last
     assert not survivors()   # the other worker ended with its run
-    assert 0 < _counters(run)["frames"] < 2400   # the checkpoint of the last whole batch
+    assert 0 < _counters(run)["frames"] < 1200   # the checkpoint of the last whole batch
     resumed = _run(["train", f"resume={run}", "--json"])
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert json.loads(resumed.stdout)["frames"] == 2400
+    assert json.loads(resumed.stdout)["frames"] == 1200
 
 
 def test_a_stopped_worker_does_not_make_the_run_deaf_to_sigterm(tmp_path, survivors):
-    args = SMOKE + ["collector.total_frames=2400", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    args = SMOKE + ["collector.total_frames=1200", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
     _wait_for(proc, "frames 4")
     os.kill(_workers(proc)[1], signal.SIGSTOP)   # alive, but never answers again: a frozen node
@@ -154,11 +154,7 @@ def test_a_stopped_worker_does_not_make_the_run_deaf_to_sigterm(tmp_path, surviv
     last = err.strip().splitlines()[-1]
     assert "stopped by SIGTERM" in last and f"resume={run}" in last, last
     assert not survivors()   # the stopped worker was killed, not left behind
-    frames = _counters(run)["frames"]
-    assert 0 < frames < 2400
-    resumed = _run(["train", f"resume={run}", "--json"])
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert json.loads(resumed.stdout)["frames"] == 2400
+    assert 0 < _counters(run)["frames"] < 1200   # its checkpoint (resume= is the killed worker's test's)
 
 
 def test_a_stuck_worker_ends_the_run_after_the_stall_limit(tmp_path, survivors):

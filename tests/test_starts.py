@@ -53,3 +53,28 @@ def test_env_starts_from_the_rows_in_order():
 def test_bad_states_are_named(states, message):
     with pytest.raises(ValueError, match=message):
         StateList(states, size=64)
+
+
+def test_the_bank_kept_on_disk_is_the_bank_computed_and_a_bad_file_is_recomputed(tmp_path, monkeypatch):
+    from ks_torchrl.plant import initial
+    from ks_torchrl.solver import SpectralSolver
+
+    monkeypatch.setenv("KS_TORCHRL_CACHE", str(tmp_path))
+    key = (22.0, 64, 0.05, "sirk3", 7, 2, 5.0, 10.0, 5.0)   # a small bank of its own
+    initial._attractor_bank.cache_clear()
+    first = initial._attractor_bank(*key)
+    files = list((tmp_path / "banks").glob("*.pt"))
+    assert len(files) == 1
+    fresh = initial._settle(SpectralSolver(L=22.0, N=64, dt=0.05, scheme="sirk3"), 7, 2, 5.0, 10.0, 5.0)
+    assert torch.equal(first, fresh)
+    initial._attractor_bank.cache_clear()
+    assert torch.equal(initial._attractor_bank(*key), fresh)          # read back from the file
+    files[0].write_bytes(b"truncated")
+    initial._attractor_bank.cache_clear()
+    assert torch.equal(initial._attractor_bank(*key), fresh)          # recomputed, and rewritten
+    assert torch.equal(torch.load(files[0], weights_only=True), fresh)
+    monkeypatch.setenv("KS_TORCHRL_CACHE", "off")
+    initial._attractor_bank.cache_clear()
+    assert torch.equal(initial._attractor_bank(*key[:4], 8, *key[5:]), initial._attractor_bank(*key[:4], 8, *key[5:]))
+    assert len(list((tmp_path / "banks").glob("*.pt"))) == 1          # nothing written with the cache off
+    initial._attractor_bank.cache_clear()

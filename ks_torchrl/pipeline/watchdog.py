@@ -206,9 +206,10 @@ class CollectorWatchdog:
             self.times.append(time.monotonic() - t0)
         return result
 
-    def batches(self):
-        """The collector's batches, each fetched by :meth:`call`."""
-        iterator = iter(self.collector)
+    def batches(self, iterator=None):
+        """The collector's batches (or those of ``iterator``, one already started over it), each
+        fetched by :meth:`call`."""
+        iterator = iter(self.collector) if iterator is None else iterator
         done = object()
         while True:
             batch = self.call("collecting a batch", next, iterator, done, timed=True)

@@ -1,7 +1,11 @@
 """Initial-condition samplers: zero-mean states drawn with the env's generator."""
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from functools import lru_cache
+from pathlib import Path
 
 import torch
 
@@ -151,9 +155,57 @@ def _settle(solver, seed, n_trajectories, t_transient, t_sample, every, amplitud
     return bank - bank.mean(-1, keepdim=True)
 
 
+def bank_cache_dir() -> Path | None:
+    """Where attractor banks are kept between processes: ``$KS_TORCHRL_CACHE`` (``off``: nowhere),
+    else ``$XDG_CACHE_HOME/ks_torchrl`` or ``~/.cache/ks_torchrl``."""
+    where = os.environ.get("KS_TORCHRL_CACHE", "")
+    if where.lower() in ("off", "0", "none"):
+        return None
+    if where:
+        return Path(where)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ks_torchrl"
+
+
+def _solver_fingerprint() -> str:
+    """A digest of the solver's source and torch's version: a bank cached by other code is not reused."""
+    digest = hashlib.sha256(torch.__version__.encode())
+    for path in sorted(Path(__file__).resolve().parents[1].joinpath("solver").glob("*.py")):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 @lru_cache(maxsize=8)
 def _attractor_bank(L, N, dt, scheme, seed, n_trajectories, t_transient, t_sample, every):
-    return _settle(SpectralSolver(L=L, N=N, dt=dt, scheme=scheme), seed, n_trajectories, t_transient, t_sample, every)
+    """The bank of :class:`AttractorBank`, kept in the process and on disk (:func:`bank_cache_dir`).
+
+    Every process of a run (the trainer, each collector worker, each evaluation) needs the same
+    banks, and each takes about a second of solver time to settle. The file holds the one tensor
+    (read with ``weights_only=True``) under a name from the bank's parameters and the solver's
+    fingerprint; it is written atomically, and one that cannot be read or written is recomputed.
+    """
+    key = (L, N, dt, scheme, seed, n_trajectories, t_transient, t_sample, every)
+    folder = bank_cache_dir()
+    path = None
+    if folder is not None:
+        name = hashlib.sha256(repr((key, _solver_fingerprint())).encode()).hexdigest()[:24]
+        path = folder / "banks" / f"{name}.pt"
+        try:
+            bank = torch.load(path, map_location="cpu", weights_only=True)
+            if isinstance(bank, torch.Tensor) and bank.dtype == torch.float64 and bank.shape[-1] == N:
+                return bank
+        except Exception:   # absent, truncated or foreign: compute it
+            pass
+    bank = _settle(SpectralSolver(L=L, N=N, dt=dt, scheme=scheme), seed, n_trajectories, t_transient, t_sample, every)
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+            with os.fdopen(fd, "wb") as fh:
+                torch.save(bank, fh)
+            os.replace(tmp, path)
+        except OSError:   # a read-only or full cache: the bank still serves this process
+            pass
+    return bank
 
 
 class AttractorBank(InitialCondition):
@@ -161,7 +213,7 @@ class AttractorBank(InitialCondition):
 
     The bank is ``n_trajectories`` runs from random states, each sampled every ``every`` time
     units over ``t_sample`` after a transient ``t_transient`` (default 32 x 30 = 960 states,
-    generated in about a second and cached in the process). Different ``seed`` values give
+    generated in about a second, then kept in the process and on disk: :func:`_attractor_bank`). Different ``seed`` values give
     disjoint banks (different runs): training uses seed 0, evaluation seed 1.
     """
 

@@ -1,5 +1,11 @@
 """Collection on TorchRL's Ray backend, against a local Ray instance started here (one worker: two
-would need a third process on a 2-core machine, and the weight-sync rendezvous has a fixed 60 s timeout)."""
+would need a third process on a 2-core machine, and the weight-sync rendezvous has a fixed 60 s timeout):
+the workers follow weight updates, and the SIGKILL of the worker's process ends the collection in
+one line (the run's watchdog), with no process of the cluster left once the run has shut it down."""
+import os
+import signal
+import time
+
 import pytest
 import torch
 
@@ -10,7 +16,10 @@ from ks_torchrl.envs import make_env
 from ks_torchrl.pipeline.config import load_config  # noqa: E402
 
 
-def test_ray_workers_collect_and_follow_weight_updates(monkeypatch):
+def test_ray_workers_collect_follow_weight_updates_and_a_killed_one_ends_the_collection(monkeypatch, survivors):
+    from ks_torchrl.pipeline.faults import WorkerLost
+    from ks_torchrl.pipeline.watchdog import CollectorWatchdog
+
     from datetime import timedelta
 
     # TorchRL waits 60 s for the workers' weight-sync rendezvous; a loaded 2-core machine can
@@ -36,6 +45,22 @@ def test_ray_workers_collect_and_follow_weight_updates(monkeypatch):
         collector.update_policy_weights_(policy)
         next(batches)
         assert next(batches)["action"].abs().max() == 0
+
+        dog = CollectorWatchdog(collector, "ray", stall_floor_s=60)
+        assert len(dog._pids) == 1   # the actor's process, found on this node
+        (name, pid), = dog._pids.items()
+        assert any(p == pid and cmd.startswith("ray::") for p, _, cmd in survivors())
+        os.kill(pid, signal.SIGKILL)
+        t0 = time.monotonic()
+        with pytest.raises(WorkerLost, match=f"ray collector actor 0 \\(process {pid}\\) died"):
+            for _ in dog.batches(batches):
+                pass
+        assert time.monotonic() - t0 < 30
+        dog.close()
     finally:
         collector.shutdown()
         ray.shutdown()
+    deadline = time.monotonic() + 20
+    while survivors() and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not survivors()   # the cluster this test started is gone with it
