@@ -8,11 +8,6 @@ from ks_torchrl.analysis import bench
 from ks_torchrl.cli import main
 
 
-def run_cli(*args):
-    out = subprocess.run([sys.executable, "-m", "ks_torchrl.cli", *args], capture_output=True, text=True, timeout=300)
-    return out
-
-
 def test_solutions_json(capsys):
     assert main(["solutions", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
@@ -34,9 +29,10 @@ def test_bench_rows_have_documented_keys():
     assert [r["backend"] for r in rows] == ["fft", "dense"] and all(r["steps_per_s"] > 0 for r in rows)
 
 
-def test_unknown_bench_suite_is_named():
-    out = run_cli("bench", "nope")
-    assert out.returncode != 0 and "nope" in out.stderr
+def test_unknown_bench_suite_is_named(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["bench", "nope"])
+    assert exit_.value.code != 0 and "nope" in capsys.readouterr().err
 
 
 def test_public_api_resolves():
@@ -114,10 +110,11 @@ def test_recipe_bad_input_is_one_line(args, message, capsys):
     assert captured.out == ""
 
 
-def test_train_help_points_to_recipe():
-    out = run_cli("train", "--help")
-    assert out.returncode == 0
-    assert "ks-torchrl recipe <name>" in " ".join(out.stdout.split())
+def test_train_help_points_to_recipe(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "--help"])
+    assert exit_.value.code == 0
+    assert "ks-torchrl recipe <name>" in " ".join(capsys.readouterr().out.split())
 
 
 def test_train_rejects_what_it_used_to_drop(capsys):

@@ -20,10 +20,15 @@ import torch
 from ks_torchrl.pipeline.checkpoint import TRAINING_FORMAT, load_checked
 
 CLI = [sys.executable, "-m", "ks_torchrl.cli"]
+pytestmark = pytest.mark.timeout(150)   # whole runs in processes of their own
 SMOKE = ["recipe=smoke", "logger.backend=none", "eval.every_frames=400", "eval.validation_n=2", "checkpoint_every=400"]
 
 
 WORKERS = ["collector.backend=process", "collector.num_workers=2", "exploration.param_noise=false"]
+# forked workers start in a fraction of a second where spawned ones import torch again (about 8 s of
+# CPU a worker); the watchdog does not depend on the start method, and the killed-worker test keeps
+# TorchRL's default, spawn
+FORKED = WORKERS + ["collector.start_method=fork"]
 
 
 def _start(args, **kwargs):
@@ -54,6 +59,14 @@ def _finish(proc, timeout: float = 60.0):
     return proc.returncode, out, err
 
 
+def _resume(run: Path, lines=None) -> dict:
+    """``train resume=<run>`` in this process (the faults themselves need processes of their own; a
+    resume does not, and a process costs about 7 s of imports)."""
+    from ks_torchrl.pipeline.train import train
+
+    return train("smoke", [f"resume={run}"], log=(lines.append if lines is not None else lambda *a: None))
+
+
 def _counters(run: Path) -> dict:
     ckpt = load_checked(run / "checkpoints" / "latest.pt", TRAINING_FORMAT)
     return {k: ckpt[k] for k in ("frames", "updates", "batches", "validations")}
@@ -61,8 +74,9 @@ def _counters(run: Path) -> dict:
 
 def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninterrupted_run(tmp_path):
     args = SMOKE + ["collector.total_frames=1200", "logger.progress_every_s=0.01"]
-    whole = _run(["train", *args, f"run_dir={tmp_path / 'whole'}", "--json"])
-    assert whole.returncode == 0, whole.stderr[-2000:]
+    from ks_torchrl.pipeline.train import train
+
+    whole = train("smoke", [*args[1:], f"run_dir={tmp_path / 'whole'}"], log=lambda *a: None)   # args[0]: recipe=
     proc = _start(["train", *args, f"run_dir={tmp_path / 'cut'}"])
     _wait_for(proc, "frames 4")   # a progress line of the loop: the run is past its start
     proc.send_signal(signal.SIGTERM)
@@ -73,11 +87,9 @@ def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninte
     assert "stopped by SIGTERM" in last and f"resume with: ks-torchrl train resume={run}" in last, last
     stopped = _counters(run)
     assert 0 < stopped["frames"] < 1200
-    resumed = _run(["train", f"resume={run}", "--json"])
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    result = json.loads(resumed.stdout)
+    result = _resume(run)
     assert _counters(run) == _counters(tmp_path / "whole" / "smoke")
-    assert result["frames"] == 1200 and result["validations"] == json.loads(whole.stdout)["validations"] == 3
+    assert result["frames"] == 1200 and result["validations"] == whole["validations"] == 3
 
 
 def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
@@ -92,10 +104,9 @@ def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
     run = tmp_path / "smoke"
     done = load_checked(run / "checkpoints" / "apg.pt", TRAINING_FORMAT)["loop_iteration"]
     assert 10 < done < 400
-    resumed = _run(["train", f"resume={run}", "--json"])
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert f"APG iteration {done}" in resumed.stderr
-    assert json.loads(resumed.stdout)["updates"] == 400
+    lines = []
+    assert _resume(run, lines)["updates"] == 400
+    assert any(f"APG iteration {done}" in line for line in lines)
 
 
 def test_sigterm_stops_the_optimiser_with_its_best_so_far(tmp_path):
@@ -114,17 +125,18 @@ def _children(pid: int) -> list:
     return [(int(line.split(None, 1)[0]), line.split(None, 1)[1]) for line in out.strip().splitlines() if line.strip()]
 
 
-def _workers(proc) -> list:
-    workers = [pid for pid, cmd in _children(proc.pid) if "spawn_main" in cmd]
-    assert len(workers) == 2, _children(proc.pid)
+def _workers(lines) -> list:
+    """The worker processes a run's log names (``collector workers: processes <pid>, <pid>``)."""
+    line = next(line for line in lines if line.startswith("collector workers: processes "))
+    workers = [int(pid) for pid in line.split("processes ", 1)[1].split(";")[0].split(", ")]
+    assert len(workers) == 2, line
     return workers
 
 
 def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_completes(tmp_path, survivors):
     args = SMOKE + ["collector.total_frames=1200", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
-    _wait_for(proc, "frames 4")
-    os.kill(_workers(proc)[0], signal.SIGKILL)
+    os.kill(_workers(_wait_for(proc, "frames 4"))[0], signal.SIGKILL)
     t0 = time.monotonic()
     code, _, err = _finish(proc)
     last = err.strip().splitlines()[-1]
@@ -134,16 +146,13 @@ def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_complete
     assert "collector worker 0" in last and "exit code -9" in last and f"resume={run}" in last, last
     assert not survivors()   # the other worker ended with its run
     assert 0 < _counters(run)["frames"] < 1200   # the checkpoint of the last whole batch
-    resumed = _run(["train", f"resume={run}", "--json"])
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert json.loads(resumed.stdout)["frames"] == 1200
+    assert _resume(run)["frames"] == 1200
 
 
 def test_a_stopped_worker_does_not_make_the_run_deaf_to_sigterm(tmp_path, survivors):
-    args = SMOKE + ["collector.total_frames=1200", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    args = SMOKE + ["collector.total_frames=1200", *FORKED, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
-    _wait_for(proc, "frames 4")
-    os.kill(_workers(proc)[1], signal.SIGSTOP)   # alive, but never answers again: a frozen node
+    os.kill(_workers(_wait_for(proc, "frames 4"))[1], signal.SIGSTOP)   # alive, but never answers again: a frozen node
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     t0 = time.monotonic()
@@ -158,11 +167,10 @@ def test_a_stopped_worker_does_not_make_the_run_deaf_to_sigterm(tmp_path, surviv
 
 
 def test_a_stuck_worker_ends_the_run_after_the_stall_limit(tmp_path, survivors):
-    args = SMOKE + ["collector.total_frames=4000", *WORKERS, "logger.progress_every_s=0.01",
+    args = SMOKE + ["collector.total_frames=4000", *FORKED, "logger.progress_every_s=0.01",
                     "collector.stall_floor_s=2", "collector.stall_factor=5", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
-    _wait_for(proc, "frames 4")
-    os.kill(_workers(proc)[0], signal.SIGSTOP)
+    os.kill(_workers(_wait_for(proc, "frames 4"))[0], signal.SIGSTOP)
     t0 = time.monotonic()
     code, _, err = _finish(proc)
     assert code == 75, err[-3000:]
@@ -174,10 +182,9 @@ def test_a_stuck_worker_ends_the_run_after_the_stall_limit(tmp_path, survivors):
 
 
 def test_the_workers_end_when_their_run_is_killed(tmp_path, survivors):
-    args = SMOKE + ["collector.total_frames=400000", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    args = SMOKE + ["collector.total_frames=400000", *FORKED, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
-    _wait_for(proc, "frames 4")
-    workers = _workers(proc)
+    workers = _workers(_wait_for(proc, "frames 4"))
     proc.send_signal(signal.SIGKILL)   # no handler runs: only the workers' own watch can end them
     proc.communicate(timeout=30)
     deadline = time.monotonic() + 20
@@ -187,8 +194,9 @@ def test_the_workers_end_when_their_run_is_killed(tmp_path, survivors):
 
 
 def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
-    first = _run(["train", *SMOKE, "collector.total_frames=800", f"run_dir={tmp_path / 'a'}"])
-    assert first.returncode == 0, first.stderr[-2000:]
+    from ks_torchrl.pipeline.train import train
+
+    train("smoke", [*SMOKE[1:], "collector.total_frames=800", f"run_dir={tmp_path / 'a'}"], log=lambda *a: None)
     size = (tmp_path / "a" / "smoke" / "checkpoints" / "latest.pt").stat().st_size
     limit = size + 200 * 700   # room for the first checkpoint, not for the second (800 more rows of ~800 bytes)
 
@@ -202,20 +210,19 @@ def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
     assert "could not write" in last and "RLIMIT_FSIZE" in last and "previous one is intact" in last, last
     assert _counters(run)["frames"] == 800        # the previous checkpoint still loads
     assert [p.name for p in (run / "checkpoints").iterdir()] == ["latest.pt"]   # no partial file
-    resumed = _run(["train", f"resume={run}", "--json"])
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert json.loads(resumed.stdout)["frames"] == 1600
+    assert _resume(run)["frames"] == 1600
 
 
-def test_resume_of_a_live_run_refuses_and_a_stale_lock_is_taken_over(tmp_path):
+def test_resume_of_a_live_run_refuses_and_a_stale_lock_is_taken_over(tmp_path, capsys):
+    from ks_torchrl.cli import main
+
     args = SMOKE + ["collector.total_frames=400000", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     first = _start(["train", *args])
     _wait_for(first, "frames 4")
     run = tmp_path / "smoke"
-    second = _run(["train", f"resume={run}"])
-    assert second.returncode == 2
-    lines = second.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"in use by process {first.pid}" in lines[0], second.stderr
+    assert main(["train", f"resume={run}"]) == 2   # the second process: this one
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and f"in use by process {first.pid}" in lines[0], lines
     assert first.poll() is None   # the first run goes on, unharmed
     _wait_for(first, "checkpoint at")
     first.send_signal(signal.SIGKILL)   # killed: its lock file stays behind, its flock is gone
@@ -283,14 +290,14 @@ def test_resident_memory_is_logged_at_the_start_and_at_each_checkpoint(tmp_path)
 
 def test_a_signal_that_also_ends_the_workers_is_a_stop_not_a_lost_worker(tmp_path):
     # SLURM and a terminal signal the whole process group: the workers die of it too
-    args = SMOKE + ["collector.total_frames=2400", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    args = SMOKE + ["collector.total_frames=1200", *FORKED, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
     _wait_for(proc, "frames 4")
     os.killpg(proc.pid, signal.SIGTERM)
     code, _, err = _finish(proc)
     assert code == 128 + signal.SIGTERM, err[-3000:]
     assert "stopped by SIGTERM" in err.strip().splitlines()[-1]
-    assert 0 < _counters(tmp_path / "smoke")["frames"] < 2400
+    assert 0 < _counters(tmp_path / "smoke")["frames"] < 1200
 
 
 def test_old_shipped_policy_names_still_load():

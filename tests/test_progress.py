@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ARGS = ["recipe=smoke", "compile=true", "logger.progress_every_s=0.001", "logger.backend=none",
         "collector.total_frames=120", "collector.init_random_frames=40"]
 
@@ -21,6 +23,7 @@ def _command():
     return [str(script)] if script.exists() else [sys.executable, "-m", "ks_torchrl.cli"]
 
 
+@pytest.mark.timeout(150)   # a compiled run in a process of its own
 def test_a_run_to_pipes_logs_progress_without_startup_warnings_and_its_recipe_is_what_recipe_prints(tmp_path, capsys):
     from ks_torchrl.cli import main
 

@@ -3,17 +3,12 @@ crafted file is refused in one line and its payload never runs; files of the old
 refused with the command that converts them, and convert."""
 import os
 import pickle
-import subprocess
-import sys
 
 import pytest
 import torch
 
 from ks_torchrl.pipeline.checkpoint import (TRAINING_FORMAT, VERSION, CheckpointError, convert_checkpoint,
                                             load_checked, plain_buffer_state, tree_buffer_state)
-
-CLI = [sys.executable, "-m", "ks_torchrl.cli"]
-
 
 class Payload:
     """Unpickling this runs ``touch <marker>`` (what a crafted ``.pt`` does)."""
@@ -38,26 +33,29 @@ def test_the_payload_runs_under_a_plain_unpickler(tmp_path):
     assert marker.exists()
 
 
-def test_a_crafted_policy_file_given_to_evaluate_is_refused_in_one_line(tmp_path):
+def _command(args, capsys):
+    from ks_torchrl.cli import main
+
+    code = main(args)
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+def test_a_crafted_policy_file_given_to_evaluate_is_refused_in_one_line(tmp_path, capsys):
     marker = tmp_path / "ran"
     path = _crafted(tmp_path / "policy.pt", marker, fmt="ks_torchrl-policy")
-    out = subprocess.run(CLI + ["evaluate", f"checkpoint={path}", "n=1"], capture_output=True, text=True,
-                         timeout=120, start_new_session=True)
-    lines = out.stderr.strip().splitlines()
-    assert out.returncode == 2 and len(lines) == 1, out.stderr
+    code, lines = _command(["evaluate", f"checkpoint={path}", "n=1"], capsys)
+    assert code == 2 and len(lines) == 1, lines
     assert "asks to run code when loaded" in lines[0] and "posix.system" in lines[0] and str(path) in lines[0]
     assert not marker.exists()
 
 
-def test_a_crafted_checkpoint_given_to_resume_is_refused_in_one_line(tmp_path):
+def test_a_crafted_checkpoint_given_to_resume_is_refused_in_one_line(tmp_path, capsys):
     marker = tmp_path / "ran"
     run = tmp_path / "smoke"
     (run / "checkpoints").mkdir(parents=True)
     _crafted(run / "checkpoints" / "latest.pt", marker)
-    out = subprocess.run(CLI + ["train", f"resume={run}"], capture_output=True, text=True, timeout=120,
-                         start_new_session=True)
-    lines = out.stderr.strip().splitlines()
-    assert out.returncode == 2 and len(lines) == 1, out.stderr
+    code, lines = _command(["train", f"resume={run}"], capsys)
+    assert code == 2 and len(lines) == 1, lines
     assert "asks to run code when loaded" in lines[0]
     assert not marker.exists()
 
@@ -112,16 +110,15 @@ def test_the_prioritized_sampler_round_trips_as_plain_data(tmp_path):
     assert other._sampler._max_priority == buf._sampler._max_priority
 
 
-def test_an_old_training_checkpoint_is_refused_with_the_command_and_converts(tmp_path):
+def test_an_old_training_checkpoint_is_refused_with_the_command_and_converts(tmp_path, capsys):
     buf = _prioritized_buffer()
     path = tmp_path / "latest.pt"
     torch.save({"format": TRAINING_FORMAT, "version": VERSION, "config": {}, "buffer": buf.state_dict(),
                 "frames": 50}, path)   # as written before: the segment trees pickled as objects
     with pytest.raises(CheckpointError, match=f"convert it once with: ks-torchrl convert {path}"):
         load_checked(path, TRAINING_FORMAT)
-    out = subprocess.run(CLI + ["convert", str(path), "--json"], capture_output=True, text=True, timeout=120,
-                         start_new_session=True)
-    assert out.returncode == 0, out.stderr
+    code, lines = _command(["convert", str(path)], capsys)
+    assert code == 0, lines
     assert (tmp_path / "latest.pt.before-convert").is_file()
     ckpt = load_checked(path, TRAINING_FORMAT)
     other = _prioritized_buffer(n=10)

@@ -99,7 +99,8 @@ def make_worker_env(cfg: DictConfig, batch: int, seed: int):
 
 def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None):
     """TorchRL's generic ``Collector``: over ``env`` in this process (``collector.num_workers = 0``),
-    or on ``collector.backend`` ("process": local processes, "ray": a Ray cluster) with W =
+    or on ``collector.backend`` ("process": local processes, started by ``collector.start_method``,
+    which this sets as the global ``multiprocessing`` start method; "ray": a Ray cluster) with W =
     ``num_workers`` workers, each with its own env of ``num_envs / W`` plants (seeds
     ``seed + 1 + i``) and a copy of ``policy``; the workers step in sync. After each update call
     ``collector.update_policy_weights_()``."""
@@ -109,6 +110,11 @@ def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None
         return Collector(env, policy, frames_per_batch=col.frames_per_batch, total_frames=total,
                          device=cfg.env.device, reset_at_each_iter=False)
     workers = col.num_workers
+    if col.backend == "process":
+        # TorchRL's workers take the global start method where one is set (spawn otherwise): set the recipe's
+        multiprocessing.set_start_method(col.start_method, force=True)
+        if col.start_method == "forkserver":   # each worker forks from a server that has imported these once
+            multiprocessing.set_forkserver_preload(["torch", "torchrl", "ks_torchrl.agents.ddpg"])
     make = [functools.partial(make_worker_env, cfg, batch=cfg.env.num_envs // workers, seed=cfg.seed + 1 + i)
             for i in range(workers)]
     options = ({"ray_init_config": dict(col.ray_init) or None, "remote_configs": {"num_cpus": col.ray_cpus_per_worker}}

@@ -165,6 +165,7 @@ class CollectorConfig:
     init_random_frames: int = 3200
     num_workers: int = 0                # >0: this many env workers on `backend` (OU noise only)
     backend: str = "process"            # for num_workers > 0: process (local) | ray
+    start_method: str = "spawn"         # of the process backend's workers: spawn (TorchRL's) | forkserver | fork
     ray_init: dict = field(default_factory=dict)   # ray.init arguments, e.g. {address: auto} for a cluster
     ray_cpus_per_worker: float = 1.0
     # with workers: a call into them (a batch, a weight sync) that takes longer than
@@ -307,6 +308,7 @@ def validate(cfg: DictConfig) -> None:
         if not torch.cuda.is_available():
             raise RecipeError(f"env.device={device!r} but CUDA is not available on this machine")
     choice("collector.backend", cfg.collector.backend, ("process", "ray"))
+    choice("collector.start_method", cfg.collector.start_method, ("spawn", "forkserver", "fork"))
     choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3", "apg", "distill"))
     if cfg.loss.algorithm == "distill":
         d = cfg.distill

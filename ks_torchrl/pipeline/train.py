@@ -226,6 +226,8 @@ class Trainer:
         self._log_memory("start")
         try:
             if watchdog is not None:
+                self.log(f"{watchdog.describe()}; stall limit max({cfg.collector.stall_floor_s:g} s, "
+                         f"{cfg.collector.stall_factor:g} x median batch time)")
                 watchdog.update_policy_weights_(self.explorer)   # workers start from the trainer's weights
             self._loop(watchdog.batches() if watchdog is not None else self._collect(collector), bar, watchdog)
         except CollectionStopped:   # a signal while the run waited for its workers: the last whole batch is kept

@@ -150,6 +150,15 @@ class CollectorWatchdog:
         self._pids = _ray_worker_pids(collector) if backend == "ray" else {}
 
     # -- what is watched ---------------------------------------------------------------------------
+    def describe(self) -> str:
+        """The watched workers in words, for the run's log."""
+        procs = self._procs()
+        if procs:
+            return f"collector workers: processes {', '.join(str(p.pid) for p in procs)}"
+        if self._pids:
+            return "collector workers: " + ", ".join(f"{name} (process {pid})" for name, pid in self._pids.items())
+        return "collector workers: none watched by process (Ray's errors and the stall limit only)"
+
     def _procs(self) -> list:
         return list(getattr(self.collector, "procs", ()) or ())
 

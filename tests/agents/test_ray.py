@@ -10,6 +10,7 @@ import pytest
 import torch
 
 ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.timeout(150)   # whole runs in processes of their own
 
 from ks_torchrl.agents.ddpg import make_actor_critic, make_collector, make_exploration  # noqa: E402
 from ks_torchrl.envs import make_env
