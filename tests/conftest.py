@@ -80,6 +80,13 @@ def pytest_configure(config):
             os.environ["KS_TORCHRL_CACHE"] = config._ks_cache.name
 
 
+def pytest_collection_modifyitems(config, items):
+    """The whole runs in processes of their own (the tests allowed more than the default timeout)
+    first: under ``--dist worksteal`` a long test started last would hold one core while the other
+    has finished."""
+    items.sort(key=lambda item: item.get_closest_marker("timeout") is None)
+
+
 _count = {"n": 0}
 
 

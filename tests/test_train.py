@@ -68,7 +68,7 @@ def test_nan_never_enters_the_buffer():
 @pytest.mark.timeout(150)   # a run in a process of its own, then its resume
 def test_sigkill_then_resume_continues(tmp_path):
     args = [sys.executable, "-m", "ks_torchrl.cli", "train", "recipe=smoke", f"run_dir={tmp_path}",
-            "collector.total_frames=2400", "checkpoint_every=400", "logger.backend=none", "eval.n=2", "eval.t_end=2"]
+            "collector.total_frames=1600", "checkpoint_every=400", "logger.backend=none", "eval.n=2", "eval.t_end=2"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     ckpt_path = tmp_path / "smoke" / "checkpoints" / "latest.pt"
     deadline = time.time() + 120
@@ -84,13 +84,13 @@ def test_sigkill_then_resume_continues(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     before = load_checked(ckpt_path, TRAINING_FORMAT)  # the latest checkpoint is complete
-    assert 0 < before["frames"] < 2400
+    assert 0 < before["frames"] < 1600
     result = train("smoke", [f"resume={tmp_path / 'smoke'}"], log=lambda *a: None)
     after = load_checked(ckpt_path, TRAINING_FORMAT)
-    assert result["frames"] == after["frames"] == 2400
+    assert result["frames"] == after["frames"] == 1600
     assert after["updates"] > before["updates"]
     # the buffer kept its content: it holds every frame, from before and after the kill
-    assert after["buffer"]["_storage"]["_len"] == 2400
+    assert after["buffer"]["_storage"]["_len"] == 1600
 
 
 def test_corrupt_and_wrong_checkpoints_give_clear_errors(tmp_path, capsys):

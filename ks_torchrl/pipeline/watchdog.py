@@ -131,7 +131,7 @@ class CollectorWatchdog:
         poll_s: how often the workers and the stop flag are looked at while a call is pending.
 
     Examples:
-        >>> class Workers:   # a stand-in for a collector whose every worker is gone
+        >>> class Workers:   # a stand-in for a collector, without worker processes
         ...     procs = []
         ...     def __iter__(self):
         ...         yield "batch"
@@ -195,8 +195,6 @@ class CollectorWatchdog:
                 break
             except FutureTimeout:
                 pass
-            except StopIteration:
-                raise
             except Exception as err:   # TorchRL's or Ray's own error for a dead worker
                 dead = self.dead_worker()
                 raise WorkerLost(dead or f"a collector worker died while {what} ({_first_line(err)})") from None
