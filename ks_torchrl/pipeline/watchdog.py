@@ -186,6 +186,9 @@ class CollectorWatchdog:
         :class:`WorkerLost` or :class:`CollectionStopped` (see the module's docstring)."""
         if self._closed:
             raise RuntimeError("the collector's watchdog is closed")
+        dead = self.dead_worker()   # one that died while the trainer was busy elsewhere (an update, a validation)
+        if dead:
+            raise WorkerLost(f"{dead} before {what}")
         limit = self.limit_s()
         t0 = time.monotonic()
         future = self._helper.submit(fn, *args)
@@ -234,24 +237,26 @@ class CollectorWatchdog:
         With every worker alive and running: TorchRL's ``shutdown`` (it closes the pipes, then
         terminates and kills what is left) on its own thread, for at most ``timeout_s``. Then, or
         at once after a death or with a stopped worker, SIGKILL of every worker still alive (a
-        stopped process ignores every other signal), and ``shutdown`` again for the collector's
-        own resources (Ray's actors), on its own thread, for at most ``timeout_s``."""
+        stopped process ignores every other signal); after a death or a stop, ``shutdown`` then
+        releases the collector's own resources (Ray's actors), on its own thread, for at most
+        ``timeout_s``."""
         if self._closed:
             return
         self._closed = True
         procs = self._procs()
         graceful = self.dead_worker() is None and not any(
             _stopped(pid) for pid in [p.pid for p in procs] + list(self._pids.values()))
-        if graceful and self._shutdown(timeout_s):
-            return
-        for proc in procs:
+        if graceful:
+            self._shutdown(timeout_s)
+        for proc in procs:   # whatever the shutdown left (or all of them after a death or with a stopped one)
             if proc.exitcode is None:
                 _kill(proc.pid)
                 proc.join(5.0)
         for pid in self._pids.values():
             if _alive(pid):
                 _kill(pid)
-        self._shutdown(timeout_s)
+        if not graceful:
+            self._shutdown(timeout_s)
 
     def _shutdown(self, timeout_s: float) -> bool:
         """TorchRL's ``shutdown`` on a daemon thread; whether it returned within ``timeout_s``."""
