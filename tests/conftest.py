@@ -28,6 +28,9 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
 TAG = "KS_TORCHRL_TEST"
 SUITE = "KS_TORCHRL_TEST_SUITE"
+#: multiprocessing's per-process helpers: one started during a test serves the test process for the
+#: rest of its life (it ends when that process does), so it is not a process the test left behind
+HELPERS = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
 
 
 def tagged(tag: str, prefix: bool = False) -> list:
@@ -46,6 +49,10 @@ def tagged(tag: str, prefix: bool = False) -> list:
                 continue
             with open(f"/proc/{entry}/cmdline", "rb") as fh:
                 cmd = fh.read().replace(b"\0", b" ").decode(errors="replace").strip()
+            with open(f"/proc/{entry}/stat") as fh:
+                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+            if ppid == os.getpid() and any(helper in cmd for helper in HELPERS):
+                continue   # this test process's own multiprocessing helper, started on first use: not the test's
             found.append((int(entry), os.getpgid(int(entry)), cmd[:200]))
         except (OSError, ProcessLookupError):   # gone meanwhile, or a zombie
             continue
