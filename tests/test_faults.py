@@ -149,16 +149,18 @@ def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_complete
     assert _resume(run)["frames"] == 1200
 
 
-def test_a_stopped_worker_does_not_make_the_run_deaf_to_sigterm(tmp_path, survivors):
+def test_a_stopped_worker_does_not_make_the_run_deaf_to_a_sigterm_of_its_process_group(tmp_path, survivors):
+    # SLURM and a terminal signal the whole process group: the running worker dies of it too, the
+    # stopped one (a frozen node) never answers again; the run still stops in one line with a checkpoint
     args = SMOKE + ["collector.total_frames=1200", *FORKED, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
-    os.kill(_workers(_wait_for(proc, "frames 4"))[1], signal.SIGSTOP)   # alive, but never answers again: a frozen node
+    os.kill(_workers(_wait_for(proc, "frames 4"))[1], signal.SIGSTOP)
     time.sleep(0.5)
-    proc.send_signal(signal.SIGTERM)
+    os.killpg(proc.pid, signal.SIGTERM)
     t0 = time.monotonic()
     code, _, err = _finish(proc)
     run = tmp_path / "smoke"
-    assert code == 128 + signal.SIGTERM, err[-3000:]
+    assert code == 128 + signal.SIGTERM, err[-3000:]   # a stop, not a lost worker
     assert time.monotonic() - t0 < 60
     last = err.strip().splitlines()[-1]
     assert "stopped by SIGTERM" in last and f"resume={run}" in last, last
@@ -213,10 +215,10 @@ def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
     assert _resume(run)["frames"] == 1600
 
 
-def test_resume_of_a_live_run_refuses_and_a_stale_lock_is_taken_over(tmp_path, capsys):
+def test_resume_of_a_live_run_refuses_and_after_a_sigkill_takes_over_the_lock_and_completes(tmp_path, capsys):
     from ks_torchrl.cli import main
 
-    args = SMOKE + ["collector.total_frames=400000", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    args = SMOKE + ["collector.total_frames=2400", "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     first = _start(["train", *args])
     _wait_for(first, "frames 4")
     run = tmp_path / "smoke"
@@ -225,14 +227,17 @@ def test_resume_of_a_live_run_refuses_and_a_stale_lock_is_taken_over(tmp_path, c
     assert len(lines) == 1 and f"in use by process {first.pid}" in lines[0], lines
     assert first.poll() is None   # the first run goes on, unharmed
     _wait_for(first, "checkpoint at")
-    first.send_signal(signal.SIGKILL)   # killed: its lock file stays behind, its flock is gone
+    first.send_signal(signal.SIGKILL)   # killed: no handler runs, its lock file stays behind, its flock is gone
     first.communicate(timeout=60)
     assert f"process {first.pid}" in (run / "run.lock").read_text()
-    third = _start(["train", f"resume={run}"])
-    lines = _wait_for(third, "frames ")
+    before = load_checked(run / "checkpoints" / "latest.pt", TRAINING_FORMAT)   # the latest checkpoint is complete
+    assert 0 < before["frames"] < 2400
+    lines = []
+    result = _resume(run, lines)
     assert any("took over the lock" in line and str(first.pid) in line for line in lines), lines
-    third.send_signal(signal.SIGTERM)
-    assert _finish(third)[0] == 128 + signal.SIGTERM
+    after = load_checked(run / "checkpoints" / "latest.pt", TRAINING_FORMAT)
+    assert result["frames"] == after["frames"] == 2400 and after["updates"] > before["updates"]
+    assert after["buffer"]["_storage"]["_len"] == 2400   # every frame, from before and after the kill
 
 
 def test_non_finite_apg_steps_are_skipped_and_counted(monkeypatch, tmp_path):
@@ -286,18 +291,6 @@ def test_resident_memory_is_logged_at_the_start_and_at_each_checkpoint(tmp_path)
     memory = result["resident_memory_mb"]
     assert len(memory) >= 3 and memory[0][0] == 0 and all(rss > 50 for _, rss in memory)
     assert sum("resident memory" in line for line in lines) == len(memory)
-
-
-def test_a_signal_that_also_ends_the_workers_is_a_stop_not_a_lost_worker(tmp_path):
-    # SLURM and a terminal signal the whole process group: the workers die of it too
-    args = SMOKE + ["collector.total_frames=1200", *FORKED, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
-    proc = _start(["train", *args])
-    _wait_for(proc, "frames 4")
-    os.killpg(proc.pid, signal.SIGTERM)
-    code, _, err = _finish(proc)
-    assert code == 128 + signal.SIGTERM, err[-3000:]
-    assert "stopped by SIGTERM" in err.strip().splitlines()[-1]
-    assert 0 < _counters(tmp_path / "smoke")["frames"] < 1200
 
 
 def test_old_shipped_policy_names_still_load():

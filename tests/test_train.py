@@ -1,10 +1,5 @@
-"""The smoke recipe end to end, checkpoints, SIGKILL and resume, bad checkpoints."""
+"""The smoke recipe end to end, checkpoints, bad checkpoints (SIGKILL and resume: tests/test_faults.py)."""
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import pytest
 import torch
@@ -63,34 +58,6 @@ def test_nan_never_enters_the_buffer():
     batch = TensorDict({"observation": torch.zeros(4, 4), "next": {"reward": torch.tensor([[0.0], [float("nan")], [0.0], [0.0]])}}, [4])
     with pytest.raises(FloatingPointError, match="next.*reward|reward"):
         check_finite(batch)
-
-
-@pytest.mark.timeout(150)   # a run in a process of its own, then its resume
-def test_sigkill_then_resume_continues(tmp_path):
-    args = [sys.executable, "-m", "ks_torchrl.cli", "train", "recipe=smoke", f"run_dir={tmp_path}",
-            "collector.total_frames=1600", "checkpoint_every=400", "logger.backend=none", "eval.n=2", "eval.t_end=2"]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    ckpt_path = tmp_path / "smoke" / "checkpoints" / "latest.pt"
-    deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None:
-        if ckpt_path.exists() and ckpt_path.stat().st_size > 0:
-            try:
-                if load_checked(ckpt_path, TRAINING_FORMAT)["frames"] >= 400:
-                    break
-            except CheckpointError:
-                pass  # being written: the rename is atomic, so this means "not yet"
-        time.sleep(0.2)
-    assert proc.poll() is None, "training finished before it could be killed; make the run longer"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    before = load_checked(ckpt_path, TRAINING_FORMAT)  # the latest checkpoint is complete
-    assert 0 < before["frames"] < 1600
-    result = train("smoke", [f"resume={tmp_path / 'smoke'}"], log=lambda *a: None)
-    after = load_checked(ckpt_path, TRAINING_FORMAT)
-    assert result["frames"] == after["frames"] == 1600
-    assert after["updates"] > before["updates"]
-    # the buffer kept its content: it holds every frame, from before and after the kill
-    assert after["buffer"]["_storage"]["_len"] == 1600
 
 
 def test_corrupt_and_wrong_checkpoints_give_clear_errors(tmp_path, capsys):
