@@ -297,10 +297,11 @@ def convert_checkpoint(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
-    obj = _read(path, _old_format_globals()) if _is_old_format(_unsafe_globals(path)) else _read(path)
+    names = _unsafe_globals(path)
+    obj = _read(path, _old_format_globals()) if _is_old_format(names) else _read(path)
     if not isinstance(obj, dict) or obj.get("format") not in (TRAINING_FORMAT, POLICY_FORMAT):
         raise CheckpointError(f"{path} is not a ks_torchrl checkpoint")
-    if not isinstance(obj.get("buffer"), dict) or not _unsafe_globals(path):
+    if not isinstance(obj.get("buffer"), dict) or not names:
         return {"path": str(path), "converted": False, "kept": None}
     obj["buffer"] = plain_buffer_state(obj["buffer"])
     kept = path.with_name(path.name + ".before-convert")

@@ -153,10 +153,6 @@ class Trainer:
         self.log(f"{when} at {self.frames} frames: resident memory {rss:.0f} MB")
         self.log_scalars({"resident_memory_mb": rss})
 
-    def _collect(self, collector):
-        """The direct collector's batches (its env steps in this process, so nothing can hang)."""
-        yield from collector
-
     def _watch(self, collector) -> CollectorWatchdog:
         """The watchdog over a worker collector (:mod:`ks_torchrl.pipeline.watchdog`)."""
         col = self.cfg.collector
@@ -229,7 +225,8 @@ class Trainer:
                 self.log(f"{watchdog.describe()}; stall limit max({cfg.collector.stall_floor_s:g} s, "
                          f"{cfg.collector.stall_factor:g} x median batch time)")
                 watchdog.update_policy_weights_(self.explorer)   # workers start from the trainer's weights
-            self._loop(watchdog.batches() if watchdog is not None else self._collect(collector), bar, watchdog)
+            # without workers the env steps in this process: nothing there can hang
+            self._loop(watchdog.batches() if watchdog is not None else collector, bar, watchdog)
         except CollectionStopped:   # a signal while the run waited for its workers: the last whole batch is kept
             raise self._stopped(self.save_checkpoint(), " while collecting") from None
         except WorkerLost as err:   # the trainer's state is that of the last whole batch: keep it

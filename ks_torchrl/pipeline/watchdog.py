@@ -86,21 +86,32 @@ class _Helper:
                 future.set_exception(err)
 
 
-def _alive(pid: int) -> bool:
-    """A process that exists and is not a zombie (a worker of another parent, e.g. a Ray actor)."""
+def _state(pid: int) -> str | None:
+    """The state letter of ``/proc/<pid>/stat`` (R, S, T, Z, ...), ``None`` for no such process, ``"?"``
+    where there is no ``/proc`` but the process exists."""
     try:
         with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+            return fh.read().rsplit(")", 1)[1].split()[0]
     except FileNotFoundError:
-        return False
+        return None
     except OSError:   # no /proc: existence only
         try:
             os.kill(pid, 0)
         except ProcessLookupError:
-            return False
+            return None
         except PermissionError:
-            return True
-        return True
+            pass
+        return "?"
+
+
+def _alive(pid: int) -> bool:
+    """A process that exists and is not a zombie (a worker of another parent, e.g. a Ray actor)."""
+    return _state(pid) not in (None, "Z", "X")
+
+
+def _stopped(pid: int) -> bool:
+    """A process stopped by a signal (SIGSTOP, SIGTSTP) or a tracer."""
+    return _state(pid) in ("T", "t")
 
 
 def _ray_worker_pids(collector) -> dict:
@@ -272,15 +283,6 @@ class CollectorWatchdog:
 
         threading.Thread(target=shutdown, name="ks_torchrl-collector-shutdown", daemon=True).start()
         return done.wait(timeout_s + 2.0)
-
-
-def _stopped(pid: int) -> bool:
-    """A process stopped by a signal (SIGSTOP, SIGTSTP) or a tracer."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] in ("T", "t")
-    except OSError:
-        return False
 
 
 def _kill(pid: int) -> None:
