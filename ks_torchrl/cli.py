@@ -510,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_lyapunov)
 
     p = sub.add_parser("bench", help="throughput measurements")
-    p.add_argument("suite", nargs="?", default="all", help="solver | env | train | scaling | all")
+    p.add_argument("suite", nargs="?", default="all", help="solver | gradient | env | train | scaling | all")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

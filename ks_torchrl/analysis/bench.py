@@ -12,11 +12,14 @@ import numpy as np
 import torch
 
 from ..agents.ddpg import make_actor_critic, make_collector, make_exploration
+from ..agents.networks import make_actor_net
 from ..envs import KuramotoSivashinskyEnv
 from ..envs.make import make_env
 from ..pipeline.config import load_config
 from ..pipeline.train import Trainer
-from ..solver import ks_solver
+from ..plant import Plant, closed_loop
+from ..solver import GaussianActuators, PointSensors, ks_solver
+from . import peers
 
 
 def _best_rate(fn, units_per_call: float, min_time: float = 0.4, repeats: int = 3) -> float:
@@ -96,7 +99,84 @@ def solver_throughput(batches=(1, 16, 256, 4096), dtypes=("float64", "float32"),
                     rows.append({"batch": batch, "dtype": dtype_name, "device": device, "scheme": scheme,
                                  "backend": backend, "compile": compiled, "steps_per_s": rate,
                                  "baseline_steps_per_s": baseline, "speedup_vs_numpy": rate / baseline})
+    if "float64" in dtypes and "cpu" in devices:
+        for r in peer_solver_rows(batches):
+            rows.append({**r, "baseline_steps_per_s": baseline, "speedup_vs_numpy": r["steps_per_s"] / baseline})
     return rows
+
+
+def peer_solver_rows(batches=(1, 16, 256, 4096)) -> list[dict]:
+    """exponax's solver rows beside the project's, where it is importable (``pip install .[peers]``)."""
+    if not peers.available():
+        return []
+    return [{"batch": r["batch"], "dtype": "float64", "device": "cpu", "scheme": "etdrk2", "backend": peers.PEER,
+             "compile": True, "steps_per_s": r["steps_per_s"]} for r in peers.solver_rows(batches)]
+
+
+#: The configurations of ``bench gradient``: the solver's options, by name.
+GRADIENT_CONFIGS = {
+    "fft+autograd": {"backend": "fft", "gradient": "autograd"},
+    "fft+adjoint": {"backend": "fft", "gradient": "adjoint"},
+    "dense+adjoint, compiled": {"backend": "dense", "compile": True, "gradient": "adjoint", "compile_gradient": True},
+}
+
+
+def gradient_throughput(batches=(1, 16, 64, 128, 256), modes=("actions", "policy"), configs=None,
+                        control_steps: int = 80, recipe: str = "E1", dtype: str = "float64") -> list[dict]:
+    """Forward and forward+backward solver-steps/s (``B x K x control_interval / s``) through
+    :func:`~ks_torchrl.plant.closed_loop`: ``K = control_steps`` control steps of the KS plant
+    (L = 22, N = 64, dt = 0.05, 5 solver steps each, 4 actuators), loss the mean log RMS
+    distance to a target over the control steps, differentiated with respect to the actions
+    ``(B, K, 4)`` (``mode="actions"``) or to the weights of ``recipe``'s actor in the loop
+    (``mode="policy"``). Beside them, where exponax is importable, the same actions workload
+    under ``jax.grad`` (:func:`~ks_torchrl.analysis.peers.gradient_rows`), in the same run.
+    """
+    cfg = load_config(recipe)
+    configs = configs or GRADIENT_CONFIGS
+    torch_dtype = getattr(torch, dtype)
+    rows = []
+    for name, options in configs.items():
+        solver = ks_solver(dtype=torch_dtype, **options)
+        plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid),
+                      target=torch.zeros(64, dtype=torch_dtype))
+        frames = cfg.env.frame_stack
+        actor = make_actor_net(plant.n_sensors * frames, plant.n_actuators, tuple(cfg.network.actor_hidden),
+                               tuple(cfg.network.actor_activations), plant.action_bound)
+        for mode in modes:
+            for batch in batches:
+                gen = torch.Generator().manual_seed(batch)
+                v0 = 0.5 * torch.randn(batch, 64, dtype=torch_dtype, generator=gen)
+                v0 = v0 - v0.mean(-1, keepdim=True)
+                actions = (0.3 * torch.randn(batch, control_steps, 4, dtype=torch_dtype, generator=gen)).requires_grad_()
+                loop = ({"actions": actions} if mode == "actions" else {"policy": actor, "frames": frames})
+
+                def fwd():
+                    closed_loop(plant, v0, control_steps, **loop)
+
+                def fwd_bwd():
+                    d = closed_loop(plant, v0, control_steps, grad=True, **loop).distances[:, 1:]
+                    d.log().mean().backward()
+
+                units = batch * control_steps * plant.control_interval
+                rows.append({"batch": batch, "backend": name, "dtype": dtype, "mode": mode,
+                             "fwd_steps_per_s": _best_rate(fwd, units, min_time=0.3),
+                             "fwd_bwd_steps_per_s": _best_rate(fwd_bwd, units, min_time=0.3)})
+    if peers.available() and "actions" in modes and dtype == "float64":
+        for r in peers.gradient_rows(batches, control_steps):
+            rows.append({"batch": r["batch"], "backend": peers.PEER, "dtype": dtype, "mode": "actions",
+                         "fwd_steps_per_s": r["fwd_steps_per_s"], "fwd_bwd_steps_per_s": r["fwd_bwd_steps_per_s"]})
+    peer = {r["batch"]: r for r in rows if r["backend"] == peers.PEER}
+    for r in rows:
+        p = peer.get(r["batch"]) if r["mode"] == "actions" else None
+        r["fwd_bwd_vs_peer"] = r["fwd_bwd_steps_per_s"] / p["fwd_bwd_steps_per_s"] if p else None
+    return rows
+
+
+def format_gradient(rows: list[dict]) -> str:
+    return table([{**r, "vs": "-" if r["fwd_bwd_vs_peer"] is None else f"{r['fwd_bwd_vs_peer']:.2f}x"} for r in rows],
+                 [("mode", "mode", ""), ("backend", "backend", ""), ("batch", "batch", "d"),
+                  ("fwd steps/s", "fwd_steps_per_s", ".3e"), ("fwd+bwd steps/s", "fwd_bwd_steps_per_s", ".3e"),
+                  ("fwd+bwd / exponax", "vs", "")])
 
 
 def table(rows: list[dict], columns) -> str:
@@ -121,7 +201,7 @@ def format_solver(rows: list[dict]) -> str:
                         ("ratio", "speedup_vs_numpy", ".1f")])
 
 
-SUITES = {"solver": (solver_throughput, format_solver)}
+SUITES = {"solver": (solver_throughput, format_solver), "gradient": (gradient_throughput, format_gradient)}
 
 
 def env_throughput(batches=(1, 16, 256), n_steps: int = 50, include_state=(False, True)) -> list[dict]:

@@ -87,6 +87,12 @@ class Plant:
         forcing = self.actuators.forcing(action.to(self.solver.dtype))
         return self.solver.advance(state, self.control_interval, forcing)
 
+    def rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """States ``(B, K + 1, N)``, the start first, under the amplitudes ``actions``
+        ``(B, K, n_actuators)``: :meth:`step` ``K`` times (one graph node when differentiated)."""
+        forcing = self.actuators.forcing(actions.to(self.solver.dtype))
+        return self.solver.advance_sequence(state, self.control_interval, forcing)
+
     def observe(self, state: torch.Tensor) -> torch.Tensor:
         """Sensor readings ``(*batch, n_sensors)`` in the solver's dtype."""
         return self.sensors(state)
@@ -141,25 +147,27 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
                          f"{plant.n_actuators}), got {tuple(actions.shape)}")
     frames = max(1, int(frames))
     with torch.set_grad_enabled(grad):
+        if policy is None:   # an open loop: the whole sequence at once, then the readings
+            applied = actions[:, :steps]
+            states = plant.rollout(state, applied)
+            return Trajectory(states=states, observations=plant.observe(states),
+                              distances=plant.distance(states)[..., 0], actions=applied)
         v = state
         reading = plant.observe(v)
-        states, readings, distances, applied = [v], [reading], [plant.distance(v)[..., 0]], []
+        states, readings, applied = [v], [reading], []
         history = [reading.float()] * frames
         for k in range(steps):
-            if policy is None:
-                a = actions[:, k]
-            else:
-                x = v.float() if policy_input == "state" else torch.cat(history[-frames:], dim=-1)
-                a = policy(x).clamp(-plant.action_bound, plant.action_bound)
+            x = v.float() if policy_input == "state" else torch.cat(history[-frames:], dim=-1)
+            a = policy(x).clamp(-plant.action_bound, plant.action_bound)
             v = plant.step(v, a)
             reading = plant.observe(v)
             states.append(v)
             readings.append(reading)
-            distances.append(plant.distance(v)[..., 0])
             applied.append(a)
             history.append(reading.float())
-        return Trajectory(states=torch.stack(states, 1), observations=torch.stack(readings, 1),
-                          distances=torch.stack(distances, 1), actions=torch.stack(applied, 1))
+        states = torch.stack(states, 1)
+        return Trajectory(states=states, observations=torch.stack(readings, 1),
+                          distances=plant.distance(states)[..., 0], actions=torch.stack(applied, 1))
 
 
 __all__ = ["Plant", "Trajectory", "closed_loop"]

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 
+from .adjoint import AdjointRunner, DenseAdvance, DenseRollout
 from .grid import SpectralGrid
 from .pde import KuramotoSivashinsky, SemilinearPDE
 from .schemes import SCHEMES, Scheme
@@ -49,11 +50,14 @@ class SpectralSolver:
     def __init__(self, pde: SemilinearPDE | None = None, L: float = 22.0, N: int = 64,
                  dt: float = 0.05, scheme: str | Scheme = "sirk3", dealias: bool = False,
                  conserve_mean: bool = True, dtype=torch.float64, device=None, backend: str = "fft",
-                 compile: bool = False, compile_steps: int = 20):
+                 compile: bool = False, compile_steps: int = 20, gradient: str = "adjoint",
+                 compile_gradient: bool = False):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {list(BACKENDS)}")
+        if gradient not in GRADIENTS:
+            raise ValueError(f"unknown gradient {gradient!r}; valid: {list(GRADIENTS)}")
         if not (isinstance(compile_steps, int) and compile_steps >= 1):
             raise ValueError(f"compile_steps must be a positive integer, got {compile_steps!r}")
         if isinstance(scheme, str):
@@ -83,6 +87,9 @@ class SpectralSolver:
                              f"got backend={backend!r}")
         self._dense = _DensePlan(self) if backend == "dense" else None
         self._compiled_block = None
+        self.gradient = gradient
+        self.compile_gradient = bool(compile_gradient)
+        self._adjoint = None
 
     # -- forcing ---------------------------------------------------------------------------
     def _forcing_hat(self, g):
@@ -133,7 +140,14 @@ class SpectralSolver:
         """``n_steps`` steps with ``g`` held; one ``rfft`` in, one ``irfft`` out (``backend="fft"``),
         or matrix products only (``backend="dense"``)."""
         self._check_state(v)
+        if self.gradient == "adjoint" and torch.is_grad_enabled() and (
+                v.requires_grad or (isinstance(g, torch.Tensor) and g.requires_grad)):
+            return self._advance_adjoint(v.to(self.dtype), int(n_steps), g)
         if self._dense is not None:
+            if torch.is_grad_enabled() and not v.requires_grad and not (
+                    isinstance(g, torch.Tensor) and g.requires_grad):
+                with torch.no_grad():   # one compiled graph for inference, whatever the caller's grad mode
+                    return self._advance_dense(v.to(self.dtype), int(n_steps), g)
             return self._advance_dense(v.to(self.dtype), int(n_steps), g)
         forcing_terms = self._forcing_terms(g)
         x_hat = torch.fft.rfft(v.to(self.dtype), dim=-1)
@@ -142,17 +156,44 @@ class SpectralSolver:
         return torch.fft.irfft(x_hat, n=self.grid.N, dim=-1)
 
     def _advance_dense(self, v, n_steps: int, g):
-        threads = torch.get_num_threads()
-        # a few plants: one CPU thread (the kernels and GEMMs are too small to share; measured
-        # 1.1-1.5x faster at batch 1-16 than two threads)
-        single = self.device.type == "cpu" and threads > 1 and v.numel() <= SINGLE_THREAD_ROWS * self.grid.N
-        if single:
-            torch.set_num_threads(1)
-        try:
+        with self._threads_for(v):
             return self._advance_dense_steps(v, n_steps, g)
-        finally:
-            if single:
-                torch.set_num_threads(threads)
+
+    def _threads_for(self, v):
+        """A few plants: one CPU thread (the kernels and GEMMs are too small to share; measured
+        1.1-1.5x faster at batch 1-16 than two threads)."""
+        single = self.device.type == "cpu" and v.numel() <= SINGLE_THREAD_ROWS * self.grid.N
+        return _Threads(1 if single else None)
+
+    def _runner(self) -> "_ThreadedRunner":
+        if self._adjoint is None:
+            self._adjoint = _ThreadedRunner(AdjointRunner(self._dense or _DensePlan(self), self.compile_gradient),
+                                            self)
+        return self._adjoint
+
+    def _advance_adjoint(self, v, n_steps: int, g):
+        """``advance`` as one :class:`~ks_torchrl.solver.adjoint.DenseAdvance` node: the dense
+        plan forward, its hand-written adjoint backward (``gradient="adjoint"``)."""
+        if g is not None:
+            g = torch.as_tensor(g, device=self.device).to(self.dtype)
+        return DenseAdvance.apply(v, g, self._runner(), n_steps)
+
+    def advance_sequence(self, v: torch.Tensor, n_steps: int, g: torch.Tensor) -> torch.Tensor:
+        """States ``(B, K + 1, N)``, the start first, from ``v`` ``(B, N)`` under the forcings ``g``
+        ``(B, K, N)``, each held for ``n_steps`` steps: ``K`` calls of :meth:`advance`.
+
+        With gradients (``gradient="adjoint"``) the whole sequence is one
+        :class:`~ks_torchrl.solver.adjoint.DenseRollout` node."""
+        self._check_state(v)
+        if g.dim() != 3 or g.shape[0] != v.shape[0] or g.shape[-1] != self.grid.N:
+            raise ValueError(f"forcings must have shape ({v.shape[0]}, K, {self.grid.N}), got {tuple(g.shape)}")
+        v, g = v.to(self.dtype), g.to(self.dtype)
+        if self.gradient == "adjoint" and torch.is_grad_enabled() and (v.requires_grad or g.requires_grad):
+            return DenseRollout.apply(v, g, self._runner(), int(n_steps))
+        states = [v]
+        for k in range(g.shape[1]):
+            states.append(self.advance(states[-1], n_steps, g[:, k]))
+        return torch.stack(states, 1)
 
     def _advance_dense_steps(self, v, n_steps: int, g):
         forcing = self._dense.forcing_terms(g, v)
@@ -246,6 +287,7 @@ class _DensePlan:
 
         stages = solver.plan.stages
         self.pointwise = solver.pde.pointwise
+        self.pointwise_derivative = solver.pde.pointwise_derivative
         self.dtype = dtype
         xs = [matrix(st.x_coef) for st in stages if st.x_coef is not None]
         self.x_all = torch.cat(xs, dim=1) if xs else None           # (N, N * stages with x)
@@ -255,6 +297,14 @@ class _DensePlan:
         if solver.conserve_mean:
             mean_free[0] = 0.0
         self.g_mats = [None if st.g_coef is None else matrix(st.g_coef * mean_free) for st in stages]
+        # the adjoint sweep's matrices: transposes, contiguous
+        self.adjoint_layout = tuple((has_x, sources, m is not None)
+                                    for (has_x, sources), m in zip(self.layout, self.g_mats))
+        gs = [m for m in self.g_mats if m is not None]
+        self.g_all = torch.cat(gs, dim=1) if gs else None            # (N, N * stages with g)
+        self.x_all_t = None if self.x_all is None else self.x_all.T.contiguous()
+        self.f_mats_t = tuple(tuple(m.T.contiguous() for m in mats) for mats in self.f_mats)
+        self.g_all_t = None if self.g_all is None else self.g_all.T.contiguous()
 
     def forcing_terms(self, g, v):
         """Per stage, the forcing's contribution ``g G_i`` (constant over the steps of a call)."""
@@ -294,7 +344,42 @@ def dense_steps(v, x_all, f_mats, forcing, layout, pointwise, n_steps: int):
     return v
 
 
+class _Threads:
+    """Run a block on ``n`` CPU threads (``None``: as set), then restore the count."""
+
+    def __init__(self, n):
+        self.n, self.before = n, None
+
+    def __enter__(self):
+        if self.n is not None and torch.get_num_threads() != self.n:
+            self.before = torch.get_num_threads()
+            torch.set_num_threads(self.n)
+
+    def __exit__(self, *exc):
+        if self.before is not None:
+            torch.set_num_threads(self.before)
+
+
+class _ThreadedRunner:
+    """An :class:`~ks_torchrl.solver.adjoint.AdjointRunner` whose sweeps run on the solver's
+    thread count for their batch."""
+
+    def __init__(self, runner: AdjointRunner, solver: "SpectralSolver"):
+        self.runner, self.solver = runner, solver
+
+    def forward(self, v, g, n_steps):
+        with self.solver._threads_for(v):
+            return self.runner.forward(v, g, n_steps)
+
+    def backward(self, grad_out, saved, n_steps, want_forcing):
+        with self.solver._threads_for(grad_out):
+            return self.runner.backward(grad_out, saved, n_steps, want_forcing)
+
+
 BACKENDS = ("fft", "dense")
+#: How gradients through ``advance`` are formed: the hand-written adjoint sweep, or autograd
+#: through every operation of the backend.
+GRADIENTS = ("adjoint", "autograd")
 #: Up to this many plants the compiled dense path runs on one CPU thread.
 SINGLE_THREAD_ROWS = 64
 

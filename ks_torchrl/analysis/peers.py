@@ -1,0 +1,115 @@
+"""The same workloads under exponax (JAX), for ``ks-torchrl bench`` to print beside the project's.
+
+Optional: needs ``pip install .[peers]`` (exponax, JAX). Nothing here imports torch, so the
+functions can also run in an environment of their own. Each workload is the one the project's
+bench measures, written as exponax's users write it: the ETDRK2 stepper of the conservative
+Kuramoto-Sivashinsky equation (L = 22, N = 64, dt = 0.05, float64) under ``jax.jit``, ``vmap``
+over the batch and ``lax.scan`` over the steps, with the actuators' forcing added after each
+step (as the project's schemes add it inside the stages, at the same cost).
+"""
+from __future__ import annotations
+
+import time
+
+#: The peer's name and version as the rows report them.
+PEER = "exponax"
+
+
+def available() -> bool:
+    """Whether exponax (and JAX) can be imported here."""
+    try:
+        import exponax  # noqa: F401
+        import jax  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _setup():
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import exponax as ex
+    import jax.numpy as jnp
+    stepper = ex.stepper.KuramotoSivashinskyConservative(1, 22.0, 64, 0.05, order=2)
+    x = jnp.arange(64) * 22.0 / 64
+    centres = jnp.array([0.0, 5.5, 11.0, 16.5])
+    d = jnp.remainder(x[None, :] - centres[:, None] + 11.0, 22.0) - 11.0
+    shapes = (2 * jnp.pi * 0.4) ** -0.5 * jnp.exp(-d**2 / (2 * 0.4**2))
+    return jax, jnp, ex, stepper, shapes
+
+
+def _best_rate(fn, units: float, min_time: float = 0.3, repeats: int = 3) -> float:
+    fn()
+    calls = 1
+    while True:
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        elapsed = time.perf_counter() - t0
+        if elapsed >= min_time / repeats or calls > 1 << 16:
+            break
+        calls *= 2
+    best = elapsed
+    for _ in range(repeats - 1):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, time.perf_counter() - t0)
+    return units * calls / best
+
+
+def solver_rows(batches=(1, 16, 256, 4096), n_steps: int = 20) -> list[dict]:
+    """Solver-steps/s (batch x steps / s) of ``n_steps`` steps with a held forcing."""
+    jax, jnp, ex, stepper, _ = _setup()
+    rows = []
+    for batch in batches:
+        key = jax.random.PRNGKey(0)
+        u = 0.1 * jax.random.normal(key, (batch, 1, 64))
+        g = 0.1 * jax.random.normal(jax.random.PRNGKey(1), (batch, 1, 64))
+
+        @jax.jit
+        def run(u, g):
+            def body(u, _):
+                return jax.vmap(stepper)(u) + 0.05 * g, None
+            return jax.lax.scan(body, u, None, length=n_steps)[0]
+
+        rate = _best_rate(lambda: run(u, g).block_until_ready(), batch * n_steps)
+        rows.append({"batch": batch, "peer": PEER, "steps_per_s": rate})
+    return rows
+
+
+def gradient_rows(batches=(1, 16, 64, 128, 256), control_steps: int = 80, interval: int = 5) -> list[dict]:
+    """Forward and forward+backward solver-steps/s of the gradient workload of ``bench gradient``:
+    the mean log RMS distance to a target over ``control_steps`` held actions of ``interval``
+    steps each, differentiated with respect to the actions ``(B, K, 4)`` by ``jax.grad``."""
+    jax, jnp, ex, stepper, shapes = _setup()
+    target = jnp.zeros((1, 64))
+    rows = []
+    for batch in batches:
+        u0 = 0.5 * jax.random.normal(jax.random.PRNGKey(0), (batch, 1, 64))
+        u0 = u0 - u0.mean(-1, keepdims=True)
+        actions = 0.3 * jax.random.normal(jax.random.PRNGKey(1), (batch, control_steps, 4))
+
+        def loss(actions):
+            def control(u, a):
+                g = (a @ shapes)[:, None, :]
+
+                def step(u, _):
+                    return jax.vmap(stepper)(u) + 0.05 * g, None
+                u = jax.lax.scan(step, u, None, length=interval)[0]
+                d = jnp.sqrt(jnp.mean((u - target) ** 2, axis=(-2, -1)))
+                return u, jnp.log(d)
+            _, logd = jax.lax.scan(control, u0, jnp.swapaxes(actions, 0, 1))
+            return logd.mean()
+
+        fwd, grad = jax.jit(loss), jax.jit(jax.grad(loss))
+        units = batch * control_steps * interval
+        rows.append({"batch": batch, "peer": PEER, "mode": "actions",
+                     "fwd_steps_per_s": _best_rate(lambda: fwd(actions).block_until_ready(), units),
+                     "fwd_bwd_steps_per_s": _best_rate(lambda: grad(actions).block_until_ready(), units)})
+    return rows
+
+
+if __name__ == "__main__":   # python -m ks_torchrl.analysis.peers (in an environment with exponax)
+    import json
+    print(json.dumps({"solver": solver_rows(), "gradient": gradient_rows()}, indent=1))
