@@ -6,6 +6,7 @@ env:
   target: E2
   num_envs: 4
   horizon: 20
+  compile_gradient: false   # its APG runs are shorter than the compilation
 network:
   actor_hidden: [16, 16]
   critic_hidden: [32, 32]

@@ -69,7 +69,7 @@ class BurgersEnv(SpectralPDEEnv):
                  actuator_normalisation: str = "std", action_bound: float = 0.5,
                  divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
                  out_of_range: str = "clip", include_state: bool = True, solver_backend: str = "fft",
-                 compile_solver: bool = False):
+                 compile_solver: bool = False, compile_gradient: bool = False):
         if target not in TARGETS:
             raise ValueError(f"unknown target {target!r}; valid targets: {', '.join(TARGETS)}")
         if isinstance(reward, str):
@@ -77,7 +77,8 @@ class BurgersEnv(SpectralPDEEnv):
                 raise ValueError(f"unknown reward {reward!r}; valid: {sorted(REWARDS)} or a callable")
             reward = REWARDS[reward]()
         solver = burgers_solver(L=L, N=N, dt=dt, viscosity=viscosity, reaction=reaction, scheme=scheme,
-                                dtype=dtype, device=device, backend=solver_backend, compile=compile_solver)
+                                dtype=dtype, device=device, backend=solver_backend, compile=compile_solver,
+                                compile_gradient=compile_gradient)
         if isinstance(initial, str):
             if initial != "settled":
                 raise ValueError(f"unknown initial condition {initial!r}; valid: 'settled', a state tensor "

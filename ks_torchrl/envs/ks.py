@@ -55,8 +55,9 @@ class KuramotoSivashinskyEnv(SpectralPDEEnv):
     5 time units). Recipes change it with ``control_interval``.
 
     **Solver.** ``solver_backend="dense"`` steps with dense matrices instead of FFTs and
-    ``compile_solver=True`` compiles blocks of steps (a CUDA graph on CUDA); see
-    :class:`~ks_torchrl.solver.SpectralSolver`.
+    ``compile_solver=True`` compiles blocks of steps (a CUDA graph on CUDA);
+    ``compile_gradient=True`` compiles the adjoint sweeps that the model-based stages
+    differentiate the plant with; see :class:`~ks_torchrl.solver.SpectralSolver`.
 
     **Reward.** ``reward="distance"`` (default): :math:`r = -d`, :math:`d = \|v - v_T\|_2 / \sqrt N`
     the RMS distance over the grid; ``"squared_distance"``: :math:`-d^2`; or any callable
@@ -78,13 +79,13 @@ class KuramotoSivashinskyEnv(SpectralPDEEnv):
                  actuator_normalisation: str = "std", sensor_positions=None, action_bound: float = 0.5,
                  divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
                  out_of_range: str = "clip", dealias: bool = False, include_state: bool = True,
-                 solver_backend: str = "fft", compile_solver: bool = False):
+                 solver_backend: str = "fft", compile_solver: bool = False, compile_gradient: bool = False):
         if isinstance(reward, str):
             if reward not in REWARDS:
                 raise ValueError(f"unknown reward {reward!r}; valid: {sorted(REWARDS)} or a callable")
             reward = REWARDS[reward]()
         solver = ks_solver(L=L, N=N, dt=dt, scheme=scheme, dtype=dtype, device=device, dealias=dealias,
-                           backend=solver_backend, compile=compile_solver)
+                           backend=solver_backend, compile=compile_solver, compile_gradient=compile_gradient)
         self.target_name = target if isinstance(target, str) else None
         plant = Plant(solver, GaussianActuators(solver.grid, actuator_positions, actuator_sigma, actuator_normalisation),
                       PointSensors(solver.grid, sensor_positions), resolve_target(target, L, N),

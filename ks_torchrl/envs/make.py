@@ -44,7 +44,8 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
                          or cfg.network.actor_key == "state")
     # solver options reach the env only when set, so registered envs without them keep working
-    solver_options = {k: env_cfg[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False))
+    solver_options = {k: env_cfg[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False),
+                                                            ("compile_gradient", False))
                       if env_cfg[k] != default}
     base = system.env_class(
         target=env_cfg.target, batch_size=(batch or env_cfg.num_envs,), device=env_cfg.device, scheme=env_cfg.scheme,

@@ -58,6 +58,7 @@ class EnvConfig:
     scheme: str = "sirk3"
     solver_backend: str = "fft"         # fft | dense (dense matrices: faster at small batches, N = 64)
     compile_solver: bool = False        # torch.compile blocks of solver steps (CUDA graphs on CUDA)
+    compile_gradient: bool = True       # torch.compile the adjoint sweeps of the model-based stages (APG, optimiser, MPC)
     dtype: str = "float64"
     device: str = "cpu"
     sensor_noise: float = 0.0

@@ -33,6 +33,15 @@ class SpectralSolver:
     ``torch.compile`` (the C++ wrapper on CPU, a CUDA graph on CUDA); the first call of each
     batch shape pays the compilation.
 
+    **Gradients.** With ``gradient="adjoint"`` (default), a call of :meth:`advance` whose state
+    or forcing requires grad (and :meth:`advance_sequence`, a whole open-loop rollout) is one
+    autograd node whatever the backend: the dense plan forward, keeping the stage values, and the
+    hand-written reverse sweep of the same plan backward (:mod:`~ks_torchrl.solver.adjoint`),
+    the exact gradient of the discrete map. ``compile_gradient=True`` compiles both sweeps once
+    per batch shape. ``gradient="autograd"`` records every operation of the backend instead.
+    The states the forward computes equal the FFT backend's to round-off (tested to 1e-12 over
+    tens of control steps).
+
     **Dealiasing.** ``dealias=True`` applies Orszag's 2/3 rule to the nonlinear term (modes
     with :math:`|n| \ge N/3` of :math:`\widehat{f(v)}` are zeroed). Off by default, as in the
     paper and in Cvitanović et al. (2010) for :math:`L = 22, N = 64`, where the spectrum has
