@@ -179,6 +179,81 @@ def format_gradient(rows: list[dict]) -> str:
                   ("fwd+bwd / exponax", "vs", "")])
 
 
+#: The gradient paths of ``bench stages``: before the adjoint, and the recipes' default.
+STAGE_PATHS = {"autograd": {"gradient": "autograd", "compile_gradient": False},
+               "adjoint, compiled": {"gradient": "adjoint", "compile_gradient": True}}
+
+
+def stage_times(paths=None, repeats: int = 3) -> list[dict]:
+    """Seconds per iteration of each model-based stage, on each gradient path, side by side:
+    an APG iteration of the E1 and E3 recipes (``apg.batch`` starts over ``apg.horizon`` with the
+    recipe's actor in the loop), an iteration of the open-loop optimiser over 128 starts and
+    20 time units (``ks-torchrl optimal``), and one MPC control step of the DAgger teacher's
+    settings (``distill.mpc_iters`` iterations over ``distill.mpc_horizon``) for 128 starts.
+    ``stage_s`` is the stage's iterations at the recipe's settings times that figure (the APG
+    stage's validations and the MPC's first plan not included). The first call (compilation) is
+    left out."""
+    from ..agents.apg import APG
+    from ..agents.mpc import MPC
+    from ..envs.make import make_env
+
+    paths = paths or STAGE_PATHS
+    rows = []
+    for name, options in paths.items():
+        work = []
+        for recipe in ("E1", "E3"):
+            cfg = load_config(recipe)
+            plant = make_env(cfg, batch=1, train=False).base_env.plant
+            actor = make_actor_net(plant.n_sensors * cfg.env.frame_stack, plant.n_actuators,
+                                   tuple(cfg.network.actor_hidden), tuple(cfg.network.actor_activations),
+                                   plant.action_bound, center=plant.target_readings(cfg.env.frame_stack))
+            apg = APG(plant, actor, horizon=cfg.apg.horizon, frames=cfg.env.frame_stack, objective=cfg.apg.objective,
+                      lr=1e-6)
+            starts = _bank_starts(cfg, cfg.apg.batch)
+            work.append((f"APG iteration, {recipe}", plant, lambda apg=apg, starts=starts: apg.step(starts),
+                         cfg.apg.iterations))
+        cfg = load_config("E1")
+        plant = make_env(cfg, batch=1, train=False).base_env.plant
+        starts = _bank_starts(cfg, 128)
+        theta = torch.zeros(128, int(20.0 / plant.control_dt + 0.5), plant.n_actuators, dtype=plant.dtype,
+                            requires_grad=True)
+
+        def optimiser_iteration(plant=plant, starts=starts, theta=theta):
+            d = closed_loop(plant, starts, theta.shape[1], actions=plant.action_bound * torch.tanh(theta),
+                            grad=True).distances[:, 1:]
+            d.log().mean().backward()
+
+        work.append(("optimiser iteration, 128 starts", plant, optimiser_iteration, 400))
+        mpc = MPC(plant, horizon=cfg.distill.mpc_horizon, iters=cfg.distill.mpc_iters, first_iters=1)
+        mpc.act(starts)
+        work.append(("MPC control step, 128 starts", plant, lambda mpc=mpc, starts=starts: mpc.act(starts), 400))
+        for stage, plant, fn, iterations in work:
+            for key, value in options.items():
+                setattr(plant.solver, key, value)
+            plant.solver._adjoint = None
+            fn()   # warm-up: compilation
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                fn()
+                times.append(time.perf_counter() - t0)
+            per = float(np.median(times))
+            rows.append({"stage": stage, "path": name, "seconds_per_iteration": per, "iterations": iterations,
+                         "stage_s": per * iterations})
+    return rows
+
+
+def _bank_starts(cfg, n: int) -> torch.Tensor:
+    from ..envs.systems import get_system
+    return get_system(cfg.env.system).initial_bank(1, cfg.env.scheme).sample(
+        n, torch.Generator().manual_seed(0))
+
+
+def format_stages(rows: list[dict]) -> str:
+    return table(rows, [("stage", "stage", ""), ("path", "path", ""), ("s/iteration", "seconds_per_iteration", ".3f"),
+                        ("iterations", "iterations", "d"), ("stage s", "stage_s", ".0f")])
+
+
 def table(rows: list[dict], columns) -> str:
     """Text table of ``rows``; ``columns`` is a list of ``(header, key, format)``."""
     widths = [max(len(h), 10) for h, _, _ in columns]
@@ -407,3 +482,4 @@ def format_scaling(result: dict) -> str:
 
 
 SUITES["scaling"] = (scaling, format_scaling)
+SUITES["stages"] = (stage_times, format_stages)
