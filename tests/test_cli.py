@@ -24,9 +24,19 @@ def test_lyapunov_json(capsys):
 
 
 def test_bench_rows_have_documented_keys():
-    rows = bench.solver_throughput(batches=(4,), dtypes=("float64",), configs=(("fft", False), ("dense", False)))
+    rows = bench.solver_throughput(batches=(4,), dtypes=("float64",), configs=(("fft", False), ("dense", False)),
+                                   with_peers=False)
     assert set(rows[0]) >= {"batch", "dtype", "device", "backend", "compile", "steps_per_s", "baseline_steps_per_s"}
     assert [r["backend"] for r in rows] == ["fft", "dense"] and all(r["steps_per_s"] > 0 for r in rows)
+
+
+def test_bench_gradient_rows_have_the_documented_keys():
+    configs = {k: bench.GRADIENT_CONFIGS[k] for k in ("fft+autograd", "fft+adjoint")}
+    rows = bench.gradient_throughput(batches=(2,), configs=configs, control_steps=3, with_peers=False)
+    assert [(r["backend"], r["mode"]) for r in rows] == [(b, m) for b in configs for m in ("actions", "policy")]
+    for r in rows:
+        assert set(r) >= {"batch", "backend", "dtype", "mode", "fwd_steps_per_s", "fwd_bwd_steps_per_s"}
+        assert r["fwd_steps_per_s"] > 0 and r["fwd_bwd_steps_per_s"] > 0 and r["fwd_bwd_vs_peer"] is None
 
 
 def test_unknown_bench_suite_is_named(capsys):

@@ -11,10 +11,13 @@ import time
 import numpy as np
 import torch
 
+from ..agents.apg import APG
 from ..agents.ddpg import make_actor_critic, make_collector, make_exploration
+from ..agents.mpc import MPC
 from ..agents.networks import make_actor_net
 from ..envs import KuramotoSivashinskyEnv
 from ..envs.make import make_env
+from ..envs.systems import get_system
 from ..pipeline.config import load_config
 from ..pipeline.train import Trainer
 from ..plant import Plant, closed_loop
@@ -71,7 +74,8 @@ SOLVER_CONFIGS = (("fft", False), ("dense", False), ("dense", True))
 
 
 def solver_throughput(batches=(1, 16, 256, 4096), dtypes=("float64", "float32"),
-                      devices=None, scheme: str = "sirk3", configs=SOLVER_CONFIGS, n_steps: int = 20) -> list[dict]:
+                      devices=None, scheme: str = "sirk3", configs=SOLVER_CONFIGS, n_steps: int = 20,
+                      with_peers: bool = True) -> list[dict]:
     """Env-solver-steps per second (batch size x steps / s) of :class:`SpectralSolver` for each
     backend (FFT, dense matrices; eager or compiled), against a NumPy single-trajectory loop.
 
@@ -99,7 +103,7 @@ def solver_throughput(batches=(1, 16, 256, 4096), dtypes=("float64", "float32"),
                     rows.append({"batch": batch, "dtype": dtype_name, "device": device, "scheme": scheme,
                                  "backend": backend, "compile": compiled, "steps_per_s": rate,
                                  "baseline_steps_per_s": baseline, "speedup_vs_numpy": rate / baseline})
-    if "float64" in dtypes and "cpu" in devices:
+    if with_peers and "float64" in dtypes and "cpu" in devices:
         for r in peer_solver_rows(batches):
             rows.append({**r, "baseline_steps_per_s": baseline, "speedup_vs_numpy": r["steps_per_s"] / baseline})
     return rows
@@ -122,7 +126,8 @@ GRADIENT_CONFIGS = {
 
 
 def gradient_throughput(batches=(1, 16, 64, 128, 256), modes=("actions", "policy"), configs=None,
-                        control_steps: int = 80, recipe: str = "E1", dtype: str = "float64") -> list[dict]:
+                        control_steps: int = 80, recipe: str = "E1", dtype: str = "float64",
+                        with_peers: bool = True) -> list[dict]:
     """Forward and forward+backward solver-steps/s (``B x K x control_interval / s``) through
     :func:`~ks_torchrl.plant.closed_loop`: ``K = control_steps`` control steps of the KS plant
     (L = 22, N = 64, dt = 0.05, 5 solver steps each, 4 actuators), loss the mean log RMS
@@ -161,7 +166,7 @@ def gradient_throughput(batches=(1, 16, 64, 128, 256), modes=("actions", "policy
                 rows.append({"batch": batch, "backend": name, "dtype": dtype, "mode": mode,
                              "fwd_steps_per_s": _best_rate(fwd, units, min_time=0.3),
                              "fwd_bwd_steps_per_s": _best_rate(fwd_bwd, units, min_time=0.3)})
-    if peers.available() and "actions" in modes and dtype == "float64":
+    if with_peers and peers.available() and "actions" in modes and dtype == "float64":
         for r in peers.gradient_rows(batches, control_steps):
             rows.append({"batch": r["batch"], "backend": peers.PEER, "dtype": dtype, "mode": "actions",
                          "fwd_steps_per_s": r["fwd_steps_per_s"], "fwd_bwd_steps_per_s": r["fwd_bwd_steps_per_s"]})
@@ -193,10 +198,6 @@ def stage_times(paths=None, repeats: int = 3) -> list[dict]:
     ``stage_s`` is the stage's iterations at the recipe's settings times that figure (the APG
     stage's validations and the MPC's first plan not included). The first call (compilation) is
     left out."""
-    from ..agents.apg import APG
-    from ..agents.mpc import MPC
-    from ..envs.make import make_env
-
     paths = paths or STAGE_PATHS
     rows = []
     for name, options in paths.items():
@@ -244,7 +245,6 @@ def stage_times(paths=None, repeats: int = 3) -> list[dict]:
 
 
 def _bank_starts(cfg, n: int) -> torch.Tensor:
-    from ..envs.systems import get_system
     return get_system(cfg.env.system).initial_bank(1, cfg.env.scheme).sample(
         n, torch.Generator().manual_seed(0))
 
