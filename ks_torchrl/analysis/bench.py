@@ -139,26 +139,33 @@ def gradient_throughput(batches=(1, 16, 64, 128, 256), modes=("actions", "policy
     cfg = load_config(recipe)
     configs = configs or GRADIENT_CONFIGS
     torch_dtype = getattr(torch, dtype)
-    rows = []
+    with_peers = with_peers and peers.available() and "actions" in modes and dtype == "float64"
+    frames = cfg.env.frame_stack
+    loops = {}
     for name, options in configs.items():
         solver = ks_solver(dtype=torch_dtype, **options)
         plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid),
                       target=torch.zeros(64, dtype=torch_dtype))
-        frames = cfg.env.frame_stack
         actor = make_actor_net(plant.n_sensors * frames, plant.n_actuators, tuple(cfg.network.actor_hidden),
                                tuple(cfg.network.actor_activations), plant.action_bound)
-        for mode in modes:
-            for batch in batches:
+        loops[name] = (plant, actor)
+    rows = []
+    # batch by batch, the peer right after the project's configurations: the machine's drift
+    # between the figures that are compared stays small
+    for batch in batches:
+        peer = None
+        for name, (plant, actor) in loops.items():
+            for mode in modes:
                 gen = torch.Generator().manual_seed(batch)
                 v0 = 0.5 * torch.randn(batch, 64, dtype=torch_dtype, generator=gen)
                 v0 = v0 - v0.mean(-1, keepdim=True)
                 actions = (0.3 * torch.randn(batch, control_steps, 4, dtype=torch_dtype, generator=gen)).requires_grad_()
                 loop = ({"actions": actions} if mode == "actions" else {"policy": actor, "frames": frames})
 
-                def fwd():
+                def fwd(plant=plant, v0=v0, loop=loop):
                     closed_loop(plant, v0, control_steps, **loop)
 
-                def fwd_bwd():
+                def fwd_bwd(plant=plant, v0=v0, loop=loop):
                     d = closed_loop(plant, v0, control_steps, grad=True, **loop).distances[:, 1:]
                     d.log().mean().backward()
 
@@ -166,14 +173,15 @@ def gradient_throughput(batches=(1, 16, 64, 128, 256), modes=("actions", "policy
                 rows.append({"batch": batch, "backend": name, "dtype": dtype, "mode": mode,
                              "fwd_steps_per_s": _best_rate(fwd, units, min_time=0.3),
                              "fwd_bwd_steps_per_s": _best_rate(fwd_bwd, units, min_time=0.3)})
-    if with_peers and peers.available() and "actions" in modes and dtype == "float64":
-        for r in peers.gradient_rows(batches, control_steps):
-            rows.append({"batch": r["batch"], "backend": peers.PEER, "dtype": dtype, "mode": "actions",
-                         "fwd_steps_per_s": r["fwd_steps_per_s"], "fwd_bwd_steps_per_s": r["fwd_bwd_steps_per_s"]})
-    peer = {r["batch"]: r for r in rows if r["backend"] == peers.PEER}
-    for r in rows:
-        p = peer.get(r["batch"]) if r["mode"] == "actions" else None
-        r["fwd_bwd_vs_peer"] = r["fwd_bwd_steps_per_s"] / p["fwd_bwd_steps_per_s"] if p else None
+        if with_peers:
+            (r,) = peers.gradient_rows((batch,), control_steps)
+            peer = {"batch": batch, "backend": peers.PEER, "dtype": dtype, "mode": "actions",
+                    "fwd_steps_per_s": r["fwd_steps_per_s"], "fwd_bwd_steps_per_s": r["fwd_bwd_steps_per_s"]}
+            rows.append(peer)
+        for r in rows:
+            if r["batch"] == batch:
+                r["fwd_bwd_vs_peer"] = (r["fwd_bwd_steps_per_s"] / peer["fwd_bwd_steps_per_s"]
+                                        if peer is not None and r["mode"] == "actions" else None)
     return rows
 
 
