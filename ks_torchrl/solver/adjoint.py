@@ -112,6 +112,33 @@ def dense_adjoint(grad_out, saved, x_all_t, f_mats_t, g_all_t, layout, pointwise
     return lam_v, grad_g
 
 
+def dense_chunk_saving(v, g, x_all, f_mats, g_all, layout, pointwise, n_steps: int):
+    """``m = g.shape[1]`` control intervals in one call: :func:`dense_steps_saving` under each
+    forcing ``g[:, k]`` in turn. Returns the states after each ``(B, m, N)`` and the saved stage
+    values ``(m, n_steps, n_read, B, N)``."""
+    states, saved = [], []
+    for k in range(g.shape[1]):
+        v, s = dense_steps_saving(v, g[:, k], x_all, f_mats, g_all, layout, pointwise, n_steps)
+        states.append(v)
+        saved.append(s)
+    return torch.stack(states, 1), torch.stack(saved)
+
+
+def dense_chunk_adjoint(grad_states, saved, x_all_t, f_mats_t, g_all_t, layout, pointwise_derivative,
+                        n_steps: int):
+    """The reverse of :func:`dense_chunk_saving`: from the cotangents of its states ``(B, m, N)``,
+    those of its start and of its forcings ``(B, m, N)``."""
+    m = grad_states.shape[1]
+    lam = grad_states[:, m - 1]
+    grads_g = [None] * m
+    for k in range(m - 1, -1, -1):
+        lam, grads_g[k] = dense_adjoint(lam, saved[k], x_all_t, f_mats_t, g_all_t, layout, pointwise_derivative,
+                                        n_steps, True)
+        if k > 0:
+            lam = lam + grad_states[:, k - 1]
+    return lam, torch.stack(grads_g, 1)
+
+
 def _side_by_side(parts, like):
     parts = [torch.zeros_like(like) if p is None else p for p in parts]
     return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
@@ -150,31 +177,40 @@ class DenseAdvance(torch.autograd.Function):
 class DenseRollout(torch.autograd.Function):
     """``K`` calls of ``advance(v, n_steps, g[:, k])`` in a row, as one graph node: the states
     ``(B, K + 1, N)`` (the start first) from the start ``v`` ``(B, N)`` and the forcings ``g``
-    ``(B, K, N)`` held over each call. Its backward runs the reverse sweeps of the ``K`` calls
-    last to first, adding each state's own cotangent on the way (an open-loop rollout, as the
-    optimiser and the MPC differentiate it, has no per-step autograd bookkeeping at all)."""
+    ``(B, K, N)`` held over each call. The runner takes ``runner.chunk_for(B)`` control intervals
+    per call of a sweep (fewer calls, less per-call overhead when compiled). Its backward runs the
+    reverse sweeps last to first, adding each state's own cotangent on the way (an open-loop
+    rollout, as the optimiser and the MPC differentiate it, has no per-step autograd
+    bookkeeping at all)."""
 
     @staticmethod
     def forward(ctx, v, g, runner, n_steps):
-        states, saved = [v], []
-        for k in range(g.shape[1]):
-            v, s = runner.forward(v, g[:, k], n_steps)
-            states.append(v)
+        states, saved, k, K = [v[:, None]], [], 0, g.shape[1]
+        chunk = runner.chunk_for(v.shape[0])
+        while k < K:
+            m = min(chunk, K - k)
+            out, s = runner.forward_chunk(states[-1][:, -1], g[:, k:k + m], n_steps)
+            states.append(out)
             saved.append(s)
+            k += m
         ctx.runner, ctx.n_steps = runner, n_steps
         ctx.save_for_backward(*saved)
-        return torch.stack(states, 1)
+        return torch.cat(states, 1)
 
     @staticmethod
     def backward(ctx, grad_states):
         saved = ctx.saved_tensors
-        want_g = ctx.needs_input_grad[1]
-        lam = grad_states[:, -1].contiguous()
-        grads_g = [None] * len(saved)
-        for k in range(len(saved) - 1, -1, -1):
-            lam, grads_g[k] = ctx.runner.backward(lam, saved[k], ctx.n_steps, want_g)
-            lam = lam + grad_states[:, k]
-        grad_g = torch.stack(grads_g, 1) if want_g else None
+        lam, grads_g, end = None, [], grad_states.shape[1]
+        for s in reversed(saved):
+            m = s.shape[0]
+            g_out = grad_states[:, end - m:end].clone()
+            if lam is not None:
+                g_out[:, -1] += lam
+            lam, grad_g = ctx.runner.backward_chunk(g_out.contiguous(), s, ctx.n_steps)
+            grads_g.append(grad_g)
+            end -= m
+        lam = lam + grad_states[:, 0]
+        grad_g = torch.cat(grads_g[::-1], 1) if ctx.needs_input_grad[1] else None
         return (lam if ctx.needs_input_grad[0] else None), grad_g, None, None
 
 
@@ -186,15 +222,22 @@ class AdjointRunner:
     forward and its backward are one call each without Python between the kernels.
     """
 
+    #: Control intervals per call of a rollout's sweeps, up to :attr:`chunk_rows` plants (one
+    #: above). Measured, compiled, K = 80, 2-core AMD EPYC, fwd+bwd solver-steps/s, chunk 1 against
+    #: 4, interleaved: B = 16 6.3-8.6e4 against 8.3-11.2e4; B = 64 1.46-1.54e5 against
+    #: 1.23-1.58e5; B = 128 1.51-1.84e5 against 1.54-2.05e5. The per-call overhead matters only
+    #: at small batches, and a chunk of 4 compiles in about 40 s against 11-17 s.
+    chunk = 4
+    chunk_rows = 32
+
     def __init__(self, plan, compile: bool = False):
         self.plan = plan
         self.compile = bool(compile)
+        sweeps = (dense_steps_saving, dense_adjoint, dense_chunk_saving, dense_chunk_adjoint)
         if self.compile:
             opts = {"cpp_wrapper": True}
-            self._fwd = torch.compile(dense_steps_saving, options=opts, dynamic=False)
-            self._bwd = torch.compile(dense_adjoint, options=opts, dynamic=False)
-        else:
-            self._fwd, self._bwd = dense_steps_saving, dense_adjoint
+            sweeps = tuple(torch.compile(f, options=opts, dynamic=False) for f in sweeps)
+        self._fwd, self._bwd, self._fwd_chunk, self._bwd_chunk = sweeps
 
     def forward(self, v, g, n_steps: int):
         p = self.plan
@@ -206,6 +249,19 @@ class AdjointRunner:
         p = self.plan
         return self._bwd(grad_out, saved, p.x_all_t, p.f_mats_t, p.g_all_t, p.adjoint_layout,
                          p.pointwise_derivative, n_steps, want_forcing)
+
+    def chunk_for(self, batch: int) -> int:
+        return self.chunk if batch <= self.chunk_rows else 1
+
+    def forward_chunk(self, v, g, n_steps: int):
+        p = self.plan
+        return self._fwd_chunk(v.detach().contiguous(), g.detach().contiguous(), p.x_all, p.f_mats, p.g_all,
+                               p.adjoint_layout, p.pointwise, n_steps)
+
+    def backward_chunk(self, grad_states, saved, n_steps: int):
+        p = self.plan
+        return self._bwd_chunk(grad_states, saved, p.x_all_t, p.f_mats_t, p.g_all_t, p.adjoint_layout,
+                               p.pointwise_derivative, n_steps)
 
 
 __all__ = ["AdjointRunner", "DenseAdvance", "DenseRollout", "dense_adjoint", "dense_steps_saving"]

@@ -384,6 +384,17 @@ class _ThreadedRunner:
         with self.solver._threads_for(grad_out):
             return self.runner.backward(grad_out, saved, n_steps, want_forcing)
 
+    def chunk_for(self, batch: int) -> int:
+        return self.runner.chunk_for(batch)
+
+    def forward_chunk(self, v, g, n_steps):
+        with self.solver._threads_for(v):
+            return self.runner.forward_chunk(v, g, n_steps)
+
+    def backward_chunk(self, grad_states, saved, n_steps):
+        with self.solver._threads_for(grad_states):
+            return self.runner.backward_chunk(grad_states, saved, n_steps)
+
 
 BACKENDS = ("fft", "dense")
 #: How gradients through ``advance`` are formed: the hand-written adjoint sweep, or autograd

@@ -112,3 +112,20 @@ def test_bad_options_and_shapes_are_named():
         ks_solver(gradient="forward")
     with pytest.raises(ValueError, match=r"forcings must have shape \(2, K, 64\)"):
         ks_solver().advance_sequence(_state(batch=2), 5, torch.zeros(2, 64, dtype=torch.float64))
+
+
+@pytest.mark.timeout(150)   # the first compilation on a fresh machine
+def test_compiled_rollout_in_chunks_equals_autograd():
+    v0 = _state(batch=2)
+    actions = 0.3 * torch.randn(2, 3, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(6))
+    grads = []
+    for options in ({"gradient": "autograd"}, {"compile_gradient": True}):
+        solver = ks_solver(**options)
+        plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid),
+                      target=torch.zeros(64, dtype=torch.float64), control_interval=1)
+        a = actions.clone().requires_grad_()
+        traj = closed_loop(plant, v0, 3, actions=a, grad=True)   # 3 control steps: one chunk of 3
+        traj.distances.log().mean().backward()
+        grads.append((traj.states.detach(), a.grad))
+    torch.testing.assert_close(grads[1][0], grads[0][0], rtol=0, atol=1e-12)
+    torch.testing.assert_close(grads[1][1], grads[0][1], rtol=1e-10, atol=1e-12)
