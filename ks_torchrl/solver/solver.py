@@ -149,8 +149,7 @@ class SpectralSolver:
         """``n_steps`` steps with ``g`` held; one ``rfft`` in, one ``irfft`` out (``backend="fft"``),
         or matrix products only (``backend="dense"``)."""
         self._check_state(v)
-        if self.gradient == "adjoint" and torch.is_grad_enabled() and (
-                v.requires_grad or (isinstance(g, torch.Tensor) and g.requires_grad)):
+        if self._adjoint_applies(v, g):
             return self._advance_adjoint(v.to(self.dtype), int(n_steps), g)
         if self._dense is not None:
             if torch.is_grad_enabled() and not v.requires_grad and not (
@@ -173,6 +172,14 @@ class SpectralSolver:
         1.1-1.5x faster at batch 1-16 than two threads)."""
         single = self.device.type == "cpu" and v.numel() <= SINGLE_THREAD_ROWS * self.grid.N
         return _Threads(1 if single else None)
+
+    def _adjoint_applies(self, v, g) -> bool:
+        """Whether a call differentiates through the adjoint: gradients asked for, and no
+        ``torch.func`` transform active (``jvp``, ``jacrev``, ``vmap`` go through autograd of
+        every operation, as they need a rule the adjoint does not define)."""
+        return (self.gradient == "adjoint" and torch.is_grad_enabled()
+                and (v.requires_grad or (isinstance(g, torch.Tensor) and g.requires_grad))
+                and not torch._C._are_functorch_transforms_active())
 
     def _runner(self) -> "_ThreadedRunner":
         if self._adjoint is None:
@@ -197,7 +204,7 @@ class SpectralSolver:
         if g.dim() != 3 or g.shape[0] != v.shape[0] or g.shape[-1] != self.grid.N:
             raise ValueError(f"forcings must have shape ({v.shape[0]}, K, {self.grid.N}), got {tuple(g.shape)}")
         v, g = v.to(self.dtype), g.to(self.dtype)
-        if self.gradient == "adjoint" and torch.is_grad_enabled() and (v.requires_grad or g.requires_grad):
+        if self._adjoint_applies(v, g):
             return DenseRollout.apply(v, g, self._runner(), int(n_steps))
         states = [v]
         for k in range(g.shape[1]):

@@ -107,6 +107,15 @@ def test_compiled_adjoint_equals_eager_and_never_recompiles_on_the_grad_mode():
     assert counters["frames"]["ok"] == frames          # nothing compiled again
 
 
+def test_torch_func_transforms_still_differentiate_the_solver():
+    solver, v = ks_solver(), _state(batch=1)[0]
+    jac = torch.func.jacrev(lambda x: solver.advance(x, 3))(v)
+    tangent = torch.randn(64, dtype=torch.float64, generator=torch.Generator().manual_seed(7))
+    _, jvp = torch.func.jvp(lambda x: solver.advance(x, 3), (v,), (tangent,))
+    assert jac.shape == (64, 64)
+    torch.testing.assert_close(jac @ tangent, jvp, rtol=1e-9, atol=1e-12)
+
+
 def test_bad_options_and_shapes_are_named():
     with pytest.raises(ValueError, match="unknown gradient 'forward'"):
         ks_solver(gradient="forward")
