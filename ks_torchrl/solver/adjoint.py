@@ -19,7 +19,8 @@ and a cotangent :math:`\bar U_s` of the step's output, the sweep visits the stag
     \bar g \mathrel{+}= \bar U_i G_i^\top,\qquad
     \bar x = \textstyle\sum_i \bar U_i X_i^\top + f'(x) \odot \bar F_0 .
 
-It is the exact adjoint of the discrete map (checked against finite differences and against
+First derivatives only: a backward with ``create_graph=True`` (Hessians, gradient penalties)
+raises and names ``gradient="autograd"``, which gives those. It is the exact adjoint of the discrete map (checked against finite differences and against
 autograd in ``tests/solver/test_adjoint.py``), so a gradient through it is the gradient of what
 the forward computed. Both sweeps are functions of tensors and constants only
 (:func:`dense_steps_saving`, :func:`dense_adjoint`), so ``torch.compile`` can fuse each into one
@@ -144,6 +145,12 @@ def _side_by_side(parts, like):
     return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
 
+def _first_order_only() -> None:
+    if torch.is_grad_enabled():   # a backward with create_graph=True
+        raise RuntimeError("the solver's adjoint gives first derivatives only (a backward with create_graph=True "
+                           "asked for more); build the solver with gradient='autograd' for higher derivatives")
+
+
 def _read_stages(layout) -> tuple:
     """The stage indices (0: the step's input) whose value the nonlinearity reads, sorted."""
     return tuple(sorted({j for _, sources, _ in layout for j in sources}))
@@ -166,6 +173,7 @@ class DenseAdvance(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_out):
+        _first_order_only()
         (saved,) = ctx.saved_tensors
         want_g = ctx.g_shape is not None and ctx.needs_input_grad[1]
         grad_v, grad_g = ctx.runner.backward(grad_out.contiguous(), saved, ctx.n_steps, want_g)
@@ -199,6 +207,7 @@ class DenseRollout(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_states):
+        _first_order_only()
         saved = ctx.saved_tensors
         lam, grads_g, end = None, [], grad_states.shape[1]
         for s in reversed(saved):

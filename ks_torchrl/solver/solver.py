@@ -149,7 +149,7 @@ class SpectralSolver:
         """``n_steps`` steps with ``g`` held; one ``rfft`` in, one ``irfft`` out (``backend="fft"``),
         or matrix products only (``backend="dense"``)."""
         self._check_state(v)
-        if self._adjoint_applies(v, g):
+        if int(n_steps) > 0 and self._adjoint_applies(v, g):
             return self._advance_adjoint(v.to(self.dtype), int(n_steps), g)
         if self._dense is not None:
             if torch.is_grad_enabled() and not v.requires_grad and not (
@@ -177,9 +177,11 @@ class SpectralSolver:
         """Whether a call differentiates through the adjoint: gradients asked for, and no
         ``torch.func`` transform active (``jvp``, ``jacrev``, ``vmap`` go through autograd of
         every operation, as they need a rule the adjoint does not define)."""
+        g_tensor = isinstance(g, torch.Tensor)
         return (self.gradient == "adjoint" and torch.is_grad_enabled()
-                and (v.requires_grad or (isinstance(g, torch.Tensor) and g.requires_grad))
-                and not torch._C._are_functorch_transforms_active())
+                and (v.requires_grad or (g_tensor and g.requires_grad))
+                and not torch._C._are_functorch_transforms_active()
+                and not _dual(v) and not (g_tensor and _dual(g)))
 
     def _runner(self) -> "_ThreadedRunner":
         if self._adjoint is None:
@@ -192,6 +194,9 @@ class SpectralSolver:
         plan forward, its hand-written adjoint backward (``gradient="adjoint"``)."""
         if g is not None:
             g = torch.as_tensor(g, device=self.device).to(self.dtype)
+            shape = torch.broadcast_shapes(v.shape, g.shape)
+            if v.shape != shape:   # one state under several forcings
+                v = v.expand(shape)
         return DenseAdvance.apply(v, g, self._runner(), n_steps)
 
     def advance_sequence(self, v: torch.Tensor, n_steps: int, g: torch.Tensor) -> torch.Tensor:
@@ -204,7 +209,7 @@ class SpectralSolver:
         if g.dim() != 3 or g.shape[0] != v.shape[0] or g.shape[-1] != self.grid.N:
             raise ValueError(f"forcings must have shape ({v.shape[0]}, K, {self.grid.N}), got {tuple(g.shape)}")
         v, g = v.to(self.dtype), g.to(self.dtype)
-        if self._adjoint_applies(v, g):
+        if int(n_steps) > 0 and g.shape[1] > 0 and self._adjoint_applies(v, g):
             return DenseRollout.apply(v, g, self._runner(), int(n_steps))
         states = [v]
         for k in range(g.shape[1]):
@@ -360,6 +365,11 @@ def dense_steps(v, x_all, f_mats, forcing, layout, pointwise, n_steps: int):
     return v
 
 
+def _dual(t: torch.Tensor) -> bool:
+    """Whether ``t`` carries a forward-mode tangent (``torch.autograd.forward_ad``)."""
+    return torch.autograd.forward_ad.unpack_dual(t).tangent is not None
+
+
 class _Threads:
     """Run a block on ``n`` CPU threads (``None``: as set), then restore the count."""
 
@@ -399,7 +409,7 @@ class _ThreadedRunner:
             return self.runner.forward_chunk(v, g, n_steps)
 
     def backward_chunk(self, grad_states, saved, n_steps):
-        with self.solver._threads_for(grad_states):
+        with self.solver._threads_for(grad_states[:, 0]):   # as its forward, by plants
             return self.runner.backward_chunk(grad_states, saved, n_steps)
 
 

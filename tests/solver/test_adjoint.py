@@ -116,6 +116,18 @@ def test_torch_func_transforms_still_differentiate_the_solver():
     torch.testing.assert_close(jac @ tangent, jvp, rtol=1e-9, atol=1e-12)
 
 
+def test_second_derivatives_are_refused_not_wrong_and_edge_calls_still_work():
+    solver, v, g = ks_solver(), _state(batch=2).requires_grad_(), 0.3 * _state(batch=2, seed=1)
+    with pytest.raises(RuntimeError, match="first derivatives only.*gradient='autograd'"):
+        torch.autograd.grad(solver.advance(v, 3, g).sin().sum(), v, create_graph=True)
+    one = _state(batch=1)[0].requires_grad_()          # one state under a batch of forcings
+    ref = ks_solver(gradient="autograd").advance(one, 3, g)
+    torch.testing.assert_close(solver.advance(one, 3, g), ref, rtol=0, atol=1e-12)
+    assert torch.equal(solver.advance(v, 0), solver.advance(v.detach(), 0))
+    empty = solver.advance_sequence(v, 5, torch.zeros(2, 0, 64, dtype=torch.float64))
+    assert empty.shape == (2, 1, 64)
+
+
 def test_bad_options_and_shapes_are_named():
     with pytest.raises(ValueError, match="unknown gradient 'forward'"):
         ks_solver(gradient="forward")
