@@ -23,26 +23,7 @@ from ..pipeline.train import Trainer
 from ..plant import Plant, closed_loop
 from ..solver import GaussianActuators, PointSensors, ks_solver
 from . import peers
-
-
-def _best_rate(fn, units_per_call: float, min_time: float = 0.4, repeats: int = 3) -> float:
-    fn()  # warm-up
-    calls = 1
-    while True:  # grow the loop until it runs long enough to time
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        elapsed = time.perf_counter() - t0
-        if elapsed >= min_time / repeats or calls > 1 << 20:
-            break
-        calls *= 2
-    best = elapsed
-    for _ in range(repeats - 1):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        best = min(best, time.perf_counter() - t0)
-    return units_per_call * calls / best
+from .timing import best_rate as _best_rate
 
 
 def numpy_sirk3_steps_per_s(n_steps: int = 200, L: float = 22.0, N: int = 64, dt: float = 0.05) -> float:

@@ -1,7 +1,7 @@
 """The same workloads under exponax (JAX), for ``ks-torchrl bench`` to print beside the project's.
 
-Optional: needs ``pip install .[peers]`` (exponax, JAX). Nothing here imports torch, so the
-functions can also run in an environment of their own. Each workload is the one the project's
+Optional: needs ``pip install .[peers]`` (exponax, JAX); JAX is imported only when a row is
+measured. Each workload is the one the project's
 bench measures, written as exponax's users write it: the ETDRK2 stepper of the conservative
 Kuramoto-Sivashinsky equation (L = 22, N = 64, dt = 0.05, float64) under ``jax.jit``, ``vmap``
 over the batch and ``lax.scan`` over the steps, with the actuators' forcing added after each
@@ -9,7 +9,7 @@ step (as the project's schemes add it inside the stages, at the same cost).
 """
 from __future__ import annotations
 
-import time
+from .timing import best_rate
 
 #: The peer's name and version as the rows report them.
 PEER = "exponax"
@@ -38,26 +38,6 @@ def _setup():
     return jax, jnp, ex, stepper, shapes
 
 
-def _best_rate(fn, units: float, min_time: float = 0.3, repeats: int = 3) -> float:
-    fn()
-    calls = 1
-    while True:
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        elapsed = time.perf_counter() - t0
-        if elapsed >= min_time / repeats or calls > 1 << 16:
-            break
-        calls *= 2
-    best = elapsed
-    for _ in range(repeats - 1):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        best = min(best, time.perf_counter() - t0)
-    return units * calls / best
-
-
 def solver_rows(batches=(1, 16, 256, 4096), n_steps: int = 20) -> list[dict]:
     """Solver-steps/s (batch x steps / s) of ``n_steps`` steps with a held forcing."""
     jax, jnp, ex, stepper, _ = _setup()
@@ -73,7 +53,7 @@ def solver_rows(batches=(1, 16, 256, 4096), n_steps: int = 20) -> list[dict]:
                 return jax.vmap(stepper)(u) + 0.05 * g, None
             return jax.lax.scan(body, u, None, length=n_steps)[0]
 
-        rate = _best_rate(lambda: run(u, g).block_until_ready(), batch * n_steps)
+        rate = best_rate(lambda: run(u, g).block_until_ready(), batch * n_steps, min_time=0.3)
         rows.append({"batch": batch, "peer": PEER, "steps_per_s": rate})
     return rows
 
@@ -105,8 +85,9 @@ def gradient_rows(batches=(1, 16, 64, 128, 256), control_steps: int = 80, interv
         fwd, grad = jax.jit(loss), jax.jit(jax.grad(loss))
         units = batch * control_steps * interval
         rows.append({"batch": batch, "peer": PEER, "mode": "actions",
-                     "fwd_steps_per_s": _best_rate(lambda: fwd(actions).block_until_ready(), units),
-                     "fwd_bwd_steps_per_s": _best_rate(lambda: grad(actions).block_until_ready(), units)})
+                     "fwd_steps_per_s": best_rate(lambda: fwd(actions).block_until_ready(), units, min_time=0.3),
+                     "fwd_bwd_steps_per_s": best_rate(lambda: grad(actions).block_until_ready(), units,
+                                                      min_time=0.3)})
     return rows
 
 

@@ -35,6 +35,29 @@ from __future__ import annotations
 import torch
 
 
+def dense_stage_values(v, x_all, f_mats, forcing, layout, pointwise) -> list:
+    """One step of a dense plan: the value of every stage, ``[v, U_1, ..., U_s]`` (the last is
+    the new state). ``layout`` holds, per stage, whether it has a state term and the stages its
+    nonlinear terms read (first two entries); ``forcing`` each stage's forcing term or ``None``."""
+    n = v.shape[-1]
+    xx = v @ x_all if x_all is not None else None
+    values, f_cache, col = [v], {}, 0
+    for stage, mats, g_term in zip(layout, f_mats, forcing):
+        has_x, sources = stage[0], stage[1]
+        out = g_term
+        if has_x:
+            part = xx[..., col * n:(col + 1) * n]
+            col += 1
+            out = part if out is None else out + part
+        for j, mat in zip(sources, mats):
+            if j not in f_cache:
+                f_cache[j] = pointwise(values[j])
+            prod = f_cache[j] @ mat
+            out = prod if out is None else out + prod
+        values.append(out)
+    return values
+
+
 def dense_steps_saving(v, g, x_all, f_mats, g_all, layout, pointwise, n_steps: int):
     """:func:`~ks_torchrl.solver.solver.dense_steps` with the forcing ``g`` (or ``None``) held,
     also returning every stage value the nonlinearity read, stacked ``(n_steps, n_read, *batch, N)``.
@@ -52,20 +75,7 @@ def dense_steps_saving(v, g, x_all, f_mats, g_all, layout, pointwise, n_steps: i
                 col += 1
     saved = []
     for _ in range(n_steps):
-        xx = v @ x_all if x_all is not None else None
-        values, f_cache, col = [v], {}, 0
-        for (has_x, sources, _), mats, g_term in zip(layout, f_mats, forcing):
-            out = g_term
-            if has_x:
-                part = xx[..., col * n:(col + 1) * n]
-                col += 1
-                out = part if out is None else out + part
-            for j, mat in zip(sources, mats):
-                if j not in f_cache:
-                    f_cache[j] = pointwise(values[j])
-                prod = f_cache[j] @ mat
-                out = prod if out is None else out + prod
-            values.append(out)
+        values = dense_stage_values(v, x_all, f_mats, forcing, layout, pointwise)
         saved.append(torch.stack([values[j] for j in reads]))
         v = values[-1]
     return v, torch.stack(saved)
@@ -273,4 +283,4 @@ class AdjointRunner:
                                p.pointwise_derivative, n_steps)
 
 
-__all__ = ["AdjointRunner", "DenseAdvance", "DenseRollout", "dense_adjoint", "dense_steps_saving"]
+__all__ = ["AdjointRunner", "DenseAdvance", "DenseRollout", "dense_stage_values", "dense_adjoint", "dense_steps_saving"]

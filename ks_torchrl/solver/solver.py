@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from .adjoint import AdjointRunner, DenseAdvance, DenseRollout
+from .adjoint import AdjointRunner, DenseAdvance, DenseRollout, dense_stage_values
 from .grid import SpectralGrid
 from .pde import KuramotoSivashinsky, SemilinearPDE
 from .schemes import SCHEMES, Scheme
@@ -152,8 +152,7 @@ class SpectralSolver:
         if int(n_steps) > 0 and self._adjoint_applies(v, g):
             return self._advance_adjoint(v.to(self.dtype), int(n_steps), g)
         if self._dense is not None:
-            if torch.is_grad_enabled() and not v.requires_grad and not (
-                    isinstance(g, torch.Tensor) and g.requires_grad):
+            if torch.is_grad_enabled() and not _needs_grad(v, g):
                 with torch.no_grad():   # one compiled graph for inference, whatever the caller's grad mode
                     return self._advance_dense(v.to(self.dtype), int(n_steps), g)
             return self._advance_dense(v.to(self.dtype), int(n_steps), g)
@@ -177,11 +176,9 @@ class SpectralSolver:
         """Whether a call differentiates through the adjoint: gradients asked for, and no
         ``torch.func`` transform active (``jvp``, ``jacrev``, ``vmap`` go through autograd of
         every operation, as they need a rule the adjoint does not define)."""
-        g_tensor = isinstance(g, torch.Tensor)
-        return (self.gradient == "adjoint" and torch.is_grad_enabled()
-                and (v.requires_grad or (g_tensor and g.requires_grad))
+        return (self.gradient == "adjoint" and torch.is_grad_enabled() and _needs_grad(v, g)
                 and not torch._C._are_functorch_transforms_active()
-                and not _dual(v) and not (g_tensor and _dual(g)))
+                and not _dual(v) and not (isinstance(g, torch.Tensor) and _dual(g)))
 
     def _runner(self) -> "_ThreadedRunner":
         if self._adjoint is None:
@@ -345,24 +342,14 @@ def dense_steps(v, x_all, f_mats, forcing, layout, pointwise, n_steps: int):
     read; ``f_mats`` the matching matrices. Written without attribute look-ups so that the
     guards of its compiled version are cheap (they are checked on every call).
     """
-    n = v.shape[-1]
     for _ in range(n_steps):
-        xx = v @ x_all if x_all is not None else None
-        values, f_cache, col = [v], {}, 0
-        for (has_x, sources), mats, g_term in zip(layout, f_mats, forcing):
-            out = g_term
-            if has_x:
-                part = xx[..., col * n:(col + 1) * n]
-                col += 1
-                out = part if out is None else out + part
-            for j, mat in zip(sources, mats):
-                if j not in f_cache:
-                    f_cache[j] = pointwise(values[j])
-                prod = f_cache[j] @ mat
-                out = prod if out is None else out + prod
-            values.append(out)
-        v = values[-1]
+        v = dense_stage_values(v, x_all, f_mats, forcing, layout, pointwise)[-1]
     return v
+
+
+def _needs_grad(v: torch.Tensor, g) -> bool:
+    """Whether the state or the forcing of a call requires grad."""
+    return v.requires_grad or (isinstance(g, torch.Tensor) and g.requires_grad)
 
 
 def _dual(t: torch.Tensor) -> bool:
