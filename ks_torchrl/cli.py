@@ -484,6 +484,55 @@ def cmd_reference(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    """A grid of trainings on Ray Tune (:mod:`ks_torchrl.analysis.sweep`): one line per finished
+    trial on stderr, the tables at the end; 143 after a SIGTERM (with the resume command)."""
+    from .pipeline.config import RecipeError
+
+    try:
+        from .analysis import sweep
+    except ImportError as err:
+        print(f"ks-torchrl sweep: needs Ray Tune ({err}); pip install 'ks_torchrl[ray]'", file=sys.stderr)
+        return 2
+    log = lambda *a: print(*a, file=sys.stderr, flush=True)   # noqa: E731
+    try:
+        spec, resume = sweep.parse(args.overrides)
+        result = sweep.run_sweep(spec, resume=resume, log=log)
+    except (sweep.SweepError, RecipeError) as err:
+        print(f"ks-torchrl sweep: {_one_line(err)}", file=sys.stderr)
+        return 2
+    if "resume" in result:
+        print(f"ks-torchrl sweep: stopped by SIGTERM, {len(result['stopped'])} running trial(s) checkpointed; "
+              f"resume with: {result['resume']}", file=sys.stderr)
+        return sweep.EXIT_STOPPED
+    _print(result, args.json, sweep.summary(result))
+    return 1 if result["failed"] else 0
+
+
+def cmd_report(args) -> int:
+    """Seed tables from finished run folders, sweep folders and policies (:mod:`ks_torchrl.analysis.report`)."""
+    from .analysis import report
+    from .pipeline.checkpoint import CheckpointError
+
+    named, paths = [], []
+    for item in args.paths:
+        (named if item.startswith("out=") else paths).append(item)
+    if not paths:
+        print("ks-torchrl report: name at least one run folder, sweep folder or policy", file=sys.stderr)
+        return 2
+    try:
+        rows = report.collect(paths, log=lambda *a: print(*a, file=sys.stderr))
+    except (report.ReportError, CheckpointError, ValueError) as err:
+        print(f"ks-torchrl report: {_one_line(err)}", file=sys.stderr)
+        return 2
+    result = report.tables(rows)
+    command = "ks-torchrl report " + " ".join(args.paths)
+    if named:
+        result["files"] = report.write_results(named[-1].partition("=")[2], result, command)
+    _print(result, args.json, report.markdown(result, command))
+    return 0
+
+
 def _key_value_args(p) -> None:
     """The arguments of a command that takes ``key=value`` words and ``--json``."""
     p.add_argument("overrides", nargs="*")
@@ -561,6 +610,21 @@ def build_parser() -> argparse.ArgumentParser:
     _key_value_args(p)
     p.set_defaults(func=cmd_reference)
 
+    sweep_help = ("a grid of trainings as Ray Tune trials: recipe=E1,E3 seeds=0,1,2 [key=v1,v2 ...] [threads=1] "
+                  "[max_concurrent=<cores/threads>] [max_failures=2] [address=auto] [name=sweep] [run_dir=runs] | "
+                  "resume=<sweep dir>")
+    p = sub.add_parser("sweep", help=sweep_help, description=sweep_help + "; each trial is a `ks-torchrl train` run "
+                       "in <run_dir>/<name>/trials/<trial>; the tables go to results.csv, .json, .md")
+    _key_value_args(p)
+    p.set_defaults(func=cmd_sweep)
+
+    report_help = ("seed tables (per run and per configuration: mean, min-max over seeds) from finished run "
+                   "folders, sweep folders or policy files: <path> ... [out=<dir>]")
+    p = sub.add_parser("report", help=report_help, description=report_help)
+    p.add_argument("paths", nargs="*", metavar="<run dir | sweep dir | policy> | out=<dir>")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_report)
+
     p = sub.add_parser("figures", help="the paper's figures and the LQR/LQG comparison: target=E1|E2|E3|all "
                                        "[experiments=a,b] [n=15] [t_end=100] [out=runs/figures] [E2=<policy.pt>]")
     _key_value_args(p)
@@ -609,6 +673,9 @@ class _NoCudaRuntimeFilter:
 
 
 def main(argv=None) -> int:
+    from .pipeline.faults import die_with_parent
+
+    die_with_parent()   # a training started by a sweep's trial ends with its Ray worker
     _quiet_startup()
     _quiet_torchrl()
     parser = build_parser()

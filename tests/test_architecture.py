@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "ks_torchrl"
 
 #: Layer of each top-level part of the package, lowest first (docs/architecture.md).
 LAYERS = {"solver": 0, "plant": 1, "transforms": 2, "envs": 3, "agents": 4, "pipeline": 5, "analysis": 6,
-          "cli": 7, "__init__": 7, "data": 0}
+          "cli": 7, "__init__": 7, "__main__": 7, "data": 0}
 
 
 def _part(module: str) -> str:

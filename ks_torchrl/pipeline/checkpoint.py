@@ -26,6 +26,8 @@ import resource
 import shutil
 import subprocess
 import tempfile
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as package_version
 from pathlib import Path
 
 import torch
@@ -311,8 +313,15 @@ def convert_checkpoint(path) -> dict:
 
 
 def git_commit() -> str:
+    """The short commit of the code that runs, or for an installed package (outside a checkout of
+    the repository) ``ks_torchrl <version>``."""
+    root = Path(__file__).resolve().parents[2]
+    if not (root / "pyproject.toml").is_file() or not (root / "ks_torchrl").is_dir():
+        try:
+            return f"ks_torchrl {package_version('ks_torchrl')}"
+        except PackageNotFoundError:
+            return "unknown"
     try:
-        root = Path(__file__).resolve().parents[2]
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
                               text=True, timeout=5).stdout.strip() or "unknown"
     except Exception:

@@ -8,6 +8,7 @@ parent is merged first.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
 import torch
@@ -17,8 +18,10 @@ from omegaconf.errors import OmegaConfBaseException
 from ..envs.systems import SYSTEMS
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
 
-RECIPE_DIR = Path(__file__).resolve().parents[2] / "recipes"
-LABELS_DIR = Path(__file__).resolve().parents[1] / "data" / "labels"
+#: The recipes, package data (``ks_torchrl/recipes``; ``recipes/`` of the repository links to it),
+#: so that an installed wheel has them too.
+RECIPE_DIR = Path(str(resources.files("ks_torchrl") / "recipes"))
+LABELS_DIR = Path(str(resources.files("ks_torchrl") / "data" / "labels"))
 
 
 def shipped_labels(name: str) -> Path | None:
@@ -205,6 +208,9 @@ class TrainConfig:
     checkpoint_every: int = 40000       # frames
     run_dir: str = "runs"
     resume: str = ""
+    # what the run was built from, set by load_config (run folders and `ks-torchrl report` read them)
+    recipe: str = ""
+    overrides: list = field(default_factory=list)
     env: EnvConfig = field(default_factory=EnvConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     loss: LossConfig = field(default_factory=LossConfig)
@@ -261,6 +267,9 @@ def load_config(recipe: str = "E2", overrides=(), recipe_dir: Path = RECIPE_DIR)
     for item in overrides:
         if "=" not in item:
             raise RecipeError(f"override {item!r} is not of the form key=value")
+        if item.partition("=")[0] in ("recipe", "overrides"):
+            raise RecipeError(f"override {item!r}: {item.partition('=')[0]} is set from the recipe and the "
+                              "overrides given, not overridden")
         dotlist.append(item)
     if dotlist:
         try:
@@ -268,6 +277,7 @@ def load_config(recipe: str = "E2", overrides=(), recipe_dir: Path = RECIPE_DIR)
         except OmegaConfBaseException as err:
             raise RecipeError(f"cannot parse overrides {dotlist}: {err}") from None
         cfg = _merge(cfg, [over], "override")
+    cfg.recipe, cfg.overrides = str(recipe), dotlist
     validate(cfg)
     OmegaConf.set_readonly(cfg, True)
     return cfg

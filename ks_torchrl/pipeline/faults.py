@@ -21,6 +21,7 @@ the kill, requeue by resuming).
 """
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import os
 import resource
@@ -140,6 +141,48 @@ class RunLock:
         self.release()
 
 
+def lock_holder(folder) -> int | None:
+    """The process id holding ``<folder>/run.lock``, if it is a live process on this host, else ``None``.
+
+    Read from what :class:`RunLock` records, without taking the lock (taking it, even for a moment,
+    could make a run starting at that moment refuse)."""
+    try:
+        text = (Path(folder) / "run.lock").read_text()
+    except OSError:
+        return None
+    parts = text.split()
+    if len(parts) < 4 or parts[0] != "process" or parts[3] != socket.gethostname() or not parts[1].isdigit():
+        return None
+    pid = int(parts[1])
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:
+        pass
+    return pid
+
+
+#: Environment variable: the process id of the parent that a ``ks-torchrl`` process must not
+#: outlive (set by ``ks-torchrl sweep`` for the trainings it starts, see :func:`die_with_parent`).
+PARENT_ENV = "KS_TORCHRL_PARENT_PID"
+
+
+def die_with_parent() -> None:
+    """With :data:`PARENT_ENV` set: this process gets SIGTERM when the thread that started it ends
+    (Linux ``PR_SET_PDEATHSIG``), so that a training started by a sweep's trial stops with a
+    checkpoint when its Ray worker is killed; if that parent is already gone, at once."""
+    parent = os.environ.get(PARENT_ENV, "")
+    if not parent.isdigit():
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)   # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(parent):
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def resident_memory_mb() -> float:
     """This process's resident set size now, in MB (``VmRSS`` of ``/proc/self/status``; the peak
     from ``getrusage`` where there is no ``/proc``)."""
@@ -153,4 +196,5 @@ def resident_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-__all__ = ["Interrupted", "RunFolderBusy", "RunLock", "StopRequest", "WorkerLost", "resident_memory_mb"]
+__all__ = ["PARENT_ENV", "Interrupted", "RunFolderBusy", "RunLock", "StopRequest", "WorkerLost", "die_with_parent",
+           "lock_holder", "resident_memory_mb"]

@@ -500,7 +500,7 @@ def evaluate_run(run: RunFolder, actor, stats: dict, log, extra=None) -> dict:
     result = {**evaluate_policy(cfg, actor), **(extra or {})}
     result.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"],
                   validations=stats.get("validations"), resident_memory_mb=stats.get("memory_mb"),
-                  run_dir=str(run.path), policy="policy.pt")
+                  run_dir=str(run.path), policy="policy.pt", commit=run.commit)
     best = run.path / "policy_best.pt"
     if best.exists():
         best_result = evaluate_policy(cfg, load_policy(best)[1])

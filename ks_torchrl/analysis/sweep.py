@@ -1,0 +1,360 @@
+"""Seed studies by one command, on Ray Tune: ``ks-torchrl sweep recipe=E1,E3 seeds=0,1,2 buffer.reflect=0,0.5``.
+
+The grid (recipes x override values x seeds) runs as Ray Tune trials of one :class:`ray.tune.Tuner`.
+Each trial is a normal ``ks-torchrl train`` run, started as a subprocess by the trial's Ray worker,
+in a run folder of its own, ``<sweep>/trials/<trial>``: ``evaluate``, ``resume=``, the figures and
+``ks-torchrl report`` work on it unchanged, and the run keeps its own signal handling, lock and
+checkpoints (a Ray worker runs a function trainable in a thread, where no signal handler can be
+installed). The sweep's folder, ``<run_dir>/<name>`` (``sweep``, ``sweep-2``, ...), holds:
+
+* ``sweep.json``: the grid, the command and the commit;
+* ``trials/<trial>/``: the run folders, with ``trials/<trial>.log`` the output of each training;
+* ``tune/``: Tune's experiment state (``Tuner.restore`` reads it);
+* ``results.csv``, ``results.json``, ``results.md``, ``within20.png``: the tables of
+  :mod:`ks_torchrl.analysis.report`, the same as ``ks-torchrl report <sweep>`` gives.
+
+Fault tolerance is Tune's, with the run's own checkpoints:
+
+* a trial whose training dies (killed, a lost worker) fails, and Tune retries it
+  (``FailureConfig(max_failures)``); the retry finds the run folder's checkpoint and runs
+  ``train resume=``, so the trial ends with the counters of an uninterrupted run;
+* SIGTERM of the sweep: each running training gets SIGTERM, writes its checkpoint and exits;
+  Tune stops and saves its state; the sweep prints ``ks-torchrl sweep resume=<sweep>`` on one line
+  and exits with 143;
+* ``ks-torchrl sweep resume=<sweep>`` (``Tuner.restore``, unfinished and errored trials again)
+  runs only the trials without an evaluation; each resumes from its checkpoint;
+* a training also ends (with its checkpoint) when its Ray worker is killed: it gets SIGTERM
+  when the thread that started it ends (:func:`~ks_torchrl.pipeline.faults.die_with_parent`).
+
+Each trial asks Tune for ``threads`` CPUs (1 unless set) and passes ``threads=`` to ``train``.
+The number of trials at once is the cluster's CPUs over ``threads`` (``max_concurrent=`` sets it).
+``address=auto`` joins a running cluster (``ray start --head`` on one node, ``ray start
+--address=...`` on the others); the sweep's folder must then be on storage that every node sees.
+"""
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import os
+import re
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import ray
+from ray import tune
+
+from ..pipeline.checkpoint import git_commit
+from ..pipeline.config import RecipeError, load_config
+from ..pipeline.faults import lock_holder
+from ..pipeline.trial import run_trial
+from .report import ReportError, markdown, run_folder_row, tables, write_results
+
+#: Keys of the sweep itself; every other ``key=v1,v2`` is an override of the recipe swept over.
+SWEEP_KEYS = ("recipe", "seeds", "max_concurrent", "address", "name", "run_dir", "threads", "max_failures", "resume")
+#: A file in the sweep's folder while a SIGTERM stops it.
+STOPPING = "stopping"
+#: Exit status of a sweep stopped by SIGTERM (128 + 15, as ``train``'s).
+EXIT_STOPPED = 128 + signal.SIGTERM
+
+
+class SweepError(ValueError):
+    """A sweep argument that does not fit (the message names it)."""
+
+
+@dataclass
+class SweepSpec:
+    """The grid and how to run it (the arguments of ``ks-torchrl sweep``)."""
+
+    recipes: list = field(default_factory=lambda: ["E2"])
+    seeds: list = field(default_factory=lambda: [0])
+    grid: dict = field(default_factory=dict)          # override key -> values
+    threads: int = 1
+    max_concurrent: int = 0                           # 0: cluster CPUs // threads
+    max_failures: int = 2
+    address: str = ""                                 # "" starts a local Ray; "auto" joins a cluster
+    name: str = "sweep"
+    run_dir: str = "runs"
+
+    def trials(self) -> list[dict]:
+        """Every trial of the grid: ``{"trial", "recipe", "overrides", "seed"}``, seeds innermost."""
+        keys = list(self.grid)
+        out = []
+        for recipe in self.recipes:
+            for values in itertools.product(*(self.grid[k] for k in keys)):
+                overrides = [f"{k}={v}" for k, v in zip(keys, values)]
+                for seed in self.seeds:
+                    out.append({"trial": trial_name(recipe, overrides, seed), "recipe": recipe,
+                                "overrides": overrides, "seed": int(seed)})
+        return out
+
+
+def split_values(text: str) -> list[str]:
+    """``0,0.5`` -> ``["0", "0.5"]``; commas inside brackets stay (``[64,64],[128,64]``)."""
+    out, depth, current = [], 0, ""
+    for ch in text:
+        if ch in "[{(":
+            depth += 1
+        elif ch in "]})":
+            depth -= 1
+        if ch == "," and depth == 0:
+            out.append(current)
+            current = ""
+        else:
+            current += ch
+    out.append(current)
+    if any(not v.strip() for v in out):
+        raise SweepError(f"empty value in {text!r}")
+    return [v.strip() for v in out]
+
+
+def trial_name(recipe: str, overrides, seed: int) -> str:
+    """A trial's folder name: ``E1_buffer.reflect=0.5_seed0`` (characters a path cannot hold replaced)."""
+    name = "_".join([Path(recipe).stem, *overrides, f"seed{seed}"])
+    return re.sub(r"[^A-Za-z0-9_.=+-]", "-", name)
+
+
+def parse(items) -> tuple[SweepSpec, str]:
+    """``(spec, resume folder)`` of the command line's ``key=value`` items."""
+    spec, resume = SweepSpec(), ""
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SweepError(f"argument {item!r} is not of the form key=value")
+        if not value:
+            raise SweepError(f"argument {item!r} has no value")
+        if key == "recipe":
+            spec.recipes = split_values(value)
+        elif key == "seeds":
+            try:
+                spec.seeds = [int(v) for v in split_values(value)]
+            except ValueError:
+                raise SweepError(f"seeds={value!r}: seeds are integers, e.g. seeds=0,1,2") from None
+        elif key in ("threads", "max_concurrent", "max_failures"):
+            try:
+                number = int(value)
+            except ValueError:
+                raise SweepError(f"{key}={value!r} is not an integer") from None
+            if number < (1 if key == "threads" else 0):
+                raise SweepError(f"{key}={value!r} is out of range")
+            setattr(spec, key, number)
+        elif key in ("address", "name", "run_dir"):
+            setattr(spec, key, value)
+        elif key == "resume":
+            resume = value
+        elif key in ("seed", "overrides"):
+            raise SweepError(f"{key}= is set by the sweep for each trial")
+        else:
+            spec.grid[key] = split_values(value)
+    if len(set(spec.seeds)) != len(spec.seeds):
+        raise SweepError(f"seeds={','.join(map(str, spec.seeds))} repeats a seed")
+    if "/" in spec.name or spec.name in ("", ".", ".."):
+        raise SweepError(f"name={spec.name!r} is not a folder name")
+    return spec, resume
+
+
+def check(spec: SweepSpec) -> list[dict]:
+    """Every trial's recipe built and validated before anything runs: a wrong key or value fails
+    here, in one line naming it."""
+    trials = spec.trials()
+    for t in trials:
+        try:
+            load_config(t["recipe"], [*t["overrides"], f"seed={t['seed']}", f"threads={spec.threads}"])
+        except RecipeError as err:
+            raise RecipeError(f"trial {t['trial']}: {err}") from None
+    return trials
+
+
+def new_folder(spec: SweepSpec) -> Path:
+    root = Path(spec.run_dir)
+    path, k = root / spec.name, 1
+    while path.exists():
+        k += 1
+        path = root / f"{spec.name}-{k}"
+    (path / "trials").mkdir(parents=True)
+    return path.resolve()
+
+
+def _trial_dirname(trial) -> str:
+    return trial.config["trial"]["trial"]
+
+
+class TrialLines(tune.Callback):
+    """One line per finished trial, with its figures (its row, read here from its run folder), and
+    one per failed attempt."""
+
+    def __init__(self, log, folder):
+        self.log, self.folder = log, Path(folder)
+
+    def on_trial_complete(self, iteration, trials, trial, **info):
+        run = self.folder / "trials" / trial.config["trial"]["trial"]
+        if not (run / "eval.json").is_file():
+            return
+        r = run_folder_row(run)
+        ratio = "" if r.get("ratio_median") is None else f", time ratio {r['ratio_median']:.2f} (p90 {r['ratio_p90']:.2f})"
+        wall = r.get("train_wall_s")
+        self.log(f"trial {r.get('configuration', '')} seed {r.get('seed')}: {r['within']}/{r['n']} within 20 "
+                 f"[{100 * r['within_lo']:.0f}, {100 * r['within_hi']:.0f} %], held {r['held']}/{r['n']}, median time "
+                 f"{'-' if r.get('time_median') is None else format(r['time_median'], '.2f')}{ratio}"
+                 + ("" if wall is None else f", trained in {wall / 60:.1f} min" if wall >= 60 else f", trained in {wall:.0f} s"))
+
+    def on_trial_recover(self, iteration, trials, trial, **info):
+        self.log(f"trial {trial.config['trial']['trial']} failed (attempt {trial.num_failures}); Tune retries it, "
+                 f"and it resumes from its checkpoint")
+
+    def on_trial_error(self, iteration, trials, trial, **info):
+        self.log(f"trial {trial.config['trial']['trial']} failed (attempt {trial.num_failures}), no attempt left "
+                 f"(max_failures); its log: trials/{trial.config['trial']['trial']}.log")
+
+
+class _SweepStop:
+    """SIGTERM of the sweep: SIGTERM to each running training of this host (it checkpoints and
+    exits), then Tune's own graceful stop (its SIGINT handler: the experiment state is saved)."""
+
+    def __init__(self, folder: Path, trials: list[dict]):
+        self.folder, self.trials, self.signum, self._previous = folder, trials, None, None
+
+    def running(self) -> dict:
+        out = {}
+        for t in self.trials:
+            pid = lock_holder(self.folder / "trials" / t["trial"])
+            if pid is not None:
+                out[t["trial"]] = pid
+        return out
+
+    def _handler(self, signum, frame):
+        if self.signum is not None:
+            return
+        self.signum = signum
+        (self.folder / STOPPING).write_text(f"SIGTERM at {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        self.stopped = self.running()
+        for pid in self.stopped.values():
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        tune_stop = signal.getsignal(signal.SIGUSR1)
+        if callable(tune_stop):
+            tune_stop(signal.SIGINT, frame)
+
+    def __enter__(self):
+        self.stopped = {}
+        self._previous = signal.signal(signal.SIGTERM, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        signal.signal(signal.SIGTERM, self._previous)
+
+    def wait(self, timeout_s: float = 600.0) -> list[str]:
+        """Until no training of the sweep runs any more on this host; the trials that were running."""
+        end = time.monotonic() + timeout_s
+        while self.running() and time.monotonic() < end:
+            time.sleep(0.5)
+        return sorted(self.stopped)
+
+
+def _ray_init(address: str, log) -> None:
+    if ray.is_initialized():
+        return
+    kwargs = {"include_dashboard": False, "log_to_driver": False, "logging_level": "WARNING",
+              "configure_logging": True}
+    if address:
+        ray.init(address=address, **kwargs)
+    else:
+        ray.init(num_cpus=os.cpu_count(), **kwargs)
+    log(f"Ray: {int(ray.cluster_resources().get('CPU', 0))} CPUs on {len(ray.nodes())} node(s)")
+
+
+def _concurrency(spec: SweepSpec) -> int:
+    if spec.max_concurrent:
+        return spec.max_concurrent
+    return max(1, int(ray.cluster_resources().get("CPU", 1)) // spec.threads)
+
+
+def run_sweep(spec: SweepSpec | None = None, resume: str = "", log=print) -> dict:
+    """Run (or with ``resume=<sweep folder>`` continue) a sweep; the tables of its finished trials,
+    written into its folder. ``result["stopped"]`` lists the trials a SIGTERM checkpointed."""
+    if resume:
+        folder = Path(resume).resolve()
+        meta_file = folder / "sweep.json"
+        if not meta_file.is_file():
+            raise SweepError(f"resume={resume}: no sweep.json there, so it is not a sweep folder")
+        meta = json.loads(meta_file.read_text())
+        spec = SweepSpec(**meta["spec"])
+        trials = meta["trials"]
+        (folder / STOPPING).unlink(missing_ok=True)
+    else:
+        trials = check(spec)
+        folder = new_folder(spec)
+        command = "ks-torchrl sweep " + " ".join(
+            [f"recipe={','.join(spec.recipes)}", f"seeds={','.join(map(str, spec.seeds))}",
+             *(f"{k}={','.join(v)}" for k, v in spec.grid.items())])
+        (folder / "sweep.json").write_text(json.dumps({"spec": asdict(spec), "trials": trials, "command": command,
+                                                       "commit": git_commit()}, indent=1))
+    unfinished = [t for t in trials if not (folder / "trials" / t["trial"] / "eval.json").is_file()]
+    log(f"sweep {folder}: {len(trials)} trials, {len(unfinished)} to run")
+    _ray_init(spec.address, log)
+    concurrent = _concurrency(spec)
+    trainable = tune.with_resources(run_trial, {"cpu": spec.threads})
+    tune_path = folder / "tune"
+    terminal = sys.stdout.isatty()
+    if not terminal:   # Tune's tables and boxes only in a terminal: stdout is then the command's own
+        os.environ["RAY_AIR_NEW_OUTPUT"] = "0"
+    run_config = tune.RunConfig(name="tune", storage_path=str(folder), verbose=1 if terminal else 0,
+                                failure_config=tune.FailureConfig(max_failures=spec.max_failures),
+                                callbacks=[TrialLines(log, folder)])
+    with _SweepStop(folder, trials) as stop:
+        if unfinished:
+            if resume and tune.Tuner.can_restore(str(tune_path)):
+                tuner = tune.Tuner.restore(str(tune_path), trainable, resume_unfinished=True, resume_errored=False,
+                                           restart_errored=True)
+            else:
+                param_space = {"trial": tune.grid_search(unfinished), "sweep": str(folder), "threads": spec.threads}
+                tuner = tune.Tuner(trainable, param_space=param_space, run_config=run_config,
+                                   tune_config=tune.TuneConfig(max_concurrent_trials=concurrent,
+                                                               trial_dirname_creator=_trial_dirname))
+            log(f"{min(concurrent, len(unfinished))} trials at once, {spec.threads} thread(s) each")
+            with contextlib.nullcontext() if terminal else contextlib.redirect_stdout(sys.stderr):
+                tuner.fit()
+        stopped = stop.wait() if stop.signum is not None else []
+    result = report_sweep(folder)
+    result["stopped"] = stopped
+    result["failed"] = [t["trial"] for t in trials if not (folder / "trials" / t["trial"] / "eval.json").is_file()]
+    if stop.signum is not None:
+        result["resume"] = f"ks-torchrl sweep resume={folder}"
+    return result
+
+
+def report_sweep(folder) -> dict:
+    """The tables of a sweep's finished trials (:mod:`~ks_torchrl.analysis.report`), written as
+    ``results.*`` in its folder."""
+    folder = Path(folder)
+    meta = json.loads((folder / "sweep.json").read_text())
+    rows = []
+    for t in meta["trials"]:
+        run = folder / "trials" / t["trial"]
+        if (run / "eval.json").is_file():
+            try:
+                rows.append(run_folder_row(run))
+            except ReportError:
+                continue
+    result = tables(rows)
+    result["sweep"] = str(folder)
+    result["files"] = write_results(folder, result, f"ks-torchrl report {folder}")
+    return result
+
+
+def summary(result: dict) -> str:
+    """What the command prints at the end: the configuration and trial tables."""
+    done = len(result["trials"])
+    text = markdown(result)
+    if result.get("failed"):
+        text += f"\nnot finished: {', '.join(result['failed'])}\n"
+    return text + f"\n{done} trials finished; tables in {result['files']['md']}\n"
+
+
+__all__ = ["EXIT_STOPPED", "SweepError", "SweepSpec", "check", "parse", "report_sweep", "run_sweep", "split_values",
+           "summary", "trial_name"]

@@ -1,0 +1,73 @@
+"""One trial of a sweep (:mod:`ks_torchrl.analysis.sweep`): a ``ks-torchrl train`` subprocess in the
+trial's run folder, from its checkpoint where it has one.
+
+This is what runs in a Ray worker, so it imports only the standard library and Ray Tune: the
+training's own process imports torch and the rest, and the sweep's driver reads the finished run
+folder for the tables. A subprocess, not ``train`` in the worker, because Tune runs a function
+trainable in a thread, where no signal handler can be installed: the run's pre-emption handling,
+lock and checkpoints then work as for ``ks-torchrl train``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ray import tune
+
+from .faults import PARENT_ENV
+
+
+def resumable(run: Path) -> bool:
+    """Whether the run folder has a checkpoint to resume (of DDPG/TD3, APG or the distillation:
+    ``checkpoints/*.pt``)."""
+    return any((run / "checkpoints").glob("*.pt"))
+
+
+def set_aside(run: Path) -> Path:
+    """A run folder that died before its first checkpoint: moved to ``<trial>.failed-<k>``, kept."""
+    k = 1
+    while run.with_name(f"{run.name}.failed-{k}").exists():
+        k += 1
+    return run.rename(run.with_name(f"{run.name}.failed-{k}"))
+
+
+def train_command(t: dict, trials_dir: Path, threads: int) -> list[str]:
+    """The ``train`` arguments of trial ``t``: a fresh run, or ``resume=`` of its checkpoint."""
+    run = trials_dir / t["trial"]
+    if resumable(run):
+        return ["train", f"resume={run}"]
+    if run.exists():
+        set_aside(run)
+    return ["train", f"recipe={t['recipe']}", *t["overrides"], f"seed={t['seed']}", f"threads={threads}",
+            f"run_dir={trials_dir}", f"name={t['trial']}"]
+
+
+def run_trial(config: dict) -> None:
+    """Tune's function trainable (``config``: ``trial``, ``sweep``, ``threads``): the training as a
+    subprocess, its output appended to ``trials/<trial>.log``, then its counters reported to Tune.
+    A training that does not end with its evaluation raises, and Tune retries the trial."""
+    t, sweep, threads = config["trial"], Path(config["sweep"]), int(config["threads"])
+    trials_dir = sweep / "trials"
+    run, log_path = trials_dir / t["trial"], trials_dir / f"{t['trial']}.log"
+    if not (run / "eval.json").is_file():
+        args = train_command(t, trials_dir, threads)
+        env = {**os.environ, PARENT_ENV: str(os.getpid()), "OMP_NUM_THREADS": str(threads),
+               "MKL_NUM_THREADS": str(threads), "PYTHONUNBUFFERED": "1"}
+        with open(log_path, "a") as log:
+            log.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} ks-torchrl {' '.join(args)}\n")
+            log.flush()
+            proc = subprocess.Popen([sys.executable, "-m", "ks_torchrl", *args], stdout=log,
+                                    stderr=subprocess.STDOUT, env=env, cwd=str(sweep))
+            code = proc.wait()
+        if code != 0 or not (run / "eval.json").is_file():
+            raise RuntimeError(f"trial {t['trial']}: ks-torchrl train exited with {code} (log: {log_path})")
+    result = json.loads((run / "eval.json").read_text())
+    tune.report({"successes": result["successes"], "n": result["n"], "frames": result.get("frames", 0),
+                 "updates": result.get("updates", 0)})
+
+
+__all__ = ["resumable", "run_trial", "set_aside", "train_command"]

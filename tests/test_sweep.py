@@ -1,0 +1,189 @@
+"""``ks-torchrl sweep`` on a local Ray and ``ks-torchrl report``: the grid's trials and tables, a
+trial whose training is killed (retried from its checkpoint), a SIGTERM of the sweep and its
+``resume=`` (only the unfinished trials run), the arguments refused before anything runs, and
+the report of run folders written before runs recorded their overrides.
+
+Each sweep runs in a process of its own, in its own session; the suite's fixtures kill what a
+test leaves behind and fail it if a process of the sweep survives."""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray.tune")
+
+from ks_torchrl.analysis import report  # noqa: E402
+from ks_torchrl.analysis.sweep import SweepError, check, parse, split_values, trial_name  # noqa: E402
+from ks_torchrl.pipeline.config import RecipeError  # noqa: E402
+from ks_torchrl.pipeline.faults import lock_holder  # noqa: E402
+
+CLI = [sys.executable, "-m", "ks_torchrl"]
+#: long enough (about 2 s of loop a trial) for a kill or a SIGTERM to land inside the loop
+QUICK = ["checkpoint_every=200", "logger.backend=none", "logger.progress_every_s=0.01",
+         "eval.every_frames=0"]
+
+
+def _sweep(args, **kwargs):
+    return subprocess.Popen(CLI + ["sweep", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, **kwargs)
+
+
+def _wait(predicate, timeout: float, what: str, proc=None):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        found = predicate()
+        if found:
+            return found
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the sweep ended ({proc.returncode}) before {what}: {proc.stderr.read()[-3000:]}")
+        time.sleep(0.1)
+    raise AssertionError(f"{what} never happened")
+
+
+def _in_loop(trials: Path, name: str):
+    """The training's process id once the run has written its first checkpoint."""
+    run = trials / name
+    if (run / "checkpoints" / "latest.pt").is_file() and not (run / "eval.json").exists():
+        return lock_holder(run)
+    return None
+
+
+def test_arguments_are_checked_before_anything_runs(tmp_path):
+    assert split_values("0,0.5") == ["0", "0.5"] and split_values("[64,64],[32]") == ["[64,64]", "[32]"]
+    assert trial_name("E1", ["buffer.reflect=0.5", "network.actor_hidden=[64,64]"], 2) == \
+        "E1_buffer.reflect=0.5_network.actor_hidden=-64-64-_seed2"
+    spec, resume = parse(["recipe=smoke,E2", "seeds=0,1,2", "env.action_cost=0.1,0.5"])
+    assert (spec.recipes, spec.seeds, spec.grid, resume) == (["smoke", "E2"], [0, 1, 2], {"env.action_cost": ["0.1", "0.5"]}, "")
+    assert len(spec.trials()) == 12
+    for bad, message in [(["seeds=0,x"], "seeds='0,x'"), (["seeds=1,1"], "repeats a seed"), (["seed=3"], "seed="),
+                         (["threads=0"], "threads='0'"), (["env.action_cost="], "has no value"),
+                         (["env.action_cost=0.1,"], "empty value")]:
+        with pytest.raises(SweepError, match=message):
+            parse(bad)
+    with pytest.raises(RecipeError, match="trial smoke_env.bogus=1_seed0: .*env.bogus"):
+        check(parse(["recipe=smoke", "env.bogus=1,2"])[0])
+    code = subprocess.run(CLI + ["sweep", "recipe=smoke", "env.action_cost=0.1,oops", f"run_dir={tmp_path}"],
+                          capture_output=True, text=True, timeout=120)
+    assert code.returncode == 2 and "env.action_cost" in code.stderr and len(code.stderr.strip().splitlines()) == 1
+    assert not any(tmp_path.iterdir())   # refused before the sweep's folder was made
+
+
+@pytest.mark.timeout(300)
+def test_sweep_completes_every_trial_with_a_killed_one_retried_from_its_checkpoint(tmp_path, survivors):
+    quick = [*QUICK, "collector.total_frames=1200"]
+    proc = _sweep(["recipe=smoke", "seeds=0,1", "env.action_cost=0.1,0.5", *quick, f"run_dir={tmp_path}", "name=s",
+                   "--json"])
+    trials = tmp_path / "s" / "trials"
+    victim = "_".join(["smoke", "env.action_cost=0.1", *quick, "seed1"])
+    pid = _wait(lambda: _in_loop(trials, victim), 200, "the trial's first checkpoint", proc)
+    os.kill(pid, signal.SIGKILL)
+    out, err = proc.communicate(timeout=240)
+    assert proc.returncode == 0, err[-3000:]
+    result = json.loads(out)
+    assert len(result["trials"]) == 4 and len(result["configurations"]) == 2 and not result["failed"]
+    by_name = {Path(t["run"]).name: t for t in result["trials"]}
+    assert set(by_name) == {"_".join(["smoke", f"env.action_cost={c}", *quick, f"seed{s}"]) for c in ("0.1", "0.5")
+                            for s in (0, 1)}
+    log = (trials / f"{victim}.log").read_text()
+    assert log.count("# ") == 2 and "resume=" in log.split("# ")[-1] and "resuming" in log, log[-2000:]
+    evals = {name: json.loads((trials / name / "eval.json").read_text()) for name in by_name}
+    assert {(e["frames"], e["updates"]) for e in evals.values()} == {(1200, evals[victim]["updates"])}
+    lines = [line for line in err.splitlines() if line.startswith("trial ")]
+    assert sum("within 20" in line for line in lines) == 4 and any("failed (attempt 1)" in line for line in lines)
+
+    rows = list(csv.DictReader((tmp_path / "s" / "results.csv").open()))
+    assert [r["row"] for r in rows].count("trial") == 4 and [r["row"] for r in rows].count("configuration") == 2
+    fields = {"recipe", "overrides", "seed", "within", "within_lo", "within_hi", "held", "time_median",
+              "ratio_median", "ratio_p90", "train_wall_s", "commit"}
+    assert fields <= set(rows[0])
+    for config in result["configurations"]:
+        seeds = [t for t in result["trials"] if t["configuration"] == config["configuration"]]
+        assert config["within_mean"] == pytest.approx(sum(t["within"] for t in seeds) / 2)
+        assert config["within_min"] == min(t["within"] for t in seeds) and config["seeds"] == "0 1"
+    assert (tmp_path / "s" / "within20.png").stat().st_size > 1000 and "| configuration |" in \
+        (tmp_path / "s" / "results.md").read_text()
+
+    again = subprocess.run(CLI + ["report", str(tmp_path / "s"), "--json"], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr[-2000:]
+    regenerated = json.loads(again.stdout)
+    assert regenerated["trials"] == result["trials"] and regenerated["configurations"] == result["configurations"]
+    assert not survivors()
+
+
+@pytest.mark.timeout(300)
+def test_sigterm_checkpoints_the_running_trials_and_resume_runs_only_the_unfinished(tmp_path, survivors):
+    # two trials at once: a short one that finishes, a long one that is running when the SIGTERM comes
+    args = ["recipe=smoke", "seeds=0", "collector.total_frames=400,4000", *QUICK, f"run_dir={tmp_path}", "name=s"]
+    proc = _sweep(args)
+    trials = tmp_path / "s" / "trials"
+    short, long = (trial_name("smoke", [f"collector.total_frames={f}", *QUICK], 0) for f in (400, 4000))
+    _wait(lambda: (trials / short / "eval.json").is_file() and _in_loop(trials, long), 200,
+          "the short trial's end with the long one in its loop", proc)
+    done = (trials / short / "eval.json").stat().st_mtime_ns
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=180)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
+    last = err.strip().splitlines()[-1]
+    assert f"resume with: ks-torchrl sweep resume={tmp_path / 's'}" in last and "1 running trial(s) checkpointed" in last
+    assert (trials / long / "checkpoints" / "latest.pt").is_file() and not (trials / long / "eval.json").exists()
+    assert not survivors()   # the training stopped with the sweep, as did Ray
+
+    again = subprocess.run(CLI + ["sweep", f"resume={tmp_path / 's'}", "--json"], capture_output=True, text=True,
+                           timeout=240, start_new_session=True)
+    assert again.returncode == 0, again.stderr[-3000:]
+    result = json.loads(again.stdout)
+    assert len(result["trials"]) == 2 and not result["failed"]
+    assert (trials / short / "eval.json").stat().st_mtime_ns == done   # the finished trial did not run again
+    assert (trials / f"{short}.log").read_text().count("# ") == 1
+    log = (trials / f"{long}.log").read_text()
+    assert log.count("# ") == 2 and "resuming" in log
+    assert json.loads((trials / long / "eval.json").read_text())["frames"] == 4000
+
+
+@pytest.mark.timeout(150)   # a whole (smoke) run
+def test_report_of_a_run_folder_without_recorded_overrides(tmp_path):
+    """A folder written before runs recorded their recipe and overrides: the configuration is what
+    differs from its recipe now."""
+    from omegaconf import OmegaConf
+
+    from ks_torchrl.pipeline.train import train
+
+    train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "env.action_cost=0.25", "seed=3"], log=lambda *a: None)
+    run = tmp_path / "smoke"
+    saved = OmegaConf.to_container(OmegaConf.load(run / "config.yaml"))
+    assert saved["recipe"] == "smoke" and "env.action_cost=0.25" in saved["overrides"]
+    row = report.run_folder_row(run)
+    for key in ("recipe", "overrides"):
+        saved.pop(key)
+    OmegaConf.save(OmegaConf.create(saved), run / "config.yaml")
+    old = report.run_folder_row(run)
+    assert old["configuration"] == row["configuration"] == "smoke env.action_cost=0.25"
+    assert old["seed"] == 3 and old["within"] == row["within"] and old["commit"] == row["commit"] != ""
+    with pytest.raises(report.ReportError, match="neither a run folder"):
+        report.collect([str(tmp_path / "nothing.txt")])
+
+
+@pytest.mark.timeout(150)   # 128 starts
+def test_report_of_shipped_policies_has_the_per_start_ratio(monkeypatch):
+    """A policy evaluated here: the row, and its ratio against the per-start best reference."""
+    from ks_torchrl.pipeline import evaluate
+
+    calls = []
+    real = evaluate.run_policy
+
+    def short(cfg, actor, n, t_end, **kw):   # the protocol on fewer steps: the row's arithmetic is the same
+        calls.append(n)
+        return real(cfg, actor, n, 30.0, **kw)
+
+    monkeypatch.setattr(evaluate, "run_policy", short)
+    row, = report.collect(["E2"])
+    reference = json.loads(report.reference_file("E2").read_text())["time_to_target"]
+    assert calls == [128] and row["n"] == 128 and row["reference"] == "E2_best_n128.json"
+    assert row["ratio_starts"] <= min(row["held"], sum(t is not None for t in reference))
+    assert 0.8 < row["ratio_median"] < 1.6 and row["ratio_p90"] >= row["ratio_median"]
