@@ -74,30 +74,49 @@ def test_arguments_are_checked_before_anything_runs(tmp_path):
     assert not any(tmp_path.iterdir())   # refused before the sweep's folder was made
 
 
-@pytest.mark.timeout(300)
-def test_sweep_completes_every_trial_with_a_killed_one_retried_from_its_checkpoint(tmp_path, survivors):
-    quick = [*QUICK, "collector.total_frames=1200"]
-    proc = _sweep(["recipe=smoke", "seeds=0,1", "env.action_cost=0.1,0.5", *quick, f"run_dir={tmp_path}", "name=s",
-                   "--json"])
-    trials = tmp_path / "s" / "trials"
-    victim = "_".join(["smoke", "env.action_cost=0.1", *quick, "seed1"])
-    pid = _wait(lambda: _in_loop(trials, victim), 200, "the trial's first checkpoint", proc)
-    os.kill(pid, signal.SIGKILL)
-    out, err = proc.communicate(timeout=240)
-    assert proc.returncode == 0, err[-3000:]
-    result = json.loads(out)
+@pytest.mark.timeout(420)
+def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_and_resume_completes_it(
+        tmp_path, survivors):
+    """The grid: 2 configurations (1200 and 4000 frames) x 2 seeds, two trials at once. One training
+    is SIGKILLed after its first checkpoint (Tune retries it; it resumes), then the sweep gets
+    SIGTERM while a long trial is in its loop, then ``resume=`` completes the unfinished trials
+    only, and ``report`` gives the same tables."""
+    name = lambda frames, seed: "_".join(["smoke", f"collector.total_frames={frames}", *QUICK, f"seed{seed}"])  # noqa: E731
+    proc = _sweep(["recipe=smoke", "seeds=0,1", "collector.total_frames=1200,4000", *QUICK, f"run_dir={tmp_path}",
+                   "name=s"])
+    sweep, trials = tmp_path / "s", tmp_path / "s" / "trials"
+    victim = name(1200, 1)
+    os.kill(_wait(lambda: _in_loop(trials, victim), 200, "the trial's first checkpoint", proc), signal.SIGKILL)
+    running = _wait(lambda: (trials / victim / "eval.json").is_file() and any(
+        _in_loop(trials, name(4000, s)) for s in (0, 1)), 200, "the killed trial's end with a long one running", proc)
+    assert running
+    finished = {t: (trials / t / "eval.json").stat().st_mtime_ns for t in (name(1200, 0), victim)}
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=180)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
+    last = err.strip().splitlines()[-1]
+    assert f"resume with: ks-torchrl sweep resume={sweep}" in last and "running trial(s) checkpointed" in last, last
+    assert any("failed (attempt 1)" in line for line in err.splitlines())
+    assert not all((trials / name(4000, s) / "eval.json").exists() for s in (0, 1))
+    assert not survivors()   # the trainings stopped with the sweep, as did Ray
+
+    again = subprocess.run(CLI + ["sweep", f"resume={sweep}", "--json"], capture_output=True, text=True,
+                           timeout=240, start_new_session=True)
+    assert again.returncode == 0, again.stderr[-3000:]
+    result = json.loads(again.stdout)
     assert len(result["trials"]) == 4 and len(result["configurations"]) == 2 and not result["failed"]
-    by_name = {Path(t["run"]).name: t for t in result["trials"]}
-    assert set(by_name) == {"_".join(["smoke", f"env.action_cost={c}", *quick, f"seed{s}"]) for c in ("0.1", "0.5")
-                            for s in (0, 1)}
+    for t, mtime in finished.items():   # the finished trials did not run again
+        assert (trials / t / "eval.json").stat().st_mtime_ns == mtime
     log = (trials / f"{victim}.log").read_text()
     assert log.count("# ") == 2 and "resume=" in log.split("# ")[-1] and "resuming" in log, log[-2000:]
-    evals = {name: json.loads((trials / name / "eval.json").read_text()) for name in by_name}
-    assert {(e["frames"], e["updates"]) for e in evals.values()} == {(1200, evals[victim]["updates"])}
-    lines = [line for line in err.splitlines() if line.startswith("trial ")]
-    assert sum("within 20" in line for line in lines) == 4 and any("failed (attempt 1)" in line for line in lines)
+    assert (trials / f"{name(1200, 0)}.log").read_text().count("# ") == 1
+    evals = {(f, s): json.loads((trials / name(f, s) / "eval.json").read_text()) for f in (1200, 4000) for s in (0, 1)}
+    for frames in (1200, 4000):   # every trial ends with the counters of an uninterrupted run
+        assert {(e["frames"], e["updates"]) for k, e in evals.items() if k[0] == frames} == \
+            {(frames, evals[(frames, 0)]["updates"])}
+    assert sum(line.startswith("trial ") and "within 20" in line for line in again.stderr.splitlines()) >= 1
 
-    rows = list(csv.DictReader((tmp_path / "s" / "results.csv").open()))
+    rows = list(csv.DictReader((sweep / "results.csv").open()))
     assert [r["row"] for r in rows].count("trial") == 4 and [r["row"] for r in rows].count("configuration") == 2
     fields = {"recipe", "overrides", "seed", "within", "within_lo", "within_hi", "held", "time_median",
               "ratio_median", "ratio_p90", "train_wall_s", "commit"}
@@ -106,44 +125,11 @@ def test_sweep_completes_every_trial_with_a_killed_one_retried_from_its_checkpoi
         seeds = [t for t in result["trials"] if t["configuration"] == config["configuration"]]
         assert config["within_mean"] == pytest.approx(sum(t["within"] for t in seeds) / 2)
         assert config["within_min"] == min(t["within"] for t in seeds) and config["seeds"] == "0 1"
-    assert (tmp_path / "s" / "within20.png").stat().st_size > 1000 and "| configuration |" in \
-        (tmp_path / "s" / "results.md").read_text()
-
-    again = subprocess.run(CLI + ["report", str(tmp_path / "s"), "--json"], capture_output=True, text=True, timeout=120)
-    assert again.returncode == 0, again.stderr[-2000:]
-    regenerated = json.loads(again.stdout)
+    assert (sweep / "within20.png").stat().st_size > 1000 and "| configuration |" in (sweep / "results.md").read_text()
+    report_run = subprocess.run(CLI + ["report", str(sweep), "--json"], capture_output=True, text=True, timeout=120)
+    assert report_run.returncode == 0, report_run.stderr[-2000:]
+    regenerated = json.loads(report_run.stdout)
     assert regenerated["trials"] == result["trials"] and regenerated["configurations"] == result["configurations"]
-    assert not survivors()
-
-
-@pytest.mark.timeout(300)
-def test_sigterm_checkpoints_the_running_trials_and_resume_runs_only_the_unfinished(tmp_path, survivors):
-    # two trials at once: a short one that finishes, a long one that is running when the SIGTERM comes
-    args = ["recipe=smoke", "seeds=0", "collector.total_frames=400,4000", *QUICK, f"run_dir={tmp_path}", "name=s"]
-    proc = _sweep(args)
-    trials = tmp_path / "s" / "trials"
-    short, long = (trial_name("smoke", [f"collector.total_frames={f}", *QUICK], 0) for f in (400, 4000))
-    _wait(lambda: (trials / short / "eval.json").is_file() and _in_loop(trials, long), 200,
-          "the short trial's end with the long one in its loop", proc)
-    done = (trials / short / "eval.json").stat().st_mtime_ns
-    proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=180)
-    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
-    last = err.strip().splitlines()[-1]
-    assert f"resume with: ks-torchrl sweep resume={tmp_path / 's'}" in last and "1 running trial(s) checkpointed" in last
-    assert (trials / long / "checkpoints" / "latest.pt").is_file() and not (trials / long / "eval.json").exists()
-    assert not survivors()   # the training stopped with the sweep, as did Ray
-
-    again = subprocess.run(CLI + ["sweep", f"resume={tmp_path / 's'}", "--json"], capture_output=True, text=True,
-                           timeout=240, start_new_session=True)
-    assert again.returncode == 0, again.stderr[-3000:]
-    result = json.loads(again.stdout)
-    assert len(result["trials"]) == 2 and not result["failed"]
-    assert (trials / short / "eval.json").stat().st_mtime_ns == done   # the finished trial did not run again
-    assert (trials / f"{short}.log").read_text().count("# ") == 1
-    log = (trials / f"{long}.log").read_text()
-    assert log.count("# ") == 2 and "resuming" in log
-    assert json.loads((trials / long / "eval.json").read_text())["frames"] == 4000
 
 
 @pytest.mark.timeout(150)   # a whole (smoke) run

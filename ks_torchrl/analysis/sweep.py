@@ -314,7 +314,7 @@ def run_sweep(spec: SweepSpec | None = None, resume: str = "", log=print) -> dic
             else:
                 param_space = {"trial": tune.grid_search(unfinished), "sweep": str(folder), "threads": spec.threads}
                 tuner = tune.Tuner(trainable, param_space=param_space, run_config=run_config,
-                                   tune_config=tune.TuneConfig(max_concurrent_trials=concurrent,
+                                   tune_config=tune.TuneConfig(max_concurrent_trials=concurrent, reuse_actors=True,
                                                                trial_dirname_creator=_trial_dirname))
             log(f"{min(concurrent, len(unfinished))} trials at once, {spec.threads} thread(s) each")
             with contextlib.nullcontext() if terminal else contextlib.redirect_stdout(sys.stderr):
