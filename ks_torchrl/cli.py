@@ -514,21 +514,27 @@ def cmd_report(args) -> int:
     from .analysis import report
     from .pipeline.checkpoint import CheckpointError
 
-    named, paths = [], []
+    named, paths = {}, []
     for item in args.paths:
-        (named if item.startswith("out=") else paths).append(item)
+        key, sep, value = item.partition("=")
+        if sep and key in ("out", "by"):
+            named[key] = value
+        else:
+            paths.append(item)
     if not paths:
         print("ks-torchrl report: name at least one run folder, sweep folder or policy", file=sys.stderr)
         return 2
     try:
+        if named.get("by", "configuration") not in report.GROUPINGS:
+            raise report.ReportError(f"by={named['by']!r} is not valid; valid values: {', '.join(report.GROUPINGS)}")
         rows = report.collect(paths, log=lambda *a: print(*a, file=sys.stderr))
     except (report.ReportError, CheckpointError, ValueError) as err:
         print(f"ks-torchrl report: {_one_line(err)}", file=sys.stderr)
         return 2
-    result = report.tables(rows)
+    result = report.tables(rows, by=named.get("by", "configuration"))
     command = "ks-torchrl report " + " ".join(args.paths)
-    if named:
-        result["files"] = report.write_results(named[-1].partition("=")[2], result, command)
+    if "out" in named:
+        result["files"] = report.write_results(named["out"], result, command)
     _print(result, args.json, report.markdown(result, command))
     return 0
 
@@ -619,9 +625,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_sweep)
 
     report_help = ("seed tables (per run and per configuration: mean, min-max over seeds) from finished run "
-                   "folders, sweep folders or policy files: <path> ... [out=<dir>]")
+                   "folders, sweep folders or policy files: <path> ... [by=configuration|recipe|target] [out=<dir>]")
     p = sub.add_parser("report", help=report_help, description=report_help)
-    p.add_argument("paths", nargs="*", metavar="<run dir | sweep dir | policy> | out=<dir>")
+    p.add_argument("paths", nargs="*", metavar="<run dir | sweep dir | policy> | by=<grouping> | out=<dir>")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_report)
 

@@ -173,3 +173,25 @@ def test_report_of_shipped_policies_has_the_per_start_ratio(monkeypatch):
     assert calls == [128] and row["n"] == 128 and row["reference"] == "E2_best_n128.json"
     assert row["ratio_starts"] <= min(row["held"], sum(t is not None for t in reference))
     assert 0.8 < row["ratio_median"] < 1.6 and row["ratio_p90"] >= row["ratio_median"]
+
+
+def test_configuration_rows_are_mean_min_and_max_over_seeds_and_group_by_recipe():
+    def row(overrides, seed, within, ratio):
+        return {"row": "trial", "configuration": " ".join(["E1", overrides]).strip(), "recipe": "E1",
+                "overrides": overrides, "seed": seed, "target": "E1", "n": 128, "within": within, "held": 128,
+                "time_median": 26.0, "ratio_median": ratio, "ratio_p90": None, "train_wall_s": 60.0 * seed, "run": str(seed),
+                "within_lo": 0.0, "within_hi": 0.2, "commit": "abc"}
+
+    trials = [row("", 0, 10, 1.2), row("", 1, 8, 1.4), row("buffer.reflect=0.5", 2, 12, None)]
+    by_config = report.tables(trials)["configurations"]
+    assert [c["configuration"] for c in by_config] == ["E1", "E1 buffer.reflect=0.5"]
+    plain = by_config[0]
+    assert (plain["within_mean"], plain["within_min"], plain["within_max"], plain["seeds"]) == (9, 8, 10, "0 1")
+    assert plain["ratio_median_mean"] == pytest.approx(1.3) and plain["ratio_p90_mean"] is None
+    by_recipe, = report.tables(trials, by="recipe")["configurations"]
+    assert by_recipe["trials"] == 3 and by_recipe["overrides"] == "(several)" and by_recipe["within_max"] == 12
+    assert by_recipe["ratio_median_min"] == 1.2 and by_recipe["train_wall_s_max"] == 120.0
+    with pytest.raises(report.ReportError, match="by='seed'"):
+        report.tables(trials, by="seed")
+    text = report.markdown(report.tables(trials, by="recipe"), "ks-torchrl report x by=recipe")
+    assert "| recipe | seeds |" in text and "9.0" not in text and "10.0 (8.0-12.0)" in text

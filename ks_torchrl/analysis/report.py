@@ -18,9 +18,12 @@ What a row reads:
   evaluation starts (it has no ``eval.json``); no wall time.
 
 A run's overrides are those ``train`` recorded (``overrides`` in ``config.yaml``). A folder
-written before they were recorded gets the keys where its ``config.yaml`` differs from its
-recipe as it is now. Neither the seed nor where the run was written (``run_dir``, ``name``,
-``resume``, ``threads``, ``logger.*``) is part of a configuration.
+written before they were recorded gets as recipe its name if that is a recipe, else its
+target's, and as overrides the keys where its ``config.yaml`` differs from that recipe as it is
+now. Neither the seed nor where the run was written (``run_dir``, ``name``, ``resume``,
+``threads``, ``logger.*``) is part of a configuration. ``by="recipe"`` (or ``"target"``) groups
+the rows by recipe (target) alone, whatever their overrides: the seeds of a recipe made in
+different ways, as the shipped seed policies were, then share one row.
 
 Written here because the project's run folder is its own format: TorchRL's loggers and Ray
 Tune's ``ResultGrid`` hold scalars, not the per-start evaluation that the ratio needs.
@@ -75,8 +78,14 @@ def _configuration_overrides(cfg) -> list[str]:
     return sorted(i for i in items if not i.partition("=")[0].startswith(NOT_CONFIGURATION))
 
 
+def _old_recipe(cfg) -> str | None:
+    """The recipe of a run that did not record it: its name if that is a recipe, else its target's."""
+    known = available_recipes()
+    return next((r for r in (cfg.name, cfg.env.target) if r in known), None)
+
+
 def _difference(cfg) -> list[str]:
-    recipe = cfg.name if cfg.name in available_recipes() else None
+    recipe = _old_recipe(cfg)
     if recipe is None:
         return []
     try:
@@ -99,7 +108,7 @@ def _difference(cfg) -> list[str]:
 
 
 def _recipe_name(cfg) -> str:
-    return str(cfg.get("recipe") or cfg.name)
+    return str(cfg.get("recipe") or _old_recipe(cfg) or cfg.name)
 
 
 def configuration_name(recipe: str, overrides) -> str:
@@ -196,16 +205,23 @@ def _stats(values):
     return sum(values) / len(values), min(values), max(values)
 
 
-def configuration_rows(trials: list[dict]) -> list[dict]:
-    """One row per configuration: the mean, minimum and maximum of each figure over its trials."""
+GROUPINGS = ("configuration", "recipe", "target")
+
+
+def configuration_rows(trials: list[dict], by: str = "configuration") -> list[dict]:
+    """One row per configuration (or per recipe, or target: ``by``): the mean, minimum and
+    maximum of each figure over its trials."""
+    if by not in GROUPINGS:
+        raise ReportError(f"by={by!r} is not valid; valid values: {', '.join(GROUPINGS)}")
     groups: dict[str, list[dict]] = {}
     for row in trials:
-        groups.setdefault(row["configuration"], []).append(row)
+        groups.setdefault(row[by], []).append(row)
     out = []
     for name, rows in groups.items():
         first = rows[0]
+        same = len({r["overrides"] for r in rows}) == 1
         row = {"row": "configuration", "configuration": name, "recipe": first["recipe"],
-               "overrides": first["overrides"], "target": first["target"], "n": first["n"],
+               "overrides": first["overrides"] if same else "(several)", "target": first["target"], "n": first["n"],
                "seeds": " ".join(str(r["seed"]) for r in sorted(rows, key=lambda r: r["seed"])), "trials": len(rows)}
         for key in SUMMARISED:
             row[f"{key}_mean"], row[f"{key}_min"], row[f"{key}_max"] = _stats([r[key] for r in rows])
@@ -213,10 +229,10 @@ def configuration_rows(trials: list[dict]) -> list[dict]:
     return out
 
 
-def tables(trials: list[dict]) -> dict:
-    """``{"trials": [...], "configurations": [...]}``, trials sorted by configuration and seed."""
-    trials = sorted(trials, key=lambda r: (r["configuration"], r["seed"], r["run"]))
-    return {"trials": trials, "configurations": configuration_rows(trials)}
+def tables(trials: list[dict], by: str = "configuration") -> dict:
+    """``{"trials": [...], "configurations": [...]}``, trials sorted by their group and seed."""
+    trials = sorted(trials, key=lambda r: (r[by] if by in GROUPINGS else "", r["configuration"], r["seed"], r["run"]))
+    return {"trials": trials, "configurations": configuration_rows(trials, by), "by": by}
 
 
 def _cell(value, fmt: str = "") -> str:
@@ -232,8 +248,8 @@ def markdown(result: dict, command: str = "") -> str:
     lines = []
     if command:
         lines += [f"Regenerate with `{command}`.", ""]
-    lines += ["| configuration | seeds | within 20: mean (min-max) | held | median time | time ratio, median: mean "
-              "(min-max) | p90 | training min |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {result.get('by', 'configuration')} | seeds | within 20: mean (min-max) | held | median time | time "
+              "ratio, median: mean (min-max) | p90 | training min |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for c in result["configurations"]:
         def mmm(key, fmt):
             if c[f"{key}_mean"] is None:
@@ -247,7 +263,7 @@ def markdown(result: dict, command: str = "") -> str:
               "| training min | commit | run |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for t in result["trials"]:
         wall = t["train_wall_s"]
-        ratio = "-" if t["ratio_median"] is None else f"{t['ratio_median']:.2f}, {t['ratio_p90']:.2f}"
+        ratio = "-" if t["ratio_median"] is None else f"{_cell(t['ratio_median'])}, {_cell(t['ratio_p90'])}"
         lines.append(f"| {t['configuration']} | {t['seed']} | {t['within']}/{t['n']} [{100 * t['within_lo']:.0f}, "
                      f"{100 * t['within_hi']:.0f} %] | {t['held']}/{t['n']} | {_cell(t['time_median'])} | {ratio} | "
                      f"{_cell(None if wall is None else wall / 60, '.1f')} | {_cell(t['commit'])} | {t['run']} |")
@@ -274,8 +290,9 @@ def figure(result: dict, path) -> Path:
 
     configs = result["configurations"]
     fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(configs) + 2), 3.5))
+    by = result.get("by", "configuration")
     for i, c in enumerate(configs):
-        rows = [t for t in result["trials"] if t["configuration"] == c["configuration"]]
+        rows = [t for t in result["trials"] if t[by] == c["configuration"]]
         for j, t in enumerate(rows):
             x = i + (j - (len(rows) - 1) / 2) * 0.12
             share = 100 * t["within"] / t["n"]
