@@ -54,23 +54,28 @@ def _in_loop(trials: Path, name: str):
     return None
 
 
-def test_arguments_are_checked_before_anything_runs(tmp_path):
+def test_arguments_are_checked_before_anything_runs(tmp_path, capsys):
     assert split_values("0,0.5") == ["0", "0.5"] and split_values("[64,64],[32]") == ["[64,64]", "[32]"]
     assert trial_name("E1", ["buffer.reflect=0.5", "network.actor_hidden=[64,64]"], 2) == \
         "E1_buffer.reflect=0.5_network.actor_hidden=-64-64-_seed2"
     spec, resume = parse(["recipe=smoke,E2", "seeds=0,1,2", "env.action_cost=0.1,0.5"])
     assert (spec.recipes, spec.seeds, spec.grid, resume) == (["smoke", "E2"], [0, 1, 2], {"env.action_cost": ["0.1", "0.5"]}, "")
     assert len(spec.trials()) == 12
+    spec, resume = parse(["resume=runs/s", "max_concurrent=1"])
+    assert (resume, spec.max_concurrent) == ("runs/s", 1)
     for bad, message in [(["seeds=0,x"], "seeds='0,x'"), (["seeds=1,1"], "repeats a seed"), (["seed=3"], "seed="),
                          (["threads=0"], "threads='0'"), (["env.action_cost="], "has no value"),
-                         (["env.action_cost=0.1,"], "empty value")]:
+                         (["env.action_cost=0.1,"], "empty value"), (["resume=x", "seeds=0,1"], "seeds= cannot change")]:
         with pytest.raises(SweepError, match=message):
             parse(bad)
     with pytest.raises(RecipeError, match="trial smoke_env.bogus=1_seed0: .*env.bogus"):
         check(parse(["recipe=smoke", "env.bogus=1,2"])[0])
-    code = subprocess.run(CLI + ["sweep", "recipe=smoke", "env.action_cost=0.1,oops", f"run_dir={tmp_path}"],
-                          capture_output=True, text=True, timeout=120)
-    assert code.returncode == 2 and "env.action_cost" in code.stderr and len(code.stderr.strip().splitlines()) == 1
+    from ks_torchrl.cli import main
+
+    capsys.readouterr()
+    assert main(["sweep", "recipe=smoke", "env.action_cost=0.1,oops", f"run_dir={tmp_path}"]) == 2
+    err = capsys.readouterr().err
+    assert "env.action_cost" in err and len(err.strip().splitlines()) == 1, err
     assert not any(tmp_path.iterdir())   # refused before the sweep's folder was made
 
 

@@ -119,15 +119,17 @@ def trial_name(recipe: str, overrides, seed: int) -> str:
 
 def parse(items) -> tuple[SweepSpec, str]:
     """``(spec, resume folder)`` of the command line's ``key=value`` items."""
-    spec, resume = SweepSpec(), ""
+    spec, resume, keys = SweepSpec(), "", []
     for item in items:
         key, sep, value = item.partition("=")
+        keys.append(key)
         if not sep or not key:
             raise SweepError(f"argument {item!r} is not of the form key=value")
         if not value:
             raise SweepError(f"argument {item!r} has no value")
-        if key == "recipe":
-            spec.recipes = split_values(value)
+        if key == "recipe":   # a recipe file is named by its absolute path: the trainings run elsewhere
+            spec.recipes = [str(Path(r).resolve()) if Path(r).suffix in (".yaml", ".yml") and Path(r).is_file() else r
+                            for r in split_values(value)]
         elif key == "seeds":
             try:
                 spec.seeds = [int(v) for v in split_values(value)]
@@ -149,6 +151,10 @@ def parse(items) -> tuple[SweepSpec, str]:
             raise SweepError(f"{key}= is set by the sweep for each trial")
         else:
             spec.grid[key] = split_values(value)
+    fixed = [k for k in keys if k not in ("resume", "address", "max_concurrent", "max_failures")]
+    if resume and fixed:
+        raise SweepError(f"resume= continues the sweep as it was started ({', '.join(fixed)}= cannot change); "
+                         "only address=, max_concurrent= and max_failures= may be given with it")
     if len(set(spec.seeds)) != len(spec.seeds):
         raise SweepError(f"seeds={','.join(map(str, spec.seeds))} repeats a seed")
     if "/" in spec.name or spec.name in ("", ".", ".."):
@@ -283,7 +289,10 @@ def run_sweep(spec: SweepSpec | None = None, resume: str = "", log=print) -> dic
         if not meta_file.is_file():
             raise SweepError(f"resume={resume}: no sweep.json there, so it is not a sweep folder")
         meta = json.loads(meta_file.read_text())
-        spec = SweepSpec(**meta["spec"])
+        given, spec = spec or SweepSpec(), SweepSpec(**meta["spec"])
+        for key in ("address", "max_concurrent", "max_failures"):   # how to run it may change on resume
+            if getattr(given, key) != getattr(SweepSpec(), key):
+                setattr(spec, key, getattr(given, key))
         trials = meta["trials"]
         (folder / STOPPING).unlink(missing_ok=True)
     else:
@@ -312,7 +321,8 @@ def run_sweep(spec: SweepSpec | None = None, resume: str = "", log=print) -> dic
                 tuner = tune.Tuner.restore(str(tune_path), trainable, resume_unfinished=True, resume_errored=False,
                                            restart_errored=True)
             else:
-                param_space = {"trial": tune.grid_search(unfinished), "sweep": str(folder), "threads": spec.threads}
+                param_space = {"trial": tune.grid_search(unfinished), "sweep": str(folder), "threads": spec.threads,
+                               "cwd": os.getcwd()}
                 tuner = tune.Tuner(trainable, param_space=param_space, run_config=run_config,
                                    tune_config=tune.TuneConfig(max_concurrent_trials=concurrent, reuse_actors=True,
                                                                trial_dirname_creator=_trial_dirname))

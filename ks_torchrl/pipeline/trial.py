@@ -47,10 +47,13 @@ def train_command(t: dict, trials_dir: Path, threads: int) -> list[str]:
 
 
 def run_trial(config: dict) -> None:
-    """Tune's function trainable (``config``: ``trial``, ``sweep``, ``threads``): the training as a
-    subprocess, its output appended to ``trials/<trial>.log``, then its counters reported to Tune.
-    A training that does not end with its evaluation raises, and Tune retries the trial."""
+    """Tune's function trainable (``config``: ``trial``, ``sweep``, ``threads``, ``cwd``): the training
+    as a subprocess, in the sweep's working folder where this node has it (relative paths in
+    overrides then mean what they meant to the sweep), its output appended to
+    ``trials/<trial>.log``, then its counters reported to Tune. A training that does not end with
+    its evaluation raises, and Tune retries the trial."""
     t, sweep, threads = config["trial"], Path(config["sweep"]), int(config["threads"])
+    cwd = config.get("cwd") if config.get("cwd") and Path(config["cwd"]).is_dir() else str(sweep)
     trials_dir = sweep / "trials"
     run, log_path = trials_dir / t["trial"], trials_dir / f"{t['trial']}.log"
     if not (run / "eval.json").is_file():
@@ -61,7 +64,7 @@ def run_trial(config: dict) -> None:
             log.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} ks-torchrl {' '.join(args)}\n")
             log.flush()
             proc = subprocess.Popen([sys.executable, "-m", "ks_torchrl", *args], stdout=log,
-                                    stderr=subprocess.STDOUT, env=env, cwd=str(sweep))
+                                    stderr=subprocess.STDOUT, env=env, cwd=cwd)
             code = proc.wait()
         if code != 0 or not (run / "eval.json").is_file():
             raise RuntimeError(f"trial {t['trial']}: ks-torchrl train exited with {code} (log: {log_path})")
