@@ -15,7 +15,8 @@ with :math:`\ell` the objective of :mod:`~ks_torchrl.plant.objectives` (``log_di
 minimum-time surrogate ``soft_time``) and ``c`` the action cost, with the gradient of the whole
 trajectory from ``torch.autograd`` through the solver (truncated backpropagation through time
 over the horizon). The history reproduces TorchRL's ``CatFrames``, so the trained actor runs
-unchanged in the env.
+unchanged in the env; with ``policy_input="state"`` the actor reads the full state instead (the
+env's ``"state"``), a diagnostic that separates what the sensors allow from what the learning finds.
 
 Written here because TorchRL has no trainer that differentiates through an env (its objectives
 are model-free). A step whose loss or gradient is not finite (the chaotic loop can blow up over
@@ -46,8 +47,9 @@ class APG:
 
     def __init__(self, plant: Plant, policy: torch.nn.Module, horizon: float, frames: int = 1,
                  objective: str = "log_distance", action_cost: float = 0.0, success_distance: float = 0.1,
-                 tau: float = 0.25, lr: float = 1e-3, grad_clip: float = 1.0):
+                 tau: float = 0.25, lr: float = 1e-3, grad_clip: float = 1.0, policy_input: str = "observation"):
         self.plant, self.policy, self.frames = plant, policy, max(1, int(frames))
+        self.policy_input = policy_input   # "state": a full-state actor (a diagnostic of the learner)
         self.steps = int(math.ceil(horizon / plant.control_dt))
         self.objective_name, self.action_cost = objective, float(action_cost)
         self.success_distance, self.tau, self.grad_clip = float(success_distance), float(tau), float(grad_clip)
@@ -56,7 +58,8 @@ class APG:
 
     def rollout(self, starts: torch.Tensor, grad: bool = True) -> Trajectory:
         """The closed loop of the policy from ``starts`` ``(B, N)`` over the horizon."""
-        return closed_loop(self.plant, starts, self.steps, policy=self.policy, frames=self.frames, grad=grad)
+        return closed_loop(self.plant, starts, self.steps, policy=self.policy, frames=self.frames,
+                           policy_input=self.policy_input, grad=grad)
 
     def loss(self, distance: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """:math:`J` of distances ``(B, K)`` after each step and the actions ``(B, K, n)`` that led there."""

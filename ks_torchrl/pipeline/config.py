@@ -354,8 +354,6 @@ def validate(cfg: DictConfig) -> None:
         if cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0:
             raise RecipeError(f"{what} does not model sensor noise or delay (env.sensor_noise={cfg.env.sensor_noise}, "
                               f"env.observation_delay={cfg.env.observation_delay})")
-        if cfg.network.actor_key != "observation":
-            raise RecipeError(f"{what} trains the sensor actor; network.actor_key={cfg.network.actor_key!r} is not supported")
         choice("apg.objective", cfg.apg.objective, ("log_distance", "soft_time"))
         for key in ("iterations", "batch", "horizon", "lr", "tau"):
             if not cfg.apg[key] > 0:

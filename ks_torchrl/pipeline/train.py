@@ -341,7 +341,7 @@ class APGTrainer:
     """
 
     def __init__(self, cfg: DictConfig, run, log=print, stop: StopRequest | None = None):
-        # what it cannot model (sensor noise, delay, a state actor) is refused by the recipe check
+        # what it cannot model (sensor noise, delay) is refused by the recipe check
         self.cfg, self.log, self.stop = cfg, log, stop
         self.run = run if isinstance(run, RunFolder) else RunFolder(run, cfg)
         setup(cfg)
@@ -353,7 +353,7 @@ class APGTrainer:
         a = cfg.apg
         self.apg = APG(self.env.base_env.plant, self.actor.module, horizon=a.horizon, frames=cfg.env.frame_stack,
                        objective=a.objective, action_cost=cfg.env.action_cost, success_distance=cfg.eval.success_distance,
-                       tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip)
+                       tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip, policy_input=cfg.network.actor_key)
         self.loop_iteration, self.validations, self.history = 0, 0, []
 
     def load_weights(self, actor_state: dict, critic_state: dict, source: str) -> None:

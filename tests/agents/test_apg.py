@@ -17,19 +17,20 @@ def _trainer(tmp_path, *extra):
     return APGTrainer(cfg, tmp_path, log=lambda *a: None)
 
 
-def test_closed_loop_is_the_envs_closed_loop(tmp_path):
-    # the differentiable loop (sensor history as CatFrames builds it) and the env driven by the same
-    # actor give the same distances from the same start
-    trainer = _trainer(tmp_path)
+@pytest.mark.parametrize("actor_key", ["observation", "state"])
+def test_closed_loop_is_the_envs_closed_loop(tmp_path, actor_key):
+    # the differentiable loop (sensor history as CatFrames builds it, or the full state for the
+    # full-state diagnostic) and the env driven by the same actor give the same distances
+    trainer = _trainer(tmp_path, f"network.actor_key={actor_key}")
     start = get_system("ks").initial_bank(1, "sirk3").sample(1, torch.Generator().manual_seed(3))
     distance = trainer.apg.rollout(start.reshape(1, -1), grad=False).distances[:, 1:]
     env_run = run_policy(trainer.cfg, trainer.actor, 1, 5.0, initial=FixedState(start.reshape(-1)))
     torch.testing.assert_close(distance.float(), env_run["distance"][:, 1:], rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("broken", [False, True])
-def test_apg_learns_only_with_the_gradient_through_the_loop(tmp_path, broken, monkeypatch):
-    trainer = _trainer(tmp_path, "apg.lr=1e-2", "seed=1", "apg.horizon=10.0")
+@pytest.mark.parametrize("broken,actor_key", [(False, "observation"), (True, "observation"), (False, "state")])
+def test_apg_learns_only_with_the_gradient_through_the_loop(tmp_path, broken, actor_key, monkeypatch):
+    trainer = _trainer(tmp_path, "apg.lr=1e-2", "seed=1", "apg.horizon=10.0", f"network.actor_key={actor_key}")
     near = PerturbedState(get_system("ks").target_state("E2"), amplitude=0.3, max_mode=8)
     trainer.env.base_env.initial = near
     if broken:   # cut the gradient between control steps: the actor only sees one-step effects
@@ -106,6 +107,7 @@ def test_ddpg_then_apg_finetune_keeps_both_policies(tmp_path):
 def test_finetune_needs_what_apg_models():
     with pytest.raises(RecipeError, match="apg.finetune=true does not model sensor noise"):
         load_config("E1", ["env.sensor_noise=0.05"])
-    with pytest.raises(RecipeError, match="apg.finetune=true trains the sensor actor"):
-        load_config("E1", ["network.actor_key=state"])
-    assert load_config("E1", ["network.actor_key=state", "apg.finetune=false"]).network.actor_key == "state"
+    # the full-state diagnostic: DDPG and its APG fine-tuning on a state actor
+    assert load_config("E1", ["network.actor_key=state"]).network.actor_key == "state"
+    with pytest.raises(RecipeError, match="loss.algorithm=distill trains the sensor actor"):
+        load_config("E1", ["loss.algorithm=distill", "network.actor_key=state", "distill.labels=E1"])
