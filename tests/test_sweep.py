@@ -56,16 +56,20 @@ def _in_loop(trials: Path, name: str):
 
 def test_arguments_are_checked_before_anything_runs(tmp_path, capsys):
     assert split_values("0,0.5") == ["0", "0.5"] and split_values("[64,64],[32]") == ["[64,64]", "[32]"]
-    assert trial_name("E1", ["buffer.reflect=0.5", "network.actor_hidden=[64,64]"], 2) == \
-        "E1_buffer.reflect=0.5_network.actor_hidden=-64-64-_seed2"
+    assert trial_name("E1", ["buffer.reflect=0.5"], 2) == "E1_buffer.reflect=0.5_seed2"
+    brackets, parens = (trial_name("E1", [f"network.actor_hidden={v}"], 2) for v in ("[64,64]", "(64,64)"))
+    assert brackets.startswith("E1_network.actor_hidden=-64-64-_seed2_") and brackets != parens
     spec, resume = parse(["recipe=smoke,E2", "seeds=0,1,2", "env.action_cost=0.1,0.5"])
     assert (spec.recipes, spec.seeds, spec.grid, resume) == (["smoke", "E2"], [0, 1, 2], {"env.action_cost": ["0.1", "0.5"]}, "")
     assert len(spec.trials()) == 12
-    spec, resume = parse(["resume=runs/s", "max_concurrent=1"])
-    assert (resume, spec.max_concurrent) == ("runs/s", 1)
+    spec, resume = parse(["resume=runs/s", "address=auto"])
+    assert (resume, spec.address) == ("runs/s", "auto")
     for bad, message in [(["seeds=0,x"], "seeds='0,x'"), (["seeds=1,1"], "repeats a seed"), (["seed=3"], "seed="),
                          (["threads=0"], "threads='0'"), (["env.action_cost="], "has no value"),
-                         (["env.action_cost=0.1,"], "empty value"), (["resume=x", "seeds=0,1"], "seeds= cannot change")]:
+                         (["env.action_cost=0.1,"], "empty value"), (["resume=x", "seeds=0,1"], "seeds= cannot change"),
+                         (["resume=x", "max_concurrent=1"], "max_concurrent= cannot change"),
+                         (["env.action_cost=0.1,0.1"], "repeats a value"), (["recipe=E1,E1"], "repeats a value"),
+                         (["seeds=0", "seeds=1"], "given twice")]:
         with pytest.raises(SweepError, match=message):
             parse(bad)
     with pytest.raises(RecipeError, match="trial smoke_env.bogus=1_seed0: .*env.bogus"):
@@ -100,8 +104,11 @@ def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_a
     out, err = proc.communicate(timeout=180)
     assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
     last = err.strip().splitlines()[-1]
-    assert f"resume with: ks-torchrl sweep resume={sweep}" in last and "running trial(s) checkpointed" in last, last
+    assert f"resume with: ks-torchrl sweep resume={sweep}" in last, last
     assert any("failed (attempt 1)" in line for line in err.splitlines())
+    stopped = [name(4000, s) for s in (0, 1) if (trials / f"{name(4000, s)}.log").is_file()
+               and "stopped by SIGTERM" in (trials / f"{name(4000, s)}.log").read_text()]
+    assert stopped and f"{len(stopped)} running trial(s) checkpointed" in last   # its own checkpoint, not a kill
     assert not all((trials / name(4000, s) / "eval.json").exists() for s in (0, 1))
     assert not survivors()   # the trainings stopped with the sweep, as did Ray
 

@@ -34,6 +34,7 @@ The number of trials at once is the cluster's CPUs over ``threads`` (``max_concu
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import itertools
 import json
 import os
@@ -50,13 +51,11 @@ from ray import tune
 from ..pipeline.checkpoint import git_commit
 from ..pipeline.config import RecipeError, load_config
 from ..pipeline.faults import lock_holder
-from ..pipeline.trial import run_trial
-from .report import ReportError, markdown, run_folder_row, tables, write_results
+from ..pipeline.trial import STOPPING, finished, run_trial
+from .report import markdown, run_folder_row, tables, write_results
 
 #: Keys of the sweep itself; every other ``key=v1,v2`` is an override of the recipe swept over.
 SWEEP_KEYS = ("recipe", "seeds", "max_concurrent", "address", "name", "run_dir", "threads", "max_failures", "resume")
-#: A file in the sweep's folder while a SIGTERM stops it.
-STOPPING = "stopping"
 #: Exit status of a sweep stopped by SIGTERM (128 + 15, as ``train``'s).
 EXIT_STOPPED = 128 + signal.SIGTERM
 
@@ -112,9 +111,15 @@ def split_values(text: str) -> list[str]:
 
 
 def trial_name(recipe: str, overrides, seed: int) -> str:
-    """A trial's folder name: ``E1_buffer.reflect=0.5_seed0`` (characters a path cannot hold replaced)."""
-    name = "_".join([Path(recipe).stem, *overrides, f"seed{seed}"])
-    return re.sub(r"[^A-Za-z0-9_.=+-]", "-", name)
+    """A trial's folder name: ``E1_buffer.reflect=0.5_seed0``. Where characters a path cannot hold
+    were replaced, or the name is long, or the recipe is a file, a short hash of the whole
+    trial keeps names of different trials apart."""
+    raw = "_".join([recipe, *overrides, f"seed{seed}"])
+    name = re.sub(r"[^A-Za-z0-9_.=+-]", "-", "_".join([Path(recipe).stem, *overrides, f"seed{seed}"]))
+    if name != raw or len(name) > 150:
+        digest = hashlib.sha1(raw.encode()).hexdigest()[:8]
+        name = f"{name[:140]}_{digest}"
+    return name
 
 
 def parse(items) -> tuple[SweepSpec, str]:
@@ -122,6 +127,8 @@ def parse(items) -> tuple[SweepSpec, str]:
     spec, resume, keys = SweepSpec(), "", []
     for item in items:
         key, sep, value = item.partition("=")
+        if key in keys:
+            raise SweepError(f"{key}= is given twice")
         keys.append(key)
         if not sep or not key:
             raise SweepError(f"argument {item!r} is not of the form key=value")
@@ -151,10 +158,13 @@ def parse(items) -> tuple[SweepSpec, str]:
             raise SweepError(f"{key}= is set by the sweep for each trial")
         else:
             spec.grid[key] = split_values(value)
-    fixed = [k for k in keys if k not in ("resume", "address", "max_concurrent", "max_failures")]
+    fixed = [k for k in keys if k not in ("resume", "address")]
     if resume and fixed:
         raise SweepError(f"resume= continues the sweep as it was started ({', '.join(fixed)}= cannot change); "
-                         "only address=, max_concurrent= and max_failures= may be given with it")
+                         "only address= may be given with it")
+    for what, values in [("recipe", spec.recipes), *spec.grid.items()]:
+        if len(set(values)) != len(values):
+            raise SweepError(f"{what}={','.join(values)} repeats a value")
     if len(set(spec.seeds)) != len(spec.seeds):
         raise SweepError(f"seeds={','.join(map(str, spec.seeds))} repeats a seed")
     if "/" in spec.name or spec.name in ("", ".", ".."):
@@ -166,6 +176,9 @@ def check(spec: SweepSpec) -> list[dict]:
     """Every trial's recipe built and validated before anything runs: a wrong key or value fails
     here, in one line naming it."""
     trials = spec.trials()
+    names = [t["trial"] for t in trials]
+    if len(set(names)) != len(names):
+        raise SweepError(f"two trials would share a run folder: {sorted(n for n in set(names) if names.count(n) > 1)[0]}")
     for t in trials:
         try:
             load_config(t["recipe"], [*t["overrides"], f"seed={t['seed']}", f"threads={spec.threads}"])
@@ -196,6 +209,12 @@ class TrialLines(tune.Callback):
         self.log, self.folder = log, Path(folder)
 
     def on_trial_complete(self, iteration, trials, trial, **info):
+        try:   # an exception here would end Tune's loop and every running trial with it
+            self._line(trial)
+        except Exception as err:
+            self.log(f"trial {trial.config['trial']['trial']} finished; its row could not be read ({err})")
+
+    def _line(self, trial):
         run = self.folder / "trials" / trial.config["trial"]["trial"]
         if not (run / "eval.json").is_file():
             return
@@ -216,12 +235,20 @@ class TrialLines(tune.Callback):
                  f"(max_failures); its log: trials/{trial.config['trial']['trial']}.log")
 
 
-class _SweepStop:
-    """SIGTERM of the sweep: SIGTERM to each running training of this host (it checkpoints and
-    exits), then Tune's own graceful stop (its SIGINT handler: the experiment state is saved)."""
+class SweepStop(tune.Callback):
+    """SIGTERM of the sweep, in two steps.
+
+    The signal handler marks the sweep as stopping (no trial starts a training any more) and
+    sends SIGTERM to each running training of this host; each writes its checkpoint at its next
+    safe point and exits with 143. At Tune's next step (in its loop, on the main thread) the
+    callback waits until they have ended, then starts Tune's own graceful stop (its SIGUSR1
+    handler, installed by Tune once its loop runs): the experiment state is saved and the
+    workers end. Waiting first matters: Ray ends a worker's children when the worker ends.
+    """
 
     def __init__(self, folder: Path, trials: list[dict]):
-        self.folder, self.trials, self.signum, self._previous = folder, trials, None, None
+        self.folder, self.trials = Path(folder), trials
+        self.signum, self.sent, self.tune_stopped, self._previous = None, {}, False, None
 
     def running(self) -> dict:
         out = {}
@@ -231,35 +258,53 @@ class _SweepStop:
                 out[t["trial"]] = pid
         return out
 
+    def _forward(self) -> None:
+        for trial, pid in self.running().items():
+            if self.sent.get(trial) == pid:
+                continue
+            try:
+                os.kill(pid, signal.SIGTERM)
+                self.sent[trial] = pid
+            except OSError:
+                pass
+
     def _handler(self, signum, frame):
         if self.signum is not None:
             return
         self.signum = signum
         (self.folder / STOPPING).write_text(f"SIGTERM at {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
-        self.stopped = self.running()
-        for pid in self.stopped.values():
-            try:
-                os.kill(pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
-        tune_stop = signal.getsignal(signal.SIGUSR1)
-        if callable(tune_stop):
-            tune_stop(signal.SIGINT, frame)
+        self._forward()
+
+    def on_step_begin(self, iteration, trials, **info):
+        if self.signum is None or self.tune_stopped:
+            return
+        self.wait()
+        self.tune_stopped = True
+        os.kill(os.getpid(), signal.SIGUSR1)
+
+    def wait(self, timeout_s: float = 300.0) -> None:
+        """Until no training of the sweep runs any more on this host (a training started meanwhile
+        gets its SIGTERM too)."""
+        end = time.monotonic() + timeout_s
+        while self.running() and time.monotonic() < end:
+            self._forward()
+            time.sleep(0.2)
+
+    def checkpointed(self) -> list[str]:
+        """The trials whose training a SIGTERM stopped with its checkpoint (their logs say so)."""
+        out = []
+        for trial in sorted(self.sent):
+            log = self.folder / "trials" / f"{trial}.log"
+            if log.is_file() and "stopped by SIGTERM" in log.read_text(errors="replace").rsplit("\n# ", 1)[-1]:
+                out.append(trial)
+        return out
 
     def __enter__(self):
-        self.stopped = {}
         self._previous = signal.signal(signal.SIGTERM, self._handler)
         return self
 
     def __exit__(self, *exc):
         signal.signal(signal.SIGTERM, self._previous)
-
-    def wait(self, timeout_s: float = 600.0) -> list[str]:
-        """Until no training of the sweep runs any more on this host; the trials that were running."""
-        end = time.monotonic() + timeout_s
-        while self.running() and time.monotonic() < end:
-            time.sleep(0.5)
-        return sorted(self.stopped)
 
 
 def _ray_init(address: str, log) -> None:
@@ -270,7 +315,12 @@ def _ray_init(address: str, log) -> None:
     if address:
         ray.init(address=address, **kwargs)
     else:
-        ray.init(num_cpus=os.cpu_count(), **kwargs)
+        # a Ray of its own (not one that RAY_ADDRESS or a running `ray start` names), on the CPUs this
+        # process may use; its raylet does not SIGKILL a dead worker's children, so that a training
+        # gets its SIGTERM (faults.die_with_parent) and checkpoints
+        os.environ.setdefault("RAY_kill_child_processes_on_worker_exit", "0")
+        os.environ.setdefault("RAY_process_group_cleanup_enabled", "0")
+        ray.init(address="local", num_cpus=len(os.sched_getaffinity(0)), **kwargs)
     log(f"Ray: {int(ray.cluster_resources().get('CPU', 0))} CPUs on {len(ray.nodes())} node(s)")
 
 
@@ -278,6 +328,14 @@ def _concurrency(spec: SweepSpec) -> int:
     if spec.max_concurrent:
         return spec.max_concurrent
     return max(1, int(ray.cluster_resources().get("CPU", 1)) // spec.threads)
+
+
+def _tune_name(folder: Path) -> str:
+    name, k = "tune", 1
+    while (folder / name).exists():
+        k += 1
+        name = f"tune-{k}"
+    return name
 
 
 def run_sweep(spec: SweepSpec | None = None, resume: str = "", log=print) -> dict:
@@ -289,51 +347,57 @@ def run_sweep(spec: SweepSpec | None = None, resume: str = "", log=print) -> dic
         if not meta_file.is_file():
             raise SweepError(f"resume={resume}: no sweep.json there, so it is not a sweep folder")
         meta = json.loads(meta_file.read_text())
-        given, spec = spec or SweepSpec(), SweepSpec(**meta["spec"])
-        for key in ("address", "max_concurrent", "max_failures"):   # how to run it may change on resume
-            if getattr(given, key) != getattr(SweepSpec(), key):
-                setattr(spec, key, getattr(given, key))
-        trials = meta["trials"]
+        address = (spec or SweepSpec()).address
+        spec = SweepSpec(**meta["spec"])
+        spec.address = address or spec.address
+        trials, cwd = meta["trials"], meta.get("cwd", os.getcwd())
         (folder / STOPPING).unlink(missing_ok=True)
     else:
         trials = check(spec)
-        folder = new_folder(spec)
+        folder, cwd = new_folder(spec), os.getcwd()
         command = "ks-torchrl sweep " + " ".join(
             [f"recipe={','.join(spec.recipes)}", f"seeds={','.join(map(str, spec.seeds))}",
              *(f"{k}={','.join(v)}" for k, v in spec.grid.items())])
-        (folder / "sweep.json").write_text(json.dumps({"spec": asdict(spec), "trials": trials, "command": command,
-                                                       "commit": git_commit()}, indent=1))
-    unfinished = [t for t in trials if not (folder / "trials" / t["trial"] / "eval.json").is_file()]
+        meta = {"spec": asdict(spec), "trials": trials, "command": command, "commit": git_commit(),
+                "folder": str(folder), "cwd": cwd}
+        (folder / "sweep.json").write_text(json.dumps(meta, indent=1))
+    unfinished = [t for t in trials if not finished(folder / "trials" / t["trial"])]
     log(f"sweep {folder}: {len(trials)} trials, {len(unfinished)} to run")
     _ray_init(spec.address, log)
     concurrent = _concurrency(spec)
     trainable = tune.with_resources(run_trial, {"cpu": spec.threads})
-    tune_path = folder / "tune"
     terminal = sys.stdout.isatty()
     if not terminal:   # Tune's tables and boxes only in a terminal: stdout is then the command's own
         os.environ["RAY_AIR_NEW_OUTPUT"] = "0"
-    run_config = tune.RunConfig(name="tune", storage_path=str(folder), verbose=1 if terminal else 0,
-                                failure_config=tune.FailureConfig(max_failures=spec.max_failures),
-                                callbacks=[TrialLines(log, folder)])
-    with _SweepStop(folder, trials) as stop:
+    with SweepStop(folder, trials) as stop:
         if unfinished:
-            if resume and tune.Tuner.can_restore(str(tune_path)):
+            tune_path = folder / "tune"
+            # Tune's state restores where it is complete and the folder has not moved (its trials hold
+            # the folder's path); otherwise a new experiment over the unfinished trials, which resume
+            # from their run folders all the same
+            if resume and any(tune_path.glob("experiment_state-*.json")) and meta.get("folder") == str(folder):
                 tuner = tune.Tuner.restore(str(tune_path), trainable, resume_unfinished=True, resume_errored=False,
                                            restart_errored=True)
+                tuner._local_tuner._run_config.callbacks = [TrialLines(log, folder), stop]
             else:
+                run_config = tune.RunConfig(name=_tune_name(folder), storage_path=str(folder),
+                                            verbose=1 if terminal else 0,
+                                            failure_config=tune.FailureConfig(max_failures=spec.max_failures),
+                                            callbacks=[TrialLines(log, folder), stop])
                 param_space = {"trial": tune.grid_search(unfinished), "sweep": str(folder), "threads": spec.threads,
-                               "cwd": os.getcwd()}
+                               "cwd": cwd}
                 tuner = tune.Tuner(trainable, param_space=param_space, run_config=run_config,
                                    tune_config=tune.TuneConfig(max_concurrent_trials=concurrent, reuse_actors=True,
                                                                trial_dirname_creator=_trial_dirname))
             log(f"{min(concurrent, len(unfinished))} trials at once, {spec.threads} thread(s) each")
             with contextlib.nullcontext() if terminal else contextlib.redirect_stdout(sys.stderr):
                 tuner.fit()
-        stopped = stop.wait() if stop.signum is not None else []
+        if stop.signum is not None:
+            stop.wait()
     result = report_sweep(folder)
-    result["stopped"] = stopped
-    result["failed"] = [t["trial"] for t in trials if not (folder / "trials" / t["trial"] / "eval.json").is_file()]
-    if stop.signum is not None:
+    result["failed"] = [t["trial"] for t in trials if not finished(folder / "trials" / t["trial"])]
+    result["stopped"] = stop.checkpointed()
+    if stop.signum is not None and result["failed"]:
         result["resume"] = f"ks-torchrl sweep resume={folder}"
     return result
 
@@ -349,8 +413,8 @@ def report_sweep(folder) -> dict:
         if (run / "eval.json").is_file():
             try:
                 rows.append(run_folder_row(run))
-            except ReportError:
-                continue
+            except Exception as err:   # one unreadable folder does not lose the others' tables
+                print(f"{run}: left out of the tables ({type(err).__name__}: {err})", file=sys.stderr)
     result = tables(rows)
     result["sweep"] = str(folder)
     result["files"] = write_results(folder, result, f"ks-torchrl report {folder}")

@@ -154,13 +154,12 @@ def lock_holder(folder) -> int | None:
     if len(parts) < 4 or parts[0] != "process" or parts[3] != socket.gethostname() or not parts[1].isdigit():
         return None
     pid = int(parts[1])
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+    try:   # alive, and a ks_torchrl process (not another one that got the id of a killed run)
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            command = fh.read()
+    except OSError:
         return None
-    except PermissionError:
-        pass
-    return pid
+    return pid if b"ks_torchrl" in command or b"ks-torchrl" in command else None
 
 
 #: Environment variable: the process id of the parent that a ``ks-torchrl`` process must not
@@ -171,7 +170,10 @@ PARENT_ENV = "KS_TORCHRL_PARENT_PID"
 def die_with_parent() -> None:
     """With :data:`PARENT_ENV` set: this process gets SIGTERM when the thread that started it ends
     (Linux ``PR_SET_PDEATHSIG``), so that a training started by a sweep's trial stops with a
-    checkpoint when its Ray worker is killed; if that parent is already gone, at once."""
+    checkpoint when its Ray worker is killed; if that parent is already gone, at once. (Ray's own
+    clean-up of a dead worker's children, on by default, SIGKILLs them first: the sweep turns it
+    off for the Ray it starts, and a cluster's nodes should be started with it off, see
+    docs/training.md.)"""
     parent = os.environ.get(PARENT_ENV, "")
     if not parent.isdigit():
         return

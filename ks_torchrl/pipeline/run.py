@@ -7,6 +7,7 @@ validation bank so far), ``eval.json`` (the evaluation at the end) and the logge
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -103,7 +104,11 @@ class RunFolder:
         return metrics
 
     def write_eval(self, result: dict) -> dict:
-        (self.path / "eval.json").write_text(json.dumps(result, indent=1))
+        """``eval.json``, written to a temporary file and renamed: a run killed while writing it
+        leaves none (a sweep counts a run with an ``eval.json`` as finished)."""
+        tmp = self.path / "eval.json.tmp"
+        tmp.write_text(json.dumps(result, indent=1))
+        os.replace(tmp, self.path / "eval.json")
         return result
 
     def make_logger(self):

@@ -18,7 +18,10 @@ from pathlib import Path
 
 from ray import tune
 
-from .faults import PARENT_ENV
+from .faults import PARENT_ENV, lock_holder
+
+#: A file in the sweep's folder while a SIGTERM stops it: no trial starts a training then.
+STOPPING = "stopping"
 
 
 def resumable(run: Path) -> bool:
@@ -28,7 +31,10 @@ def resumable(run: Path) -> bool:
 
 
 def set_aside(run: Path) -> Path:
-    """A run folder that died before its first checkpoint: moved to ``<trial>.failed-<k>``, kept."""
+    """A run folder that died before its first checkpoint: moved to ``<trial>.failed-<k>``, kept
+    (refused while a training holds it)."""
+    if lock_holder(run) is not None:
+        raise RuntimeError(f"{run} is in use by process {lock_holder(run)}")
     k = 1
     while run.with_name(f"{run.name}.failed-{k}").exists():
         k += 1
@@ -46,6 +52,20 @@ def train_command(t: dict, trials_dir: Path, threads: int) -> list[str]:
             f"run_dir={trials_dir}", f"name={t['trial']}"]
 
 
+def finished(run: Path) -> bool:
+    """Whether the run folder holds a complete ``eval.json`` (one that cannot be read is moved
+    aside as ``eval.json.unreadable``, and the run resumes)."""
+    path = run / "eval.json"
+    if not path.is_file():
+        return False
+    try:
+        json.loads(path.read_text())
+        return True
+    except (OSError, ValueError):
+        path.replace(run / "eval.json.unreadable")
+        return False
+
+
 def run_trial(config: dict) -> None:
     """Tune's function trainable (``config``: ``trial``, ``sweep``, ``threads``, ``cwd``): the training
     as a subprocess, in the sweep's working folder where this node has it (relative paths in
@@ -56,21 +76,24 @@ def run_trial(config: dict) -> None:
     cwd = config.get("cwd") if config.get("cwd") and Path(config["cwd"]).is_dir() else str(sweep)
     trials_dir = sweep / "trials"
     run, log_path = trials_dir / t["trial"], trials_dir / f"{t['trial']}.log"
-    if not (run / "eval.json").is_file():
+    if (sweep / STOPPING).exists():
+        raise RuntimeError(f"trial {t['trial']}: the sweep is stopping, no training started")
+    if not finished(run):
         args = train_command(t, trials_dir, threads)
         env = {**os.environ, PARENT_ENV: str(os.getpid()), "OMP_NUM_THREADS": str(threads),
                "MKL_NUM_THREADS": str(threads), "PYTHONUNBUFFERED": "1"}
         with open(log_path, "a") as log:
             log.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} ks-torchrl {' '.join(args)}\n")
             log.flush()
+            # a session of its own: out of the Ray worker's process group, which Ray SIGKILLs
             proc = subprocess.Popen([sys.executable, "-m", "ks_torchrl", *args], stdout=log,
-                                    stderr=subprocess.STDOUT, env=env, cwd=cwd)
+                                    stderr=subprocess.STDOUT, env=env, cwd=cwd, start_new_session=True)
             code = proc.wait()
-        if code != 0 or not (run / "eval.json").is_file():
+        if code != 0 or not finished(run):
             raise RuntimeError(f"trial {t['trial']}: ks-torchrl train exited with {code} (log: {log_path})")
     result = json.loads((run / "eval.json").read_text())
     tune.report({"successes": result["successes"], "n": result["n"], "frames": result.get("frames", 0),
                  "updates": result.get("updates", 0)})
 
 
-__all__ = ["resumable", "run_trial", "set_aside", "train_command"]
+__all__ = ["STOPPING", "finished", "resumable", "run_trial", "set_aside", "train_command"]
