@@ -525,13 +525,12 @@ def cmd_report(args) -> int:
         print("ks-torchrl report: name at least one run folder, sweep folder or policy", file=sys.stderr)
         return 2
     try:
-        if named.get("by", "configuration") not in report.GROUPINGS:
-            raise report.ReportError(f"by={named['by']!r} is not valid; valid values: {', '.join(report.GROUPINGS)}")
+        by = report.check_grouping(named.get("by", "configuration"))   # before any evaluation
         rows = report.collect(paths, log=lambda *a: print(*a, file=sys.stderr))
     except (report.ReportError, CheckpointError, ValueError) as err:
         print(f"ks-torchrl report: {_one_line(err)}", file=sys.stderr)
         return 2
-    result = report.tables(rows, by=named.get("by", "configuration"))
+    result = report.tables(rows, by=by)
     command = "ks-torchrl report " + " ".join(args.paths)
     if "out" in named:
         result["files"] = report.write_results(named["out"], result, command)

@@ -64,7 +64,7 @@ def test_arguments_are_checked_before_anything_runs(tmp_path, capsys):
     assert len(spec.trials()) == 12
     spec, resume = parse(["resume=runs/s", "address=auto"])
     assert (resume, spec.address) == ("runs/s", "auto")
-    for bad, message in [(["seeds=0,x"], "seeds='0,x'"), (["seeds=1,1"], "repeats a seed"), (["seed=3"], "seed="),
+    for bad, message in [(["seeds=0,x"], "seeds='0,x'"), (["seeds=1,1"], "seeds=1,1 repeats a value"), (["seed=3"], "seed="),
                          (["threads=0"], "threads='0'"), (["env.action_cost="], "has no value"),
                          (["env.action_cost=0.1,"], "empty value"), (["resume=x", "seeds=0,1"], "seeds= cannot change"),
                          (["resume=x", "max_concurrent=1"], "max_concurrent= cannot change"),

@@ -31,6 +31,7 @@ Tune's ``ResultGrid`` hold scalars, not the per-start evaluation that the ratio 
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -42,7 +43,7 @@ from omegaconf import OmegaConf
 from ..pipeline.checkpoint import POLICY_FORMAT, CheckpointError, load_checked
 from ..pipeline.config import RecipeError, available_recipes, load_config, saved_config
 from ..pipeline.evaluate import evaluate_policy, load_policy, shipped_policy, wilson_interval
-from .optimal import per_start_ratios
+from .optimal import against_reference
 
 #: Keys that say where or how fast a run ran, not what it learned: left out of a configuration.
 NOT_CONFIGURATION = ("seed", "run_dir", "name", "resume", "threads", "logger.")
@@ -65,6 +66,13 @@ def reference_file(target: str) -> Path | None:
     """``<target>_best_n128.json``, the per-start best full-knowledge reference, or ``None``."""
     path = Path(str(resources.files("ks_torchrl") / "data" / "optimal" / f"{target}_best_n128.json"))
     return path if path.is_file() else None
+
+
+@functools.lru_cache(maxsize=None)
+def _reference(target: str) -> dict | None:
+    """The parsed reference of ``target``, read once for all the rows of a report."""
+    path = reference_file(target)
+    return json.loads(path.read_text()) if path is not None else None
 
 
 def _configuration_overrides(cfg) -> list[str]:
@@ -116,7 +124,7 @@ def configuration_name(recipe: str, overrides) -> str:
     return " ".join([recipe, *overrides])
 
 
-def trial_row(cfg, result: dict, run: str, commit: str = "", wall_s=None) -> dict:
+def trial_row(cfg, result: dict, run: str, commit: str = "") -> dict:
     """One trial's row from its recipe ``cfg`` and its evaluation ``result`` (``eval.json``)."""
     overrides = _configuration_overrides(cfg)
     recipe = _recipe_name(cfg)
@@ -126,17 +134,15 @@ def trial_row(cfg, result: dict, run: str, commit: str = "", wall_s=None) -> dic
            "n": result["n"], "within": result["successes"], "within_lo": lo, "within_hi": hi,
            "held": result["reached"], "time_median": result.get("time_median"),
            "ratio_median": None, "ratio_p90": None, "ratio_starts": None, "reference": "",
-           "train_wall_s": wall_s if wall_s is not None else result.get("train_wall_s"), "commit": commit, "run": run}
-    ref = reference_file(row["target"]) if cfg.env.system == "ks" else None
-    if ref is not None:
-        reference = json.loads(ref.read_text())
-        times = reference.get("time_to_target")
-        same = (isinstance(times, list) and len(times) == result["n"] and result.get("bank", "evaluation") == "evaluation"
-                and math.isclose(float(cfg.eval.success_distance), 0.1))
-        if same:
-            ratios = per_start_ratios(result["time_to_target"], times)
-            row.update(ratio_median=ratios["ratio_median"], ratio_p90=ratios["ratio_p90"],
-                       ratio_starts=ratios["both_reached"], reference=f"{row['target']}_best_n128.json")
+           "train_wall_s": result.get("train_wall_s"), "commit": commit, "run": run}
+    reference = _reference(row["target"]) if cfg.env.system == "ks" else None
+    if reference is not None and math.isclose(float(cfg.eval.success_distance), 0.1):
+        try:   # the same starts (number, bank, target) as the reference, or no ratio
+            ratios = against_reference({**result, "target": row["target"]}, reference)
+        except ValueError:
+            return row
+        row.update(ratio_median=ratios["ratio_median"], ratio_p90=ratios["ratio_p90"],
+                   ratio_starts=ratios["both_reached"], reference=f"{row['target']}_best_n128.json")
     return row
 
 
@@ -208,11 +214,16 @@ def _stats(values):
 GROUPINGS = ("configuration", "recipe", "target")
 
 
+def check_grouping(by: str) -> str:
+    if by not in GROUPINGS:
+        raise ReportError(f"by={by!r} is not valid; valid values: {', '.join(GROUPINGS)}")
+    return by
+
+
 def configuration_rows(trials: list[dict], by: str = "configuration") -> list[dict]:
     """One row per configuration (or per recipe, or target: ``by``): the mean, minimum and
     maximum of each figure over its trials."""
-    if by not in GROUPINGS:
-        raise ReportError(f"by={by!r} is not valid; valid values: {', '.join(GROUPINGS)}")
+    check_grouping(by)
     groups: dict[str, list[dict]] = {}
     for row in trials:
         groups.setdefault(row[by], []).append(row)
@@ -231,7 +242,8 @@ def configuration_rows(trials: list[dict], by: str = "configuration") -> list[di
 
 def tables(trials: list[dict], by: str = "configuration") -> dict:
     """``{"trials": [...], "configurations": [...]}``, trials sorted by their group and seed."""
-    trials = sorted(trials, key=lambda r: (r[by] if by in GROUPINGS else "", r["configuration"], r["seed"], r["run"]))
+    check_grouping(by)
+    trials = sorted(trials, key=lambda r: (r[by], r["configuration"], r["seed"], r["run"]))
     return {"trials": trials, "configurations": configuration_rows(trials, by), "by": by}
 
 
@@ -323,5 +335,5 @@ def write_results(folder, result: dict, command: str = "") -> dict:
     return {k: str(v) for k, v in files.items()}
 
 
-__all__ = ["ReportError", "collect", "configuration_rows", "csv_text", "markdown", "run_folder_row", "tables",
+__all__ = ["GROUPINGS", "ReportError", "check_grouping", "collect", "configuration_rows", "csv_text", "markdown", "run_folder_row", "tables",
            "trial_row", "write_results"]

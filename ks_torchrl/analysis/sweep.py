@@ -51,6 +51,7 @@ from ray import tune
 from ..pipeline.checkpoint import git_commit
 from ..pipeline.config import RecipeError, load_config
 from ..pipeline.faults import lock_holder
+from ..pipeline.run import free_path
 from ..pipeline.trial import STOPPING, finished, run_trial
 from .report import markdown, run_folder_row, tables, write_results
 
@@ -162,11 +163,9 @@ def parse(items) -> tuple[SweepSpec, str]:
     if resume and fixed:
         raise SweepError(f"resume= continues the sweep as it was started ({', '.join(fixed)}= cannot change); "
                          "only address= may be given with it")
-    for what, values in [("recipe", spec.recipes), *spec.grid.items()]:
+    for what, values in [("recipe", spec.recipes), ("seeds", [str(v) for v in spec.seeds]), *spec.grid.items()]:
         if len(set(values)) != len(values):
             raise SweepError(f"{what}={','.join(values)} repeats a value")
-    if len(set(spec.seeds)) != len(spec.seeds):
-        raise SweepError(f"seeds={','.join(map(str, spec.seeds))} repeats a seed")
     if "/" in spec.name or spec.name in ("", ".", ".."):
         raise SweepError(f"name={spec.name!r} is not a folder name")
     return spec, resume
@@ -188,11 +187,7 @@ def check(spec: SweepSpec) -> list[dict]:
 
 
 def new_folder(spec: SweepSpec) -> Path:
-    root = Path(spec.run_dir)
-    path, k = root / spec.name, 1
-    while path.exists():
-        k += 1
-        path = root / f"{spec.name}-{k}"
+    path = free_path(Path(spec.run_dir), spec.name)
     (path / "trials").mkdir(parents=True)
     return path.resolve()
 
@@ -330,14 +325,6 @@ def _concurrency(spec: SweepSpec) -> int:
     return max(1, int(ray.cluster_resources().get("CPU", 1)) // spec.threads)
 
 
-def _tune_name(folder: Path) -> str:
-    name, k = "tune", 1
-    while (folder / name).exists():
-        k += 1
-        name = f"tune-{k}"
-    return name
-
-
 def run_sweep(spec: SweepSpec | None = None, resume: str = "", log=print) -> dict:
     """Run (or with ``resume=<sweep folder>`` continue) a sweep; the tables of its finished trials,
     written into its folder. ``result["stopped"]`` lists the trials a SIGTERM checkpointed."""
@@ -380,7 +367,7 @@ def run_sweep(spec: SweepSpec | None = None, resume: str = "", log=print) -> dic
                                            restart_errored=True)
                 tuner._local_tuner._run_config.callbacks = [TrialLines(log, folder), stop]
             else:
-                run_config = tune.RunConfig(name=_tune_name(folder), storage_path=str(folder),
+                run_config = tune.RunConfig(name=free_path(folder, "tune").name, storage_path=str(folder),
                                             verbose=1 if terminal else 0,
                                             failure_config=tune.FailureConfig(max_failures=spec.max_failures),
                                             callbacks=[TrialLines(log, folder), stop])

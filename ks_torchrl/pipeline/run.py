@@ -24,6 +24,15 @@ CHECKPOINT = Path("checkpoints") / "latest.pt"
 APG_CHECKPOINT = Path("checkpoints") / "apg.pt"
 
 
+def free_path(root: Path, name: str) -> Path:
+    """``root/name``, or ``root/name-2``, ``-3``, ... where taken: how runs and sweeps name their folders."""
+    path, k = root / name, 1
+    while path.exists():
+        k += 1
+        path = root / f"{name}-{k}"
+    return path
+
+
 def setup(cfg: DictConfig) -> None:
     """What every trainer does first: the recipe's threads and the global seed."""
     if cfg.threads > 0:
@@ -58,11 +67,7 @@ class RunFolder:
     @classmethod
     def new(cls, cfg: DictConfig) -> "RunFolder":
         """A fresh folder ``<run_dir>/<name>`` (``<name>-2``, ... if taken) with ``config.yaml``."""
-        root = Path(cfg.run_dir)
-        path, k = root / cfg.name, 1
-        while path.exists():
-            k += 1
-            path = root / f"{cfg.name}-{k}"
+        path = free_path(Path(cfg.run_dir), cfg.name)
         path.mkdir(parents=True)
         run = cls(path, cfg).acquire()
         try:
@@ -126,4 +131,4 @@ class RunFolder:
                            project=cfg.logger.project, mode=cfg.logger.wandb_mode)
 
 
-__all__ = ["APG_CHECKPOINT", "CHECKPOINT", "RunFolder", "setup"]
+__all__ = ["APG_CHECKPOINT", "CHECKPOINT", "RunFolder", "free_path", "setup"]
