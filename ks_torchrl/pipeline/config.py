@@ -107,6 +107,28 @@ class ApgConfig:
 
 
 @dataclass
+class ShacConfig:
+    """``loss.algorithm=shac`` or ``shac.finetune``: SHAC through the differentiable closed loop
+    (agents/shac.py): short windows of the actor's loop, a learned value at their end. Uses the model."""
+    iterations: int = 500               # iterations, the value-only warm-up included
+    warmup: int = 100                   # first iterations that train the value only
+    batch: int = 64                     # trajectories run side by side, continued across iterations
+    horizon: float = 10.0               # time units of each window (h)
+    gamma: float = 0.99                 # per control step
+    lmbda: float = 0.95                 # TD(lambda) of the value's targets
+    actor_lr: float = 3e-4
+    value_lr: float = 1e-3
+    value_updates: int = 16             # value minibatch steps per iteration
+    value_batch: int = 256
+    target_alpha: float = 0.2           # target value <- alpha target + (1 - alpha) value, each iteration
+    grad_clip: float = 1.0              # of the actor's gradient norm
+    reward: str = "env"                 # env (the recipe's reward) | soft_time (minimum-time surrogate per step)
+    validate_every: int = 50            # iterations (0: none)
+    init: str = ""                      # start from this policy file's actor and critic (e.g. a DDPG run's policy.pt)
+    finetune: bool = False              # with loss.algorithm=ddpg|td3|distill: SHAC fine-tuning of the final policy
+
+
+@dataclass
 class DistillConfig:
     """``loss.algorithm=distill``: the sensor actor distilled from the full-state MPC by DAgger
     (agents/dagger.py, pipeline/distill.py). Uses the model (the MPC teacher)."""
@@ -216,6 +238,7 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     apg: ApgConfig = field(default_factory=ApgConfig)
+    shac: ShacConfig = field(default_factory=ShacConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
@@ -320,7 +343,7 @@ def validate(cfg: DictConfig) -> None:
             raise RecipeError(f"env.device={device!r} but CUDA is not available on this machine")
     choice("collector.backend", cfg.collector.backend, ("process", "ray"))
     choice("collector.start_method", cfg.collector.start_method, ("spawn", "forkserver", "fork"))
-    choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3", "apg", "distill"))
+    choice("loss.algorithm", cfg.loss.algorithm, ("ddpg", "td3", "apg", "shac", "distill"))
     if cfg.loss.algorithm == "distill":
         d = cfg.distill
         if cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0:
@@ -358,6 +381,31 @@ def validate(cfg: DictConfig) -> None:
         for key in ("iterations", "batch", "horizon", "lr", "tau"):
             if not cfg.apg[key] > 0:
                 raise RecipeError(f"apg.{key}={cfg.apg[key]} must be positive")
+    if cfg.loss.algorithm == "shac" or cfg.shac.finetune:
+        what = "loss.algorithm=shac" if cfg.loss.algorithm == "shac" else "shac.finetune=true"
+        if cfg.apg.finetune and cfg.shac.finetune:
+            raise RecipeError("apg.finetune=true and shac.finetune=true: choose one fine-tuning stage")
+        if cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0:
+            raise RecipeError(f"{what} does not model sensor noise or delay (env.sensor_noise={cfg.env.sensor_noise}, "
+                              f"env.observation_delay={cfg.env.observation_delay})")
+        choice("shac.reward", cfg.shac.reward, ("env", "soft_time"))
+        s = cfg.shac
+        for key in ("iterations", "batch", "horizon", "actor_lr", "value_lr", "value_batch", "grad_clip"):
+            if not s[key] > 0:
+                raise RecipeError(f"shac.{key}={s[key]} must be positive")
+        for key in ("warmup", "value_updates", "validate_every"):
+            if s[key] < 0:
+                raise RecipeError(f"shac.{key}={s[key]} must be >= 0")
+        for key in ("gamma", "lmbda", "target_alpha"):
+            if not 0 <= s[key] <= 1:
+                raise RecipeError(f"shac.{key}={s[key]} must be in [0, 1]")
+        if s.warmup >= s.iterations:
+            raise RecipeError(f"shac.warmup={s.warmup} leaves none of shac.iterations={s.iterations} to the actor")
+        if cfg.network.actor_key not in cfg.network.critic_keys:
+            raise RecipeError(f"{what}: its value reads network.critic_keys={list(cfg.network.critic_keys)}, which "
+                              f"must include the actor's input network.actor_key={cfg.network.actor_key!r}")
+        if "fourier" in cfg.network.critic_keys:
+            raise RecipeError(f"{what}: its value reads the sensors and the state, not 'fourier' (network.critic_keys)")
     choice("logger.backend", cfg.logger.backend, ("csv", "wandb", "tensorboard", "none"))
     choice("logger.wandb_mode", cfg.logger.wandb_mode, ("offline", "online", "disabled"))
     choice("network.actor_key", cfg.network.actor_key, ("observation", "state"))

@@ -23,6 +23,7 @@ from tensordict.nn import CudaGraphModule
 from tqdm import tqdm
 
 from ..agents.apg import APG
+from ..agents.shac import SHAC, make_value
 from ..agents.ddpg import (buffer_capacity, exploration_parts, make_actor_critic, make_buffer, make_collector,
                            make_exploration, make_optimizer)
 from ..agents.losses import make_loss, stored_keys
@@ -345,16 +346,26 @@ class APGTrainer:
         self.cfg, self.log, self.stop = cfg, log, stop
         self.run = run if isinstance(run, RunFolder) else RunFolder(run, cfg)
         setup(cfg)
-        self.env = make_env(cfg, batch=cfg.apg.batch)          # its plant and its sampler: the training bank
+        settings = cfg[self.section]
+        self.env = make_env(cfg, batch=settings.batch)          # its plant and its sampler: the training bank
         self.actor, self.critic = make_actor_critic(cfg, self.env)
-        if cfg.apg.init:
-            ckpt = load_checked(cfg.apg.init, POLICY_FORMAT, required=("config", "actor", "critic"))
-            self.load_weights(ckpt["actor"], ckpt["critic"], f"apg.init={cfg.apg.init}")
-        a = cfg.apg
-        self.apg = APG(self.env.base_env.plant, self.actor.module, horizon=a.horizon, frames=cfg.env.frame_stack,
-                       objective=a.objective, action_cost=cfg.env.action_cost, success_distance=cfg.eval.success_distance,
-                       tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip, policy_input=cfg.network.actor_key)
+        if settings.init:
+            ckpt = load_checked(settings.init, POLICY_FORMAT, required=("config", "actor", "critic"))
+            self.load_weights(ckpt["actor"], ckpt["critic"], f"{self.section}.init={settings.init}")
+        self.algo = self.make_algorithm()
         self.loop_iteration, self.validations, self.history = 0, 0, []
+
+    section = "apg"   # the recipe's section of the trainer's settings, and the stage's name
+
+    def make_algorithm(self):
+        cfg, a = self.cfg, self.cfg.apg
+        return APG(self.env.base_env.plant, self.actor.module, horizon=a.horizon, frames=cfg.env.frame_stack,
+                   objective=a.objective, action_cost=cfg.env.action_cost, success_distance=cfg.eval.success_distance,
+                   tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip, policy_input=cfg.network.actor_key)
+
+    @property
+    def apg(self):
+        return self.algo
 
     def load_weights(self, actor_state: dict, critic_state: dict, source: str) -> None:
         """Start from a controller trained otherwise (e.g. by DDPG): APG then fine-tunes its actor
@@ -364,27 +375,37 @@ class APGTrainer:
             self.critic.load_state_dict(critic_state)
         except RuntimeError as err:
             raise ValueError(f"{source}: its networks do not fit this recipe's: {err}") from None
+        if hasattr(self, "algo"):   # the algorithm's parts built on the networks start from the new weights
+            self.algo = self.make_algorithm()
 
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"format": TRAINING_FORMAT, "version": VERSION, "stage": "apg", "commit": self.run.commit,
+        return {"format": TRAINING_FORMAT, "version": VERSION, "stage": self.section, "commit": self.run.commit,
                 "config": OmegaConf.to_container(self.cfg), "loop_iteration": self.loop_iteration,
-                "iterations": self.apg.iterations, "skipped": self.apg.skipped, "validations": self.validations,
+                "iterations": self.algo.iterations, "skipped": self.algo.skipped, "validations": self.validations,
                 "history": self.history, "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-                "optimizer": self.apg.optimizer.state_dict(), "torch_rng": torch.get_rng_state(),
+                "optimizer": self.algo_state(), "torch_rng": torch.get_rng_state(),
                 "env_rng": self.env.base_env.rng.get_state(), "best_score": self.run.best_score}
+
+    def algo_state(self) -> dict:
+        return self.algo.optimizer.state_dict()
+
+    def load_algo_state(self, state: dict) -> None:
+        self.algo.optimizer.load_state_dict(state)
 
     def load_state_dict(self, ckpt: dict) -> None:
         try:
             self.actor.load_state_dict(ckpt["actor"])
             self.critic.load_state_dict(ckpt["critic"])
-            self.apg.optimizer.load_state_dict(ckpt["optimizer"])
+            if ckpt.get("stage", "apg") != self.section:
+                raise ValueError(f"it is a {ckpt.get('stage')!r} stage's checkpoint, not {self.section!r}'s")
+            self.load_algo_state(ckpt["optimizer"])
         except (RuntimeError, KeyError, ValueError) as err:
-            raise CheckpointError(f"APG checkpoint does not fit this recipe's parts: {err}") from None
+            raise CheckpointError(f"{self.section.upper()} checkpoint does not fit this recipe's parts: {err}") from None
         torch.set_rng_state(ckpt["torch_rng"])
         self.env.base_env.rng.set_state(ckpt["env_rng"])
         self.loop_iteration, self.validations, self.history = ckpt["loop_iteration"], ckpt["validations"], ckpt["history"]
-        self.apg.iterations, self.apg.skipped = ckpt["iterations"], ckpt["skipped"]
+        self.algo.iterations, self.algo.skipped = ckpt["iterations"], ckpt["skipped"]
         self.run.best_score = ckpt["best_score"]
 
     def save_checkpoint(self) -> Path:
@@ -392,19 +413,17 @@ class APGTrainer:
 
     # -- iterations --------------------------------------------------------------------------------
     def step(self) -> dict:
-        base = self.env.base_env
-        starts = base.initial.sample(self.cfg.apg.batch, base.rng).to(base.device, base.plant.dtype)
-        return self.apg.step(starts.reshape(-1, base.plant.grid_size))
+        return self.algo.step(_sample_starts(self.env.base_env, self.cfg.apg.batch))
 
     def save_policy(self, name: str = "policy.pt") -> Path:
-        return self.run.save_policy(self.actor, self.critic, 0, self.apg.iterations, name)
+        return self.run.save_policy(self.actor, self.critic, 0, self.algo.iterations, name)
 
     def validate(self) -> dict:
         self.validations += 1
-        return self.run.validate(self.actor, self.critic, 0, self.apg.iterations)
+        return self.run.validate(self.actor, self.critic, 0, self.algo.iterations)
 
     def train(self) -> dict:
-        a = self.cfg.apg
+        a = self.cfg[self.section]
         t0 = time.perf_counter()
         while self.loop_iteration < a.iterations:
             it = self.loop_iteration
@@ -415,15 +434,61 @@ class APGTrainer:
                 stats.update(self.validate())
                 self.save_checkpoint()
             if it % 10 == 0 or it == a.iterations - 1 or "val/successes" in stats:   # validations always
-                self.log(f"apg iteration {it}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
+                self.log(f"{self.section} iteration {it}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
             if self.stop is not None and self.stop.requested and self.loop_iteration < a.iterations:
                 path = self.save_checkpoint()
-                raise Interrupted(self.stop.signum, f"stopped by {self.stop.name} at APG iteration "
+                raise Interrupted(self.stop.signum, f"stopped by {self.stop.name} at {self.section.upper()} iteration "
                                   f"{self.loop_iteration}/{a.iterations}; checkpoint in {path}; resume with: "
                                   f"{self.run.resume_command()}")
         self.save_policy()
-        return {"iterations": self.apg.iterations, "skipped": self.apg.skipped, "validations": self.validations,
-                "frames": 0, "updates": self.apg.iterations, "wall_s": time.perf_counter() - t0, "loss": self.history}
+        return {"iterations": self.algo.iterations, "skipped": self.algo.skipped, "validations": self.validations,
+                "frames": 0, "updates": self.algo.iterations, "wall_s": time.perf_counter() - t0, "loss": self.history}
+
+
+class SHACTrainer(APGTrainer):
+    """``loss.algorithm=shac`` (or ``shac.finetune``): the recipe's actor trained by
+    :class:`~ks_torchrl.agents.shac.SHAC` through the closed loop of the recipe's plant (a stage
+    that uses the model), with the recipe's critic as its value (asymmetric: sensors and state);
+    trajectories start from the training bank (and near the target, as the env's). Its first
+    ``shac.warmup`` iterations train the value only. Validation, files and checkpoints as
+    :class:`APGTrainer` (``checkpoints/apg.pt``, stage ``"shac"``).
+
+    Examples:
+        >>> import tempfile
+        >>> cfg = load_config("smoke", ["loss.algorithm=shac", "shac.iterations=3", "shac.warmup=1", "shac.batch=2",
+        ...                             "shac.horizon=0.5", "shac.value_updates=2", "logger.backend=none"])
+        >>> stats = SHACTrainer(cfg, tempfile.mkdtemp(), log=lambda *a: None).train()
+        >>> stats["iterations"]
+        2
+    """
+
+    section = "shac"
+
+    def make_algorithm(self):
+        cfg, s = self.cfg, self.cfg.shac
+        base = self.env.base_env
+        sampler = functools.partial(_sample_starts, base)
+        value = make_value(self.critic, self.actor.module, cfg.network.actor_key)
+        return SHAC(base.plant, self.actor.module, value, sampler, reward=base.reward_fn if s.reward == "env" else s.reward,
+                    horizon=s.horizon, batch=s.batch, frames=cfg.env.frame_stack, gamma=s.gamma, lmbda=s.lmbda,
+                    actor_lr=s.actor_lr, value_lr=s.value_lr, value_updates=s.value_updates, value_batch=s.value_batch,
+                    target_alpha=s.target_alpha, grad_clip=s.grad_clip, episode=cfg.env.horizon,
+                    policy_input=cfg.network.actor_key, success_distance=cfg.eval.success_distance, tau=cfg.apg.tau,
+                    generator=torch.Generator().manual_seed(cfg.seed))
+
+    def algo_state(self) -> dict:
+        return self.algo.state_dict()
+
+    def load_algo_state(self, state: dict) -> None:
+        self.algo.load_state_dict(state)
+
+    def step(self) -> dict:
+        return self.algo.step(train_actor=self.loop_iteration >= self.cfg.shac.warmup)
+
+
+def _sample_starts(base, n: int) -> torch.Tensor:
+    """``n`` starts from the env's sampler (training bank and near-target starts), ``(n, N)``."""
+    return base.initial.sample(n, base.rng).to(base.device, base.plant.dtype).reshape(-1, base.plant.grid_size)
 
 
 # -- the command ------------------------------------------------------------------------------------
@@ -470,12 +535,13 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
 def _train(cfg: DictConfig, run: RunFolder, ckpt, apg_ckpt, stop: StopRequest, log, distill_ckpt=None) -> dict:
     if cfg.loss.algorithm == "distill":
         return _distill(cfg, run, distill_ckpt, apg_ckpt, stop, log)
-    if cfg.loss.algorithm == "apg":
-        trainer = APGTrainer(cfg, run, log=log, stop=stop)
+    if cfg.loss.algorithm in ("apg", "shac"):
+        trainer = (APGTrainer if cfg.loss.algorithm == "apg" else SHACTrainer)(cfg, run, log=log, stop=stop)
         if apg_ckpt is not None:
             trainer.load_state_dict(apg_ckpt)
         stats = trainer.train()
-        log(f"trained {stats['iterations']} APG iterations in {stats['wall_s']:.0f} s; policy in {run.path / 'policy.pt'}")
+        log(f"trained {stats['iterations']} {trainer.section.upper()} iterations in {stats['wall_s']:.0f} s; "
+            f"policy in {run.path / 'policy.pt'}")
         return evaluate_run(run, trainer.actor, stats, log)
     trainer = Trainer(cfg, run, log=log, stop=stop)
     if ckpt is not None:
@@ -485,7 +551,7 @@ def _train(cfg: DictConfig, run: RunFolder, ckpt, apg_ckpt, stop: StopRequest, l
     stats = trainer.train()
     log(f"trained {stats['frames']} frames, {stats['updates']} updates in {stats['wall_s']:.0f} s; "
         f"policy in {run.path / 'policy.pt'}")
-    if cfg.apg.finetune:
+    if cfg.apg.finetune or cfg.shac.finetune:
         return _finetune_apg(trainer, stats, apg_ckpt, log)
     result = evaluate_run(run, trainer.actor, stats, log)
     trainer.log_scalars({"eval/success_rate": result["success_rate"],
@@ -526,45 +592,50 @@ def _distill(cfg: DictConfig, run: RunFolder, distill_ckpt, apg_ckpt, stop: Stop
     log(f"distilled in {stats['wall_s']:.0f} s: {stats['rounds']} rounds, {stats['pairs']} labelled pairs, "
         f"{stats['updates']} regression steps; policy in {run.path / 'policy.pt'}")
     extra = {"distill_rounds": stats["history"], "distill_pairs": stats["pairs"], "distill_wall_s": stats["wall_s"]}
-    if not cfg.apg.finetune:
+    if not (cfg.apg.finetune or cfg.shac.finetune):
         return evaluate_run(run, trainer.actor, stats, log, extra=extra)
     return _finetune_apg(trainer, stats, apg_ckpt, log, stage="distill", extra=extra)
 
 
 def _finetune_apg(trainer, stats: dict, apg_ckpt, log, stage: str = "ddpg", extra=None) -> dict:
-    """``apg.finetune=true``: the final DDPG/TD3 (or distilled, ``stage="distill"``) actor
-    fine-tuned through the differentiable closed loop by :class:`APGTrainer` (``apg.*``). The
+    """``apg.finetune=true`` (or ``shac.finetune=true``): the final DDPG/TD3 (or distilled,
+    ``stage="distill"``) actor fine-tuned through the differentiable closed loop by
+    :class:`APGTrainer` (``apg.*``) or :class:`SHACTrainer` (``shac.*``, its value starting from
+    the stage's critic). The
     stage's policies are kept as ``policy_<stage>.pt`` and ``policy_<stage>_best.pt``, the final
     one evaluated (``eval.json[<stage>]``); ``policy.pt`` is the fine-tuned actor and
     ``policy_best.pt`` the best on the validation bank of the stage's actor and the fine-tuning's
     validations."""
     cfg, run = trainer.cfg, trainer.run
+    tuner_class = SHACTrainer if cfg.shac.finetune else APGTrainer
+    name = tuner_class.section.upper()
     before = evaluate_policy(cfg, trainer.actor)
     before.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"], policy=f"policy_{stage}.pt")
     log(f"{stage} policy before fine-tuning: {before['successes']}/{before['n']} within "
-        f"{cfg.eval.success_within:g}; fine-tuning by APG for {cfg.apg.iterations} iterations")
+        f"{cfg.eval.success_within:g}; fine-tuning by {name} for {cfg[tuner_class.section].iterations} iterations")
     for name in ("policy", "policy_best"):
         kept = run.path / f"{name.replace('policy', f'policy_{stage}')}.pt"
         if (run.path / f"{name}.pt").exists() and not kept.exists():   # a resumed run keeps the first ones
             (run.path / f"{name}.pt").replace(kept)
     run.best_score = None
-    apg = APGTrainer(cfg, run, log=log, stop=trainer.stop)
+    apg = tuner_class(cfg, run, log=log, stop=trainer.stop)
     apg.load_weights(trainer.actor.state_dict(), trainer.critic.state_dict(), f"the {stage} stage")
     if apg_ckpt is not None:   # a resumed fine-tuning goes on from its own checkpoint
         apg.load_state_dict(apg_ckpt)
-    elif cfg.apg.validate_every > 0:   # the fine-tuned best starts as the DDPG policy: never worse than it
+    elif cfg[tuner_class.section].validate_every > 0:   # the fine-tuned best starts as the DDPG policy: never worse than it
         apg.validate()
     apg_stats = apg.train()
-    log(f"fine-tuned {apg_stats['iterations']} APG iterations in {apg_stats['wall_s']:.0f} s; "
+    log(f"fine-tuned {apg_stats['iterations']} {name} iterations in {apg_stats['wall_s']:.0f} s; "
         f"policy in {run.path / 'policy.pt'}")
     total = {**stats, "wall_s": stats["wall_s"] + apg_stats["wall_s"]}
-    result = evaluate_run(run, apg.actor, total, log, extra={stage: before, "apg_iterations": apg_stats["iterations"],
-                                                             "apg_skipped": apg_stats["skipped"],
-                                                             "apg_wall_s": apg_stats["wall_s"], **(extra or {})})
+    sec = tuner_class.section
+    result = evaluate_run(run, apg.actor, total, log, extra={stage: before, f"{sec}_iterations": apg_stats["iterations"],
+                                                             f"{sec}_skipped": apg_stats["skipped"],
+                                                             f"{sec}_wall_s": apg_stats["wall_s"], **(extra or {})})
     if hasattr(trainer, "log_scalars"):
         trainer.log_scalars({"eval/success_rate": result["success_rate"],
                              f"eval/{stage}_success_rate": before["success_rate"]})
     return result
 
 
-__all__ = ["APGTrainer", "Progress", "Trainer", "check_finite", "evaluate_run", "make_update", "setup", "train"]
+__all__ = ["APGTrainer", "Progress", "SHACTrainer", "Trainer", "check_finite", "evaluate_run", "make_update", "setup", "train"]

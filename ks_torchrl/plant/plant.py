@@ -122,7 +122,7 @@ class Trajectory:
 
 def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable | None = None,
                 actions: torch.Tensor | None = None, frames: int = 1, policy_input: str = "observation",
-                grad: bool = False) -> Trajectory:
+                grad: bool = False, history: torch.Tensor | None = None) -> Trajectory:
     r"""Step ``plant`` from ``state`` ``(B, N)`` for ``steps`` control steps, under a ``policy`` or
     under an action sequence ``actions`` ``(B, steps, n_actuators)``, with the autograd graph kept
     when ``grad`` (backpropagation through time through the solver).
@@ -132,6 +132,8 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
     oldest first and padded with the first reading at the start, as TorchRL's ``CatFrames`` gives
     it in the env, so a network trained here runs unchanged there; with ``"state"`` it is the full
     state. A policy's amplitudes are clipped to the plant's bound as the env clips them.
+    ``history`` ``(B, frames * n_sensors)`` (float32) continues a loop that ran before (a window of
+    a longer trajectory, as SHAC's); :func:`frame_histories` gives every step's history.
     """
     if (policy is None) == (actions is None):
         raise ValueError("closed_loop: give exactly one of policy= and actions=")
@@ -155,7 +157,13 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
         v = state
         reading = plant.observe(v)
         states, readings, applied = [v], [reading], []
-        history = [reading.float()] * frames
+        if history is None:
+            history = [reading.float()] * frames
+        else:
+            if history.shape != (state.shape[0], frames * plant.n_sensors):
+                raise ValueError(f"closed_loop: history must have shape ({state.shape[0]}, {frames * plant.n_sensors}), "
+                                 f"got {tuple(history.shape)}")
+            history = list(history.float().reshape(state.shape[0], frames, plant.n_sensors).unbind(1))
         for k in range(steps):
             x = v.float() if policy_input == "state" else torch.cat(history[-frames:], dim=-1)
             a = policy(x).clamp(-plant.action_bound, plant.action_bound)
@@ -170,4 +178,15 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
                           distances=plant.distance(states)[..., 0], actions=torch.stack(applied, 1))
 
 
-__all__ = ["Plant", "Trajectory", "closed_loop"]
+def frame_histories(observations: torch.Tensor, frames: int, history: torch.Tensor | None = None) -> torch.Tensor:
+    """The policy's input at every step of a :class:`Trajectory`: ``(B, K+1, frames * n_sensors)``
+    float32 from its ``observations`` ``(B, K+1, n_sensors)``, oldest reading first, starting from
+    ``history`` (as given to :func:`closed_loop`) or from the first reading repeated."""
+    b, _, n = observations.shape
+    obs = observations.float()
+    start = obs[:, :1].expand(b, frames, n) if history is None else history.float().reshape(b, frames, n)
+    readings = torch.cat([start, obs[:, 1:]], dim=1)   # (B, frames + K, n)
+    return readings.unfold(1, frames, 1).transpose(-1, -2).reshape(b, -1, frames * n)
+
+
+__all__ = ["Plant", "Trajectory", "closed_loop", "frame_histories"]
