@@ -428,7 +428,8 @@ def cmd_mpc(args) -> int:
     from .pipeline.checkpoint import git_commit
     from .pipeline.config import RecipeError
 
-    valid = {"target", "recipe", "n", "horizon", "iters", "first_iters", "t_end", "lr", "objective", "tau"}
+    valid = {"target", "recipe", "n", "horizon", "iters", "first_iters", "t_end", "lr", "objective", "tau",
+             "estimator", "window", "mhe_iters", "mhe_lr", "candidates"}
     named, rest = _split_overrides(args.overrides, valid)
     try:
         cfg = _target_config(named, rest)
@@ -439,6 +440,16 @@ def cmd_mpc(args) -> int:
                                     ("tau", _number(named, "tau", float))) if v is not None}
         if "objective" in named:
             kwargs["objective"] = named["objective"]
+        kind = named.get("estimator", "none")
+        if kind not in ("none", "mhe"):
+            raise ValueError(f"estimator={kind!r} is not valid; valid values: none (the full state), mhe")
+        mhe_keys = {k: v for k, v in (("window", _number(named, "window", float)), ("iters", _number(named, "mhe_iters", int)),
+                                      ("lr", _number(named, "mhe_lr", float)),
+                                      ("candidates", _number(named, "candidates", int))) if v is not None}
+        if mhe_keys and kind != "mhe":
+            raise ValueError(f"{', '.join(mhe_keys)} need estimator=mhe")
+        if kind == "mhe":
+            kwargs["estimator"] = mhe_keys
         if kwargs.get("n", 1) <= 0 or kwargs.get("t_end", 1) <= 0:
             raise ValueError(f"n and t_end must be positive, got n={kwargs.get('n')}, t_end={kwargs.get('t_end')}")
         _threads(cfg)
@@ -448,7 +459,10 @@ def cmd_mpc(args) -> int:
         return 2
     r["command"] = "ks-torchrl mpc " + " ".join(args.overrides) + (" --json" if args.json else "")
     r["commit"] = git_commit()
-    text = (f"target {r['target']}: MPC (horizon {r['horizon']:g}, {r['iters']} iterations a step, "
+    if "estimate_error_at" in r:
+        print("estimate RMS error (median, p90 over the starts) at t = " + ", ".join(
+            f"{t[1:]}: {v['median']:.3f}, {v['p90']:.3f}" for t, v in r["estimate_error_at"].items()), file=sys.stderr)
+    text = (f"target {r['target']}: {'output-feedback ' if 'estimator' in r else ''}MPC (horizon {r['horizon']:g}, {r['iters']} iterations a step, "
             f"{r['first_iters']} first): reached within {cfg.eval.success_within:g} from {r['within']}/{r['n']} starts, "
             f"{r['successes']}/{r['n']} held to t = {r['t_end']:g}; {r['seconds_per_control_step']:.2f} s per control "
             f"step for the batch, {r['wall_s']:.0f} s in all")
@@ -606,7 +620,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("mpc", help="full-state receding-horizon control (MPC) from the evaluation starts, through "
                        "the differentiable solver (a reference; uses the model): target=E1|E2|E3 [n=128] [horizon=20] "
-                       "[iters=5] [first_iters=400] [t_end=25] [lr=0.05] [objective=soft_time|log_distance]")
+                       "[iters=5] [first_iters=400] [t_end=25] [lr=0.05] [objective=soft_time|log_distance]; estimator=mhe "
+                       "[window=5] [mhe_iters=30] [mhe_lr=0.02] [candidates=256]: on the state estimated from the sensors "
+                       "alone (output feedback)")
     _key_value_args(p)
     p.set_defaults(func=cmd_mpc)
 

@@ -27,6 +27,7 @@ import time as _time
 import torch
 from omegaconf import DictConfig
 
+from ..agents.mhe import MovingHorizonEstimator, OutputFeedbackMPC
 from ..agents.mpc import MPC
 from ..envs.make import make_env
 from ..pipeline.evaluate import run_policy, summarise
@@ -176,9 +177,16 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
 
 def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters: int = 5, first_iters: int = 400,
                      t_end: float = 25.0, lr: float = 0.05, objective: str = "soft_time", tau: float = 0.25,
-                     seed: int = 12345, initial=None, log=None) -> dict:
+                     seed: int = 12345, initial=None, log=None, estimator: dict | None = None) -> dict:
     """The full-state :class:`~ks_torchrl.agents.mpc.MPC` in the evaluation harness, from the same
     ``n`` starts as :func:`open_loop_optimal` and :func:`~ks_torchrl.pipeline.evaluate.evaluate_policy`.
+
+    ``estimator``: the MPC runs on the estimate of a
+    :class:`~ks_torchrl.agents.mhe.MovingHorizonEstimator` (``window``, ``iters``, ``lr``, and
+    ``candidates``: that many starts of the recipe's training sampler tracked while its window
+    fills) from the sensors alone (:class:`~ks_torchrl.agents.mhe.OutputFeedbackMPC`): the
+    output-feedback reference. The result then holds the estimate's RMS error per start and
+    control step (``estimate_error``) and its quantiles over the starts at a few times.
 
     Returns the evaluation's statistics over ``t_end`` (successes: below the success distance
     within ``eval.success_within`` and held to ``t_end``), the first-hit times
@@ -188,9 +196,26 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
     plant = make_env(cfg, batch=1, train=False).base_env.plant   # the recipe's plant; run_policy builds the batch
     mpc = MPC(plant, horizon=horizon, iters=iters, first_iters=first_iters, lr=lr, objective=objective,
               success_distance=cfg.eval.success_distance, tau=tau, log=log)
+    controller, extra = mpc, {}
+    if estimator is not None:
+        e = {"window": 5.0, "iters": 30, "lr": 0.02, "candidates": 256, **estimator}
+        train_env = make_env(cfg, batch=1).base_env   # candidates from the training sampler, never the evaluation bank
+        cands = train_env.initial.sample(int(e["candidates"]), train_env.rng).reshape(-1, plant.grid_size) \
+            if e["candidates"] > 0 else None
+        mhe = MovingHorizonEstimator(plant, window=e["window"], iters=int(e["iters"]), lr=e["lr"], candidates=cands)
+        controller = OutputFeedbackMPC(mhe, mpc)
     t0 = _time.perf_counter()
-    res = run_policy(cfg, mpc, n, t_end, seed=seed, initial=initial)
+    res = run_policy(cfg, controller, n, t_end, seed=seed, initial=initial, keep=("estimate",) if estimator else ())
     wall = _time.perf_counter() - t0
+    if estimator is not None:
+        err = (res["estimate"].double() - res["state"][:, :-1].double()).pow(2).mean(-1).sqrt()   # (n, steps)
+        dt_c = float(res["time"][1] - res["time"][0])
+        at = {f"t{t:g}": {q: float(err[:, min(err.shape[1] - 1, int(round(t / dt_c)))].quantile(v))
+                          for q, v in (("median", 0.5), ("p90", 0.9), ("max", 1.0))} for t in (0, 2.5, 5, 10, 20)}
+        extra = {"controller": "output_feedback_mpc", "estimator": {**e, "kind": "mhe"},
+                 "estimate_error": err.tolist(), "estimate_error_at": at,
+                 "estimator_seconds_per_control_step": mhe.stats["seconds"] / max(mhe.stats["steps"], 1),
+                 "estimator_switches": mhe.stats["switches"]}
     dt = float(res["time"][1] - res["time"][0])
     first = first_hit_times(res["distance"][:, 1:], dt, cfg.eval.success_distance)
     steps = mpc.stats["steps"]
@@ -199,7 +224,7 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
             **summarise(res, cfg.eval), "first_hit_times": first,
             "within": sum(t is not None and t <= cfg.eval.success_within for t in first),
             "optimiser_iterations": mpc.stats["iterations"], "skipped": mpc.stats["skipped"],
-            "seconds_per_control_step": mpc.stats["seconds"] / max(steps, 1), "wall_s": wall}
+            "seconds_per_control_step": mpc.stats["seconds"] / max(steps, 1), "wall_s": wall, **extra}
 
 
 def best_reference(references: dict, within: float = 20.0) -> dict:

@@ -40,7 +40,7 @@ def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> 
 
 @torch.no_grad()
 def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345, initial=None,
-               critic=None, env=None, bank_seed: int | None = None, control_from: float = 0.0) -> dict:
+               critic=None, env=None, bank_seed: int | None = None, control_from: float = 0.0, keep=()) -> dict:
     """Closed-loop runs; returns distances, actions, values (if ``critic``) and times, all per control step,
     and ``"start"``: the ``(n, N)`` float64 states the plants started from (after the env's reset).
 
@@ -51,7 +51,8 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     ``control_from``: the actuation is zero before this time (the paper switches control on at
     t = 20); the policy still runs, so recurrent estimators start at the switch (see
     :class:`SwitchOn`). A policy with a ``make_tensordict_primer`` method (LQG, TorchRL's
-    recurrent modules) gets its primer appended to the env.
+    recurrent modules) gets its primer appended to the env. ``keep``: further keys of the
+    rollout to return, per control step (e.g. an estimator's ``"estimate"``).
     """
     if env is None:
         env = make_env(cfg, batch=n, train=False, initial=initial, seed=seed, include_state=True,
@@ -74,6 +75,7 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     out = {"distance": distance, "action": traj["action"], "time": torch.arange(steps + 1) * control_dt,
            "state": torch.cat([traj["state"][:, :1], traj["next", "state"]], dim=1),
            "observation": traj["observation"], "x": env.base_env.solver.grid.x.cpu(), "start": start}
+    out.update({key: traj[key] for key in keep})
     if critic is not None:
         out["value"] = critic(traj.select(*critic.in_keys).clone())["state_action_value"][..., 0]
     return out
