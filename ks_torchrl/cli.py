@@ -429,7 +429,7 @@ def cmd_mpc(args) -> int:
     from .pipeline.config import RecipeError
 
     valid = {"target", "recipe", "n", "horizon", "iters", "first_iters", "t_end", "lr", "objective", "tau",
-             "estimator", "window", "mhe_iters", "mhe_lr", "candidates"}
+             "estimator", "window", "mhe_iters", "mhe_lr", "candidates", "replan"}
     named, rest = _split_overrides(args.overrides, valid)
     try:
         cfg = _target_config(named, rest)
@@ -445,7 +445,10 @@ def cmd_mpc(args) -> int:
             raise ValueError(f"estimator={kind!r} is not valid; valid values: none (the full state), mhe")
         mhe_keys = {k: v for k, v in (("window", _number(named, "window", float)), ("iters", _number(named, "mhe_iters", int)),
                                       ("lr", _number(named, "mhe_lr", float)),
-                                      ("candidates", _number(named, "candidates", int))) if v is not None}
+                                      ("candidates", _number(named, "candidates", int)),
+                                      ("replan", _number(named, "replan", int))) if v is not None}
+        if mhe_keys.get("replan", 0) not in (0, 1):
+            raise ValueError(f"replan={mhe_keys['replan']} is not valid; valid values: 0, 1")
         if mhe_keys and kind != "mhe":
             raise ValueError(f"{', '.join(mhe_keys)} need estimator=mhe")
         if kind == "mhe":
@@ -621,7 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("mpc", help="full-state receding-horizon control (MPC) from the evaluation starts, through "
                        "the differentiable solver (a reference; uses the model): target=E1|E2|E3 [n=128] [horizon=20] "
                        "[iters=5] [first_iters=400] [t_end=25] [lr=0.05] [objective=soft_time|log_distance]; estimator=mhe "
-                       "[window=5] [mhe_iters=30] [mhe_lr=0.02] [candidates=256]: on the state estimated from the sensors "
+                       "[window=5] [mhe_iters=30] [mhe_lr=0.02] [candidates=256] [replan=1]: on the state estimated from the sensors "
                        "alone (output feedback)")
     _key_value_args(p)
     p.set_defaults(func=cmd_mpc)

@@ -178,7 +178,10 @@ class OutputFeedbackMPC(TensorDictModuleBase):
     estimate: a TorchRL policy module that reads only the sensors (the newest reading of the env's
     ``"observation"``, its frame history's last ``n_sensors`` entries) and writes ``"action"`` and
     ``"estimate"`` (the estimated current state, float32). A batch of another size, or
-    ``reset()``, starts both afresh.
+    ``reset()``, starts both afresh. With ``replan=True`` (the default) the MPC's plan is
+    optimised again at length (its ``first_iters``, from the shifted plan) at the step where the
+    estimator's window is first full: the first plan was made on the estimate of one reading, and
+    a few iterations a step do not leave that plan's basin.
 
     Examples:
         >>> from ks_torchrl.envs import KuramotoSivashinskyEnv, PerturbedState, get_system
@@ -191,9 +194,10 @@ class OutputFeedbackMPC(TensorDictModuleBase):
         (torch.Size([2, 3, 4]), torch.Size([2, 3, 64]))
     """
 
-    def __init__(self, estimator: MovingHorizonEstimator, mpc: MPC, observation_key: str = "observation"):
+    def __init__(self, estimator: MovingHorizonEstimator, mpc: MPC, observation_key: str = "observation",
+                 replan: bool = True):
         super().__init__()
-        self.estimator, self.mpc = estimator, mpc
+        self.estimator, self.mpc, self.replan = estimator, mpc, bool(replan)
         self.in_keys, self.out_keys = [observation_key], ["action", "estimate"]
         self.last_action = None
 
@@ -208,7 +212,15 @@ class OutputFeedbackMPC(TensorDictModuleBase):
         if self.last_action is not None and self.last_action.shape[0] != reading.shape[0]:
             self.reset()
         estimate = self.estimator.update(reading, self.last_action)
-        action = self.mpc.act(estimate)
+        if self.replan and self.estimator.stats["steps"] == self.estimator.window + 1 and self.mpc.plan is not None:
+            iters = self.mpc.iters
+            self.mpc.iters = self.mpc.first_iters   # this step's plan at length, on the first full window's estimate
+            try:
+                action = self.mpc.act(estimate)
+            finally:
+                self.mpc.iters = iters
+        else:
+            action = self.mpc.act(estimate)
         self.last_action = action.detach()
         td.set("action", action.to(torch.float32).reshape(*td.batch_size, -1))
         td.set("estimate", estimate.to(torch.float32).reshape(*td.batch_size, -1))

@@ -184,7 +184,7 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
     ``estimator``: the MPC runs on the estimate of a
     :class:`~ks_torchrl.agents.mhe.MovingHorizonEstimator` (``window``, ``iters``, ``lr``, and
     ``candidates``: that many starts of the recipe's training sampler tracked while its window
-    fills) from the sensors alone (:class:`~ks_torchrl.agents.mhe.OutputFeedbackMPC`): the
+    fills; ``replan``: the plan re-optimised at length once the window is full) from the sensors alone (:class:`~ks_torchrl.agents.mhe.OutputFeedbackMPC`): the
     output-feedback reference. The result then holds the estimate's RMS error per start and
     control step (``estimate_error``) and its quantiles over the starts at a few times.
 
@@ -198,12 +198,12 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
               success_distance=cfg.eval.success_distance, tau=tau, log=log)
     controller, extra = mpc, {}
     if estimator is not None:
-        e = {"window": 5.0, "iters": 30, "lr": 0.02, "candidates": 256, **estimator}
+        e = {"window": 5.0, "iters": 30, "lr": 0.02, "candidates": 256, "replan": True, **estimator}
         train_env = make_env(cfg, batch=1).base_env   # candidates from the training sampler, never the evaluation bank
         cands = train_env.initial.sample(int(e["candidates"]), train_env.rng).reshape(-1, plant.grid_size) \
             if e["candidates"] > 0 else None
         mhe = MovingHorizonEstimator(plant, window=e["window"], iters=int(e["iters"]), lr=e["lr"], candidates=cands)
-        controller = OutputFeedbackMPC(mhe, mpc)
+        controller = OutputFeedbackMPC(mhe, mpc, replan=bool(e["replan"]))
     t0 = _time.perf_counter()
     res = run_policy(cfg, controller, n, t_end, seed=seed, initial=initial, keep=("estimate",) if estimator else ())
     wall = _time.perf_counter() - t0
