@@ -367,6 +367,7 @@ def cmd_optimal(args) -> int:
         controller = _warm_start_controller(cfg, named["warm_start"]) if "warm_start" in named else None
         warm = closed_loop_actions(controller[0], controller[1], n, horizon)["action"] if controller else None
         _threads(cfg)
+        commit = git_commit()   # the code that ran, read before a long run
         with StopRequest() as stop:   # SIGTERM/SIGINT: the iterations stop, the best so far is reported
             r = open_loop_optimal(cfg, n=n, horizon=horizon, iters=int(named.get("iters", 400)),
                                   lr=float(named.get("lr", 0.05)), warm_start=warm,
@@ -385,7 +386,7 @@ def cmd_optimal(args) -> int:
                            "time_to_target": own["time_to_target"],
                            **per_start_ratios(own["time_to_target"], r["time_to_target"])}
     r["command"] = "ks-torchrl optimal " + " ".join(args.overrides) + (" --json" if args.json else "")
-    r["commit"] = git_commit()
+    r["commit"] = commit
     times = ", ".join("-" if t is None else f"{t:.2f}" for t in r["time_to_target"])
     text = (f"target {r['target']}: open-loop optimum over {r['horizon']:g} time units ({r['iters']} iterations, "
             f"{r['wall_s']:.0f} s): d < {cfg.eval.success_distance} within {cfg.eval.success_within:g} from "
@@ -456,12 +457,13 @@ def cmd_mpc(args) -> int:
         if kwargs.get("n", 1) <= 0 or kwargs.get("t_end", 1) <= 0:
             raise ValueError(f"n and t_end must be positive, got n={kwargs.get('n')}, t_end={kwargs.get('t_end')}")
         _threads(cfg)
+        commit = git_commit()   # the code that ran, read before a long run
         r = receding_horizon(cfg, **kwargs, log=lambda *a: print(*a, file=sys.stderr))
     except (RecipeError, ValueError) as err:
         print(f"ks-torchrl mpc: {_one_line(err)}", file=sys.stderr)
         return 2
     r["command"] = "ks-torchrl mpc " + " ".join(args.overrides) + (" --json" if args.json else "")
-    r["commit"] = git_commit()
+    r["commit"] = commit
     if "estimate_error_at" in r:
         print("estimate RMS error (median, p90 over the starts) at t = " + ", ".join(
             f"{t[1:]}: {v['median']:.3f}, {v['p90']:.3f}" for t, v in r["estimate_error_at"].items()), file=sys.stderr)
