@@ -13,8 +13,10 @@ import torch
 
 from ..agents.apg import APG
 from ..agents.ddpg import make_actor_critic, make_collector, make_exploration
+from ..agents.mhe import MovingHorizonEstimator
 from ..agents.mpc import MPC
-from ..agents.networks import make_actor_net
+from ..agents.networks import make_actor_net, make_critic
+from ..agents.shac import SHAC, make_value
 from ..envs import KuramotoSivashinskyEnv
 from ..envs.make import make_env
 from ..envs.systems import get_system
@@ -183,7 +185,9 @@ def stage_times(paths=None, repeats: int = 3) -> list[dict]:
     an APG iteration of the E1 and E3 recipes (``apg.batch`` starts over ``apg.horizon`` with the
     recipe's actor in the loop), an iteration of the open-loop optimiser over 128 starts and
     20 time units (``ks-torchrl optimal``), and one MPC control step of the DAgger teacher's
-    settings (``distill.mpc_iters`` iterations over ``distill.mpc_horizon``) for 128 starts.
+    settings (``distill.mpc_iters`` iterations over ``distill.mpc_horizon``) for 128 starts, a
+    SHAC iteration of the E1 recipe (``shac.*``), and a moving-horizon estimator's update for 128
+    starts with its window full (the output-feedback reference's estimator, beside its MPC step).
     ``stage_s`` is the stage's iterations at the recipe's settings times that figure (the APG
     stage's validations and the MPC's first plan not included). The first call (compilation) is
     left out."""
@@ -202,6 +206,33 @@ def stage_times(paths=None, repeats: int = 3) -> list[dict]:
             starts = _bank_starts(cfg, cfg.apg.batch)
             work.append((f"APG iteration, {recipe}", plant, lambda apg=apg, starts=starts: apg.step(starts),
                          cfg.apg.iterations))
+        cfg = load_config("E1")
+        env = make_env(cfg, batch=1, train=False)
+        plant = env.base_env.plant
+        actor = make_actor_net(plant.n_sensors * cfg.env.frame_stack, plant.n_actuators, tuple(cfg.network.actor_hidden),
+                               tuple(cfg.network.actor_activations), plant.action_bound,
+                               center=plant.target_readings(cfg.env.frame_stack))
+        critic = make_critic(plant.n_sensors * cfg.env.frame_stack + plant.grid_size, plant.n_actuators,
+                             tuple(cfg.network.critic_hidden), tuple(cfg.network.critic_activations),
+                             in_keys=["observation", "state"])
+        s = cfg.shac
+        shac = SHAC(plant, actor, make_value(critic, actor, "observation"), lambda n, cfg=cfg: _bank_starts(cfg, n),
+                    reward=env.base_env.reward_fn, horizon=s.horizon, batch=s.batch, frames=cfg.env.frame_stack,
+                    actor_lr=1e-6, value_updates=s.value_updates, value_batch=s.value_batch)
+        work.append(("SHAC iteration, E1 (shac.* defaults)", plant, shac.step, s.iterations))
+        mhe = MovingHorizonEstimator(plant, window=5.0, iters=30, candidates=_bank_starts(cfg, 256))
+        v = _bank_starts(cfg, 128)
+        zero = torch.zeros(128, plant.n_actuators, dtype=plant.dtype)
+        mhe.update(plant.observe(v))
+        for _ in range(mhe.window + 1):   # the window full: the estimator's steady cost
+            v = plant.step(v, zero)
+            mhe.update(plant.observe(v), zero)
+
+        def mhe_update(mhe=mhe, plant=plant, zero=zero, state=[v]):
+            state[0] = plant.step(state[0], zero)
+            mhe.update(plant.observe(state[0]), zero)
+
+        work.append(("MHE update (window 5, 30 iterations), 128 starts", plant, mhe_update, 100))
         cfg = load_config("E1")
         plant = make_env(cfg, batch=1, train=False).base_env.plant
         starts = _bank_starts(cfg, 128)

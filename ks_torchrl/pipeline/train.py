@@ -524,7 +524,7 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
             cfg = saved_config(saved["config"])
             run.cfg = cfg
             log(f"resuming {run.path} at " + (f"{ckpt['frames']} frames, {ckpt['updates']} updates" if ckpt else "")
-                + (f"{', ' if ckpt else ''}APG iteration {apg_ckpt['loop_iteration']}" if apg_ckpt else "")
+                + (f"{', ' if ckpt else ''}{apg_ckpt.get('stage', 'apg').upper()} iteration {apg_ckpt['loop_iteration']}" if apg_ckpt else "")
                 + ("" if ckpt or apg_ckpt else f"distillation round {saved['round']}"))
         with StopRequest() as stop:
             return _train(cfg, run, ckpt, apg_ckpt, stop, log, distill_ckpt)
