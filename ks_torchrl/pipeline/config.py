@@ -41,6 +41,14 @@ def labels_file(source: str) -> Path:
     return shipped
 
 
+def check_init(key: str, source: str) -> None:
+    """``apg.init`` / ``shac.init``: a policy file, or a shipped policy's name (``E1``, ``seeds/E1_1``)."""
+    if not source or Path(source).is_file():
+        return
+    if not resources.files("ks_torchrl.data").joinpath("policies", f"{source}.pt").is_file():
+        raise RecipeError(f"{key}={source!r}: no such policy file or shipped policy")
+
+
 @dataclass
 class EnvConfig:
     system: str = "ks"                  # a name in ks_torchrl.envs.SYSTEMS (ks, burgers, or registered)
@@ -124,7 +132,7 @@ class ShacConfig:
     grad_clip: float = 1.0              # of the actor's gradient norm
     reward: str = "env"                 # env (the recipe's reward) | soft_time (minimum-time surrogate per step)
     validate_every: int = 50            # iterations (0: none)
-    init: str = ""                      # start from this policy file's actor and critic (e.g. a DDPG run's policy.pt)
+    init: str = ""                      # start from this policy file's actor and critic (a run's policy.pt, or a shipped name: E1, seeds/E1_1)
     finetune: bool = False              # with loss.algorithm=ddpg|td3|distill: SHAC fine-tuning of the final policy
 
 
@@ -378,6 +386,7 @@ def validate(cfg: DictConfig) -> None:
             raise RecipeError(f"{what} does not model sensor noise or delay (env.sensor_noise={cfg.env.sensor_noise}, "
                               f"env.observation_delay={cfg.env.observation_delay})")
         choice("apg.objective", cfg.apg.objective, ("log_distance", "soft_time"))
+        check_init("apg.init", cfg.apg.init)
         for key in ("iterations", "batch", "horizon", "lr", "tau"):
             if not cfg.apg[key] > 0:
                 raise RecipeError(f"apg.{key}={cfg.apg[key]} must be positive")
@@ -389,6 +398,7 @@ def validate(cfg: DictConfig) -> None:
             raise RecipeError(f"{what} does not model sensor noise or delay (env.sensor_noise={cfg.env.sensor_noise}, "
                               f"env.observation_delay={cfg.env.observation_delay})")
         choice("shac.reward", cfg.shac.reward, ("env", "soft_time"))
+        check_init("shac.init", cfg.shac.init)
         s = cfg.shac
         for key in ("iterations", "batch", "horizon", "actor_lr", "value_lr", "value_batch", "grad_clip"):
             if not s[key] > 0:

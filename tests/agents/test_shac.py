@@ -127,12 +127,14 @@ def test_shac_recipe_checks():
                                (["shac.warmup=500"], "shac.warmup=500 leaves none"),
                                (["shac.lmbda=1.5"], r"shac.lmbda=1.5 must be in \[0, 1\]"),
                                (["network.critic_keys=[state]"], "must include the actor's input"),
-                               (["env.sensor_noise=0.05"], "does not model sensor noise")):
+                               (["env.sensor_noise=0.05"], "does not model sensor noise"),
+                               (["shac.init=no/such.pt"], "no such policy file or shipped policy")):
         with pytest.raises(RecipeError, match=message):
             load_config("smoke", ["loss.algorithm=shac", *overrides])
     with pytest.raises(RecipeError, match="choose one fine-tuning stage"):
         load_config("E1", ["shac.finetune=true"])
     load_config("E1", ["shac.finetune=true", "apg.finetune=false", "network.actor_key=state"])
+    load_config("E1", ["loss.algorithm=shac", "shac.init=seeds/E1_1"])   # a shipped policy by its name
 
 
 def test_ddpg_then_shac_finetune_keeps_both_policies(tmp_path):
