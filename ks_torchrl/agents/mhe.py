@@ -59,8 +59,8 @@ class MovingHorizonEstimator:
     def __init__(self, plant: Plant, window: float = 5.0, iters: int = 10, lr: float = 0.02,
                  candidates: torch.Tensor | None = None, arrival_weight: float = 0.0, final_lr_ratio: float = 0.04):
         for name, value in (("window", window), ("lr", lr)):
-            if not value > 0:
-                raise ValueError(f"MHE: {name}={value!r} must be positive")
+            if not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"MHE: {name}={value!r} must be positive and finite")
         if not (isinstance(iters, int) and iters >= 0):
             raise ValueError(f"MHE: iters={iters!r} must be a non-negative integer")
         if not 0 < final_lr_ratio <= 1:
@@ -221,7 +221,7 @@ class OutputFeedbackMPC(TensorDictModuleBase):
                 self.mpc.iters = iters
         else:
             action = self.mpc.act(estimate)
-        self.last_action = action.detach()
+        self.last_action = action.detach().float().to(action.dtype)   # what the env applies: float32
         td.set("action", action.to(torch.float32).reshape(*td.batch_size, -1))
         td.set("estimate", estimate.to(torch.float32).reshape(*td.batch_size, -1))
         return td

@@ -56,9 +56,8 @@ class CriticAsValue(torch.nn.Module):
         self.actor = copy.deepcopy(actor).requires_grad_(False)
 
     def forward(self, *inputs):
-        with torch.no_grad():
-            action = self.actor(inputs[self.actor_index])
-        return self.q(*inputs, action)
+        # the copy's parameters are frozen; the gradient still flows through it to its input
+        return self.q(*inputs, self.actor(inputs[self.actor_index]))
 
 
 def make_value(critic: ValueOperator, actor: torch.nn.Module, actor_key: str) -> ValueOperator:
@@ -137,7 +136,7 @@ class SHAC:
         self.states = self.sampler(self.batch).to(self.plant.device, self.plant.dtype).reshape(self.batch, -1)
         self.history = self.plant.observe(self.states).float().repeat(1, self.frames)
         # staggered ages, so that the restarts spread over the iterations
-        self.age = torch.randint(0, self.episode, (self.batch,), generator=self.generator)
+        self.age = torch.randint(0, self.episode, (self.batch,), generator=self.generator).to(self.plant.device)
 
     def rewards(self, states: torch.Tensor, actions: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
         """Per-step rewards ``(B, K)`` of the steps into ``states`` ``(B, K, N)`` under ``actions``."""
@@ -158,21 +157,20 @@ class SHAC:
         """One iteration; ``train_actor=False`` trains the value only (a warm-up)."""
         self._ensure_started()
         start, start_history = self.states.detach(), self.history.detach()
-        traj = closed_loop(self.plant, start, self.steps, policy=self.policy, frames=self.frames,
-                           policy_input=self.policy_input, grad=train_actor, history=start_history)
-        hist = frame_histories(traj.observations, self.frames, start_history)          # (B, K+1, F n)
-        r = self.rewards(traj.states[:, 1:], traj.actions, traj.distances[:, 1:])        # (B, K)
-        with torch.set_grad_enabled(train_actor):
-            end_value = self.target_value.module(*self.value_inputs(traj.states[:, -1], hist[:, -1]))[..., 0]
-        discount = self.gamma ** torch.arange(self.steps, dtype=r.dtype)
-        ret = (r * discount).sum(-1) + self.gamma ** self.steps * end_value.to(r.dtype)
+        traj, hist, r, ret = self._window(start, start_history, train_actor)
         finite = torch.isfinite(ret) & torch.isfinite(traj.states[:, -1]).all(-1)
+        if train_actor and finite.any() and not finite.all():
+            # a diverged row's NaNs would reach the shared weights through the batched backward
+            # (0 * nan): the actor's loss is taken from the window of the finite rows alone
+            ret = self._window(start[finite], start_history[finite], True)[3]
+        else:
+            ret = ret[finite]
         stats = {"loss": float("nan"), "value_loss": float("nan")}
         self.actor_optimizer.zero_grad(set_to_none=True)
         if not train_actor:
             pass
         elif finite.any():
-            loss = -(ret[finite]).mean() / self.steps
+            loss = -ret.mean() / self.steps
             loss.backward()
             norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip)
             if torch.isfinite(norm):
@@ -195,12 +193,24 @@ class SHAC:
                      skipped=self.skipped, resets=self.resets)
         return stats
 
+    def _window(self, start: torch.Tensor, start_history: torch.Tensor, grad: bool) -> tuple:
+        """The actor's window from ``start``: trajectory, frame histories, rewards and the return
+        with the target value at its end."""
+        traj = closed_loop(self.plant, start, self.steps, policy=self.policy, frames=self.frames,
+                           policy_input=self.policy_input, grad=grad, history=start_history)
+        hist = frame_histories(traj.observations, self.frames, start_history)          # (B, K+1, F n)
+        r = self.rewards(traj.states[:, 1:], traj.actions, traj.distances[:, 1:])        # (B, K)
+        with torch.set_grad_enabled(grad):
+            end_value = self.target_value.module(*self.value_inputs(traj.states[:, -1], hist[:, -1]))[..., 0]
+        discount = self.gamma ** torch.arange(self.steps, dtype=r.dtype, device=r.device)
+        return traj, hist, r, (r * discount).sum(-1) + self.gamma ** self.steps * end_value.to(r.dtype)
+
     def td_targets(self, states: torch.Tensor, hist: torch.Tensor, r: torch.Tensor) -> tuple:
         """Inputs ``(B K, ...)`` and TD(λ) targets ``(B K, 1)`` of a detached window."""
         b, k = r.shape
         inputs = self.value_inputs(states, hist)                         # each (B, K+1, ...)
         next_value = self.target_value.module(*[x[:, 1:] for x in inputs]).float()   # (B, K, 1)
-        done = torch.zeros(b, k, 1, dtype=torch.bool)
+        done = torch.zeros(b, k, 1, dtype=torch.bool, device=r.device)
         target = vec_td_lambda_return_estimate(self.gamma, self.lmbda, next_value, r.float().unsqueeze(-1), done,
                                                done, time_dim=-2)
         return [x[:, :-1].reshape(b * k, -1) for x in inputs], target.reshape(b * k, 1)
@@ -212,7 +222,7 @@ class SHAC:
         n, loss = target.shape[0], torch.tensor(float("nan"))
         with torch.enable_grad():
             for _ in range(self.value_updates):
-                idx = torch.randint(0, n, (min(self.value_batch, n),), generator=self.generator)
+                idx = torch.randint(0, n, (min(self.value_batch, n),), generator=self.generator).to(target.device)
                 loss = (self.value.module(*[x[idx] for x in inputs]) - target[idx]).pow(2).mean()
                 self.value_optimizer.zero_grad(set_to_none=True)
                 loss.backward()

@@ -197,6 +197,9 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
     mpc = MPC(plant, horizon=horizon, iters=iters, first_iters=first_iters, lr=lr, objective=objective,
               success_distance=cfg.eval.success_distance, tau=tau, log=log)
     controller, extra = mpc, {}
+    if estimator is not None and (cfg.env.observation_delay > 0 or cfg.env.sensor_noise > 0):
+        raise ValueError(f"estimator=mhe models neither sensor noise nor delay (env.sensor_noise={cfg.env.sensor_noise}, "
+                         f"env.observation_delay={cfg.env.observation_delay})")
     if estimator is not None:
         e = {"window": 5.0, "iters": 30, "lr": 0.02, "candidates": 256, "replan": True, **estimator}
         train_env = make_env(cfg, batch=1).base_env   # candidates from the training sampler, never the evaluation bank

@@ -41,11 +41,16 @@ def labels_file(source: str) -> Path:
     return shipped
 
 
+#: Shipped policies that were renamed: the old name still loads the same file.
+RENAMED_POLICIES = {"E1_seed": "E1_std", "E2_seed": "E2_std", "E3_seed": "E3_std"}
+
+
 def check_init(key: str, source: str) -> None:
     """``apg.init`` / ``shac.init``: a policy file, or a shipped policy's name (``E1``, ``seeds/E1_1``)."""
     if not source or Path(source).is_file():
         return
-    if not resources.files("ks_torchrl.data").joinpath("policies", f"{source}.pt").is_file():
+    name = RENAMED_POLICIES.get(source, source)
+    if not resources.files("ks_torchrl.data").joinpath("policies", f"{name}.pt").is_file():
         raise RecipeError(f"{key}={source!r}: no such policy file or shipped policy")
 
 
@@ -398,6 +403,11 @@ def validate(cfg: DictConfig) -> None:
             raise RecipeError(f"{what} does not model sensor noise or delay (env.sensor_noise={cfg.env.sensor_noise}, "
                               f"env.observation_delay={cfg.env.observation_delay})")
         choice("shac.reward", cfg.shac.reward, ("env", "soft_time"))
+        if cfg.shac.finetune and cfg.loss.algorithm in ("apg", "shac"):
+            raise RecipeError(f"shac.finetune=true fine-tunes a DDPG, TD3 or distilled actor; with loss.algorithm="
+                              f"{cfg.loss.algorithm} it has nothing to fine-tune")
+        if cfg.shac.reward == "soft_time" and not cfg.apg.tau > 0:
+            raise RecipeError(f"apg.tau={cfg.apg.tau} (soft_time's width, used by shac.reward=soft_time) must be positive")
         check_init("shac.init", cfg.shac.init)
         s = cfg.shac
         for key in ("iterations", "batch", "horizon", "actor_lr", "value_lr", "value_batch", "grad_clip"):

@@ -21,7 +21,7 @@ from ..agents.ddpg import make_actor_critic
 from ..envs.make import make_env
 from ..envs.systems import get_system
 from .checkpoint import POLICY_FORMAT, load_checked
-from .config import saved_config
+from .config import RENAMED_POLICIES, saved_config
 
 
 def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> list:
@@ -180,8 +180,6 @@ def validation_score(cfg: DictConfig, actor, bank_seed: int) -> tuple:
         {"val/successes": res["successes"], "val/final_distance": res["final_distance_mean"]}
 
 
-#: Shipped policies that were renamed: the old name still loads the same file.
-RENAMED_POLICIES = {"E1_seed": "E1_std", "E2_seed": "E2_std", "E3_seed": "E3_std"}
 
 
 def shipped_policy(name: str):

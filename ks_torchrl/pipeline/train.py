@@ -614,10 +614,10 @@ def _finetune_apg(trainer, stats: dict, apg_ckpt, log, stage: str = "ddpg", extr
     before.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"], policy=f"policy_{stage}.pt")
     log(f"{stage} policy before fine-tuning: {before['successes']}/{before['n']} within "
         f"{cfg.eval.success_within:g}; fine-tuning by {name} for {cfg[tuner_class.section].iterations} iterations")
-    for name in ("policy", "policy_best"):
-        kept = run.path / f"{name.replace('policy', f'policy_{stage}')}.pt"
-        if (run.path / f"{name}.pt").exists() and not kept.exists():   # a resumed run keeps the first ones
-            (run.path / f"{name}.pt").replace(kept)
+    for policy in ("policy", "policy_best"):
+        kept = run.path / f"{policy.replace('policy', f'policy_{stage}')}.pt"
+        if (run.path / f"{policy}.pt").exists() and not kept.exists():   # a resumed run keeps the first ones
+            (run.path / f"{policy}.pt").replace(kept)
     run.best_score = None
     apg = tuner_class(cfg, run, log=log, stop=trainer.stop)
     apg.load_weights(trainer.actor.state_dict(), trainer.critic.state_dict(), f"the {stage} stage")

@@ -40,8 +40,10 @@ def test_mhe_finds_the_state_from_the_sensors(fit):
 
 def test_mhe_bad_settings_are_named():
     plant = KuramotoSivashinskyEnv(target="E2").plant
-    with pytest.raises(ValueError, match="window=0"):
+    with pytest.raises(ValueError, match="window=0 must be positive"):
         MovingHorizonEstimator(plant, window=0)
+    with pytest.raises(ValueError, match="window=inf must be positive and finite"):
+        MovingHorizonEstimator(plant, window=float("inf"))
     with pytest.raises(ValueError, match="iters=-1"):
         MovingHorizonEstimator(plant, iters=-1)
 
@@ -57,5 +59,7 @@ def test_output_feedback_mpc_command(capsys):
     assert all(e >= 0 for row in r["estimate_error"] for e in row)
     assert main(["mpc", "target=E2", "estimator=kalman"]) == 2
     assert "estimator='kalman' is not valid" in capsys.readouterr().err
+    assert main(["mpc", "target=E2", "estimator=mhe", "env.observation_delay=1"]) == 2
+    assert "models neither sensor noise nor delay" in capsys.readouterr().err
     assert main(["mpc", "target=E2", "window=3"]) == 2
     assert "need estimator=mhe" in capsys.readouterr().err

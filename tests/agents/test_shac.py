@@ -78,6 +78,18 @@ def test_shac_learns_only_with_the_gradient_through_the_loop(tmp_path, broken, m
         assert gain > 0.35, gain   # measured: 0.64 (mean log distance) in 40 iterations
 
 
+def test_a_diverged_trajectory_does_not_stop_the_others_from_learning(tmp_path):
+    trainer = _trainer(tmp_path, "seed=3")
+    shac = trainer.algo
+    shac._ensure_started()
+    shac.states[0] = 1e150   # this row's window overflows
+    before = {k: v.clone() for k, v in trainer.actor.state_dict().items()}
+    stats = shac.step()
+    assert shac.iterations == 1 and shac.skipped == 0 and stats["loss"] == stats["loss"]   # a finite step
+    assert not all(torch.equal(v, trainer.actor.state_dict()[k]) for k, v in before.items())
+    assert torch.isfinite(shac.states).all() and shac.resets >= 1   # the diverged row started again
+
+
 def test_shac_value_warmup_leaves_the_actor_and_learns_the_value(tmp_path):
     # with the actor fixed, the value's TD(lambda) regression approaches the Monte-Carlo return
     trainer = _trainer(tmp_path, "shac.gamma=0.9", "seed=2", "shac.value_updates=8", "env.horizon=40")
@@ -128,7 +140,8 @@ def test_shac_recipe_checks():
                                (["shac.lmbda=1.5"], r"shac.lmbda=1.5 must be in \[0, 1\]"),
                                (["network.critic_keys=[state]"], "must include the actor's input"),
                                (["env.sensor_noise=0.05"], "does not model sensor noise"),
-                               (["shac.init=no/such.pt"], "no such policy file or shipped policy")):
+                               (["shac.init=no/such.pt"], "no such policy file or shipped policy"),
+                               (["shac.finetune=true"], "it has nothing to fine-tune")):
         with pytest.raises(RecipeError, match=message):
             load_config("smoke", ["loss.algorithm=shac", *overrides])
     with pytest.raises(RecipeError, match="choose one fine-tuning stage"):
