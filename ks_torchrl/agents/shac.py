@@ -166,21 +166,19 @@ class SHAC:
         else:
             ret = ret[finite]
         stats = {"loss": float("nan"), "value_loss": float("nan")}
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        if not train_actor:
-            pass
-        elif finite.any():
-            loss = -ret.mean() / self.steps
-            loss.backward()
-            norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip)
+        if train_actor:
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            norm = torch.tensor(float("nan"))
+            if finite.any():
+                loss = -ret.mean() / self.steps
+                loss.backward()
+                norm = torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip)
             if torch.isfinite(norm):
                 self.actor_optimizer.step()
                 self.iterations += 1
                 stats["loss"] = float(loss.detach())
-            else:
+            else:   # every row diverged, or the gradient did: no step
                 self.skipped += 1
-        else:
-            self.skipped += 1
         with torch.no_grad():
             states, hist, r = traj.states.detach(), hist.detach(), r.detach()
             if finite.any():

@@ -197,10 +197,10 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
     mpc = MPC(plant, horizon=horizon, iters=iters, first_iters=first_iters, lr=lr, objective=objective,
               success_distance=cfg.eval.success_distance, tau=tau, log=log)
     controller, extra = mpc, {}
-    if estimator is not None and (cfg.env.observation_delay > 0 or cfg.env.sensor_noise > 0):
-        raise ValueError(f"estimator=mhe models neither sensor noise nor delay (env.sensor_noise={cfg.env.sensor_noise}, "
-                         f"env.observation_delay={cfg.env.observation_delay})")
     if estimator is not None:
+        if cfg.env.observation_delay > 0 or cfg.env.sensor_noise > 0:
+            raise ValueError(f"estimator=mhe models neither sensor noise nor delay (env.sensor_noise="
+                             f"{cfg.env.sensor_noise}, env.observation_delay={cfg.env.observation_delay})")
         e = {"window": 5.0, "iters": 30, "lr": 0.02, "candidates": 256, "replan": True, **estimator}
         train_env = make_env(cfg, batch=1).base_env   # candidates from the training sampler, never the evaluation bank
         cands = train_env.initial.sample(int(e["candidates"]), train_env.rng).reshape(-1, plant.grid_size) \
@@ -210,16 +210,15 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
     t0 = _time.perf_counter()
     res = run_policy(cfg, controller, n, t_end, seed=seed, initial=initial, keep=("estimate",) if estimator else ())
     wall = _time.perf_counter() - t0
+    dt = float(res["time"][1] - res["time"][0])
     if estimator is not None:
         err = (res["estimate"].double() - res["state"][:, :-1].double()).pow(2).mean(-1).sqrt()   # (n, steps)
-        dt_c = float(res["time"][1] - res["time"][0])
-        at = {f"t{t:g}": {q: float(err[:, min(err.shape[1] - 1, int(round(t / dt_c)))].quantile(v))
+        at = {f"t{t:g}": {q: float(err[:, min(err.shape[1] - 1, int(round(t / dt)))].quantile(v))
                           for q, v in (("median", 0.5), ("p90", 0.9), ("max", 1.0))} for t in (0, 2.5, 5, 10, 20)}
         extra = {"controller": "output_feedback_mpc", "estimator": {**e, "kind": "mhe"},
                  "estimate_error": err.tolist(), "estimate_error_at": at,
                  "estimator_seconds_per_control_step": mhe.stats["seconds"] / max(mhe.stats["steps"], 1),
                  "estimator_switches": mhe.stats["switches"]}
-    dt = float(res["time"][1] - res["time"][0])
     first = first_hit_times(res["distance"][:, 1:], dt, cfg.eval.success_distance)
     steps = mpc.stats["steps"]
     return {"target": cfg.env.target, "controller": "mpc", "n": n, "horizon": mpc.steps * dt, "iters": iters,

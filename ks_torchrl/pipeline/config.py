@@ -45,12 +45,21 @@ def labels_file(source: str) -> Path:
 RENAMED_POLICIES = {"E1_seed": "E1_std", "E2_seed": "E2_std", "E3_seed": "E3_std"}
 
 
+def shipped_policy(name: str):
+    """Path of the policy shipped for target ``name`` (E1, E2, E3, E1_std, ...), or ``None``."""
+    name = RENAMED_POLICIES.get(name, name)
+    path = resources.files("ks_torchrl.data").joinpath("policies", f"{name}.pt")
+    return Path(str(path)) if path.is_file() else None
+
+
+def policy_file(source) -> Path | None:
+    """The policy file ``source`` names: a path that exists, or a shipped policy's name; ``None`` if neither."""
+    return Path(source) if Path(source).exists() else shipped_policy(str(source))
+
+
 def check_init(key: str, source: str) -> None:
     """``apg.init`` / ``shac.init``: a policy file, or a shipped policy's name (``E1``, ``seeds/E1_1``)."""
-    if not source or Path(source).is_file():
-        return
-    name = RENAMED_POLICIES.get(source, source)
-    if not resources.files("ks_torchrl.data").joinpath("policies", f"{name}.pt").is_file():
+    if source and policy_file(source) is None:
         raise RecipeError(f"{key}={source!r}: no such policy file or shipped policy")
 
 

@@ -10,8 +10,6 @@ time from which it stays below (``None`` for a failure).
 from __future__ import annotations
 
 import math
-from importlib import resources
-from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -21,7 +19,7 @@ from ..agents.ddpg import make_actor_critic
 from ..envs.make import make_env
 from ..envs.systems import get_system
 from .checkpoint import POLICY_FORMAT, load_checked
-from .config import RENAMED_POLICIES, saved_config
+from .config import policy_file, saved_config, shipped_policy
 
 
 def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> list:
@@ -182,18 +180,10 @@ def validation_score(cfg: DictConfig, actor, bank_seed: int) -> tuple:
 
 
 
-def shipped_policy(name: str):
-    """Path of the policy shipped for target ``name`` (E1, E2, E3, E1_std, ...), or ``None``."""
-    name = RENAMED_POLICIES.get(name, name)
-    path = resources.files("ks_torchrl.data").joinpath("policies", f"{name}.pt")
-    return Path(str(path)) if path.is_file() else None
-
-
 def load_policy(path, target: str | None = None):
     """``(cfg, actor, critic)`` from a policy file, a training checkpoint, or a shipped policy's
     target name (``"E2"``)."""
-    if not Path(path).exists() and shipped_policy(str(path)) is not None:
-        path = shipped_policy(str(path))
+    path = policy_file(path) or path
     ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
     cfg = saved_config(ckpt["config"])
     if target is not None:

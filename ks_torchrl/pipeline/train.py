@@ -31,9 +31,9 @@ from ..agents.nstep import NStepReturns
 from ..envs.make import make_env
 from .checkpoint import (POLICY_FORMAT, TRAINING_FORMAT, VERSION, CheckpointError, load_checked,
                          restore_training_state, training_state)
-from .config import load_config, saved_config
+from .config import load_config, policy_file, saved_config
 from .distill import DISTILL_CHECKPOINT, DistillTrainer
-from .evaluate import evaluate_policy, load_policy, shipped_policy
+from .evaluate import evaluate_policy, load_policy
 from .faults import Interrupted, StopRequest, WorkerLost, resident_memory_mb
 from .run import RunFolder, setup
 from .watchdog import CollectionStopped, CollectorWatchdog
@@ -350,8 +350,7 @@ class APGTrainer:
         self.env = make_env(cfg, batch=settings.batch)          # its plant and its sampler: the training bank
         self.actor, self.critic = make_actor_critic(cfg, self.env)
         if settings.init:   # a policy file, or a shipped policy's name (E1, seeds/E1_1)
-            init = settings.init if Path(settings.init).exists() else (shipped_policy(settings.init) or settings.init)
-            ckpt = load_checked(init, POLICY_FORMAT, required=("config", "actor", "critic"))
+            ckpt = load_checked(policy_file(settings.init) or settings.init, POLICY_FORMAT, required=("config", "actor", "critic"))
             self.load_weights(ckpt["actor"], ckpt["critic"], f"{self.section}.init={settings.init}")
         self.algo = self.make_algorithm()
         self.loop_iteration, self.validations, self.history = 0, 0, []
