@@ -1,8 +1,14 @@
 """The run folder: one object for what a training run writes, shared by every trainer.
 
-``runs/<name>/`` holds ``config.yaml`` (the resolved recipe), ``checkpoints/latest.pt`` (what a
-resume needs), ``policy.pt`` (the final actor and critic), ``policy_best.pt`` (the best on the
-validation bank so far), ``eval.json`` (the evaluation at the end) and the logger's files.
+``runs/<name>/`` holds ``config.yaml`` (the resolved recipe), ``checkpoints/<stage>.pt`` (what a
+resume of each stage needs) and ``checkpoints/<stage>.json`` (a finished stage's figures),
+``policy.pt`` (the final actor and critic), ``policy_best.pt`` (the best on the validation bank
+so far), ``policy_<stage>.pt`` and ``policy_<stage>_best.pt`` (those of a stage followed by
+another), ``eval.json`` (the evaluation at the end) and the logger's files.
+
+Run folders written before the stages had checkpoints of their own hold ``checkpoints/latest.pt``
+(the ddpg stage's) and ``checkpoints/apg.pt`` (the apg or the shac stage's, by its ``"stage"``);
+:meth:`RunFolder.stage_checkpoints` finds them.
 """
 from __future__ import annotations
 
@@ -20,8 +26,9 @@ from .checkpoint import git_commit, save_atomic, save_policy_file
 from .evaluate import validation_score
 from .faults import RunLock
 
-CHECKPOINT = Path("checkpoints") / "latest.pt"
-APG_CHECKPOINT = Path("checkpoints") / "apg.pt"
+CHECKPOINTS = Path("checkpoints")
+#: The checkpoints of the older layout, by the stage that wrote them (``apg.pt``: apg or shac).
+OLD_CHECKPOINTS = {"ddpg": (CHECKPOINTS / "latest.pt",), "shac": (CHECKPOINTS / "apg.pt",)}
 
 
 def free_path(root: Path, name: str) -> Path:
@@ -77,13 +84,21 @@ class RunFolder:
             raise
         return run
 
-    @property
-    def checkpoint(self) -> Path:
-        return self.path / CHECKPOINT
+    def stage_checkpoint(self, stage: str) -> Path:
+        return self.path / CHECKPOINTS / f"{stage}.pt"
 
-    @property
-    def apg_checkpoint(self) -> Path:
-        return self.path / APG_CHECKPOINT
+    def stage_checkpoints(self, stages) -> dict:
+        """``{stage: path}`` of the checkpoints in the folder of the ``stages`` listed, those of the
+        older layout included (their reader checks the ``"stage"`` they hold)."""
+        found = {}
+        for stage in stages:
+            paths = [self.stage_checkpoint(stage)] + [self.path / p for p in OLD_CHECKPOINTS.get(stage, ())]
+            found.update({stage: p for p in reversed(paths) if p.is_file()})
+        return found
+
+    def stage_record(self, stage: str) -> Path:
+        """``checkpoints/<stage>.json``: the figures of a stage that ended (written by the runner)."""
+        return self.path / CHECKPOINTS / f"{stage}.json"
 
     def save_policy(self, actor, critic, frames: int, updates: int, name: str = "policy.pt") -> Path:
         """A policy file; non-finite weights are refused (they never reach a policy file)."""
@@ -92,8 +107,7 @@ class RunFolder:
             raise FloatingPointError(f"non-finite actor weights {bad}; {name} was not written")
         return save_policy_file(self.path / name, self.cfg, actor, critic, self.commit, frames, updates)
 
-    def save_checkpoint(self, state: dict, path: Path | None = None) -> Path:
-        path = self.checkpoint if path is None else path
+    def save_checkpoint(self, state: dict, path: Path) -> Path:
         save_atomic(state, path)
         return path
 
@@ -108,12 +122,13 @@ class RunFolder:
             self.save_policy(actor, critic, frames, updates, "policy_best.pt")
         return metrics
 
-    def write_eval(self, result: dict) -> dict:
-        """``eval.json``, written to a temporary file and renamed: a run killed while writing it
-        leaves none (a sweep counts a run with an ``eval.json`` as finished)."""
-        tmp = self.path / "eval.json.tmp"
+    def write_eval(self, result: dict, path: Path | None = None) -> dict:
+        """``eval.json`` (or ``path``), written to a temporary file and renamed: a run killed while
+        writing it leaves none (a sweep counts a run with an ``eval.json`` as finished)."""
+        path = self.path / "eval.json" if path is None else path
+        tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps(result, indent=1))
-        os.replace(tmp, self.path / "eval.json")
+        os.replace(tmp, path)
         return result
 
     def make_logger(self):
@@ -131,4 +146,4 @@ class RunFolder:
                            project=cfg.logger.project, mode=cfg.logger.wandb_mode)
 
 
-__all__ = ["APG_CHECKPOINT", "CHECKPOINT", "RunFolder", "free_path", "setup"]
+__all__ = ["CHECKPOINTS", "OLD_CHECKPOINTS", "RunFolder", "free_path", "setup"]

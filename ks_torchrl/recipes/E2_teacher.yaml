@@ -4,11 +4,8 @@
 # labels.pt into the run folder. Cost: docs/results.md, "Distillation of the MPC".
 base: E2
 name: E2_teacher
-loss:
-  algorithm: distill
+stages: [distill]
 distill:
   rounds: 5
   starts: 64
   steps: 80
-apg:
-  finetune: false

@@ -11,9 +11,9 @@ buffer:
   # "Controllers at the plant's limit"): seeds 0, 1, 2 without it 63, 55, 68 within 20, with it
   # 81, 80, 73; then the APG fine-tuning below: 99, 94, 95
   reflect: 0.5
+# DDPG, then its final actor fine-tuned through the differentiable closed loop (APG, minimum-time
+# surrogate over 25 time units, 1000 iterations)
+stages: [ddpg, apg]
 apg:
-  # then the final actor fine-tuned through the differentiable closed loop (APG, minimum-time
-  # surrogate over 25 time units, 1000 iterations; README, "Controllers at the plant's limit")
-  finetune: true
   horizon: 25.0
   iterations: 1000

@@ -4,11 +4,8 @@
 # labels.pt into the run folder (shipped as ks_torchrl/data/labels/E3.pt). Cost: docs/results.md, "Distillation of the MPC".
 base: E3
 name: E3_teacher
-loss:
-  algorithm: distill
+stages: [distill]
 distill:
   rounds: 5
   starts: 64
   steps: 80
-apg:
-  finetune: false

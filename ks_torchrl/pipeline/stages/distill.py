@@ -1,71 +1,37 @@
-"""``loss.algorithm=distill``: the recipe's sensor actor distilled from the full-state MPC by DAgger
+"""The ``distill`` stage: the recipe's sensor actor distilled from the full-state MPC by DAgger
 (:class:`~ks_torchrl.agents.dagger.DAgger`), read top to bottom. It uses the model: the MPC
 teacher plans with the solver, its gradients and the true state.
 
-recipe -> run folder -> env (its plant; starts of the training bank) -> actor -> teacher (MPC)
--> labels (``distill.labels``: a labels file or a shipped target's labels, fitted first) ->
-rounds (collect under the teacher/student mixture, label, aggregate, fit, validate, write the
-labels and the checkpoint) -> the final policy. ``apg.finetune=true`` then fine-tunes the
-distilled actor by APG (:func:`ks_torchrl.pipeline.train.train`).
+env (its plant; starts of the training bank) -> actor -> teacher (MPC) -> labels
+(``distill.labels``: a labels file or a shipped target's labels, fitted first) -> rounds (collect
+under the teacher/student mixture, label, aggregate, fit, validate, write the labels and the
+checkpoint) -> the final policy. ``stages: [distill, apg]`` then fine-tunes the distilled actor.
 
 The labelling is the cost (one MPC step per visited state); ``ks-torchrl train recipe=<T>_teacher``
 runs the rounds and writes ``labels.pt`` into its run folder, and with the shipped
-``ks_torchrl/data/labels/<T>.pt`` (E1, E3) ``loss.algorithm=distill distill.labels=<T>
-distill.rounds=0`` fits them in seconds. The policy files of a distillation hold the recipe's
-critic untrained (only the actor is distilled).
+``ks_torchrl/data/labels/<T>.pt`` (E1, E3) ``stages=[distill] distill.labels=<T> distill.rounds=0``
+fits them in seconds. The policy files of a distillation hold the recipe's critic untrained (only
+the actor is distilled).
 """
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from ..agents.dagger import DAgger
-from ..agents.ddpg import make_actor_critic
-from ..agents.mpc import MPC
-from ..envs.make import TRAIN_BANK_SEED, make_env
-from ..envs.systems import get_system
-from ..transforms import ReflectionAugmentation
-from .checkpoint import TRAINING_FORMAT, VERSION, CheckpointError, save_atomic
-from .config import RecipeError, labels_file, load_config, shipped_labels  # noqa: F401  (load_config: the example)
-from .faults import Interrupted, StopRequest
-from .run import RunFolder, setup
-
-LABELS_FORMAT = "ks_torchrl-labels"
-DISTILL_CHECKPOINT = Path("checkpoints") / "distill.pt"
-LABEL_KEYS = ("observation", "action", "distance")
-
-
-def load_labels(source: str, n_obs: int, n_act: int, target: str | None = None) -> TensorDict:
-    """The labelled pairs of a labels file (or of a shipped target's, ``"E1"``), checked against
-    the actor's input and output sizes, the recipe's target, and for finite values; every problem
-    is one :class:`~ks_torchrl.pipeline.config.RecipeError` line naming the value."""
-    path = labels_file(source)
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:   # truncated, foreign, unpicklable: one line
-        raise RecipeError(f"distill.labels={source!r}: {path} cannot be read ({type(err).__name__})") from None
-    if not isinstance(data, dict) or data.get("format") != LABELS_FORMAT or any(k not in data for k in LABEL_KEYS):
-        raise RecipeError(f"distill.labels={source!r}: {path} is not a labels file")
-    if target is not None and data.get("target", target) != target:
-        raise RecipeError(f"distill.labels={source!r}: labels of {data['target']}, the recipe's target is {target}")
-    td = TensorDict({k: data[k] for k in LABEL_KEYS}, batch_size=[data["action"].shape[0]])
-    if td["observation"].shape[-1] != n_obs or td["action"].shape[-1] != n_act:
-        raise RecipeError(f"distill.labels={source!r}: pairs of {td['observation'].shape[-1]} inputs and "
-                          f"{td['action'].shape[-1]} actions, the recipe's actor has {n_obs} and {n_act}")
-    if not all(torch.isfinite(v).all() for v in td.values()):
-        raise RecipeError(f"distill.labels={source!r}: {path} holds non-finite pairs")
-    return td
-
-
-def save_labels(path: Path, data: TensorDict, cfg: DictConfig, commit: str) -> Path:
-    save_atomic({"format": LABELS_FORMAT, "version": VERSION, "commit": commit, "target": cfg.env.target,
-                 "distill": OmegaConf.to_container(cfg.distill), **{k: data[k].clone() for k in LABEL_KEYS}}, path)
-    return path
+from ...agents.dagger import DAgger
+from ...agents.ddpg import make_actor_critic
+from ...agents.mpc import MPC
+from ...envs.make import TRAIN_BANK_SEED, make_env
+from ...envs.systems import get_system
+from ...transforms import ReflectionAugmentation
+from ..checkpoint import TRAINING_FORMAT, VERSION
+from ..labels import LABEL_KEYS, load_labels, save_labels
+from ..schema import RecipeError
+from .base import Policy, StageBase
 
 
 def _finite(x: float):
@@ -73,34 +39,36 @@ def _finite(x: float):
     return x if x == x and abs(x) != float("inf") else None
 
 
-class DistillTrainer:
+class DistillStage(StageBase):
     """The DAgger rounds of ``distill.*`` on the recipe's plant and actor; same validation, policy
-    files and evaluation as the other trainers. Its state (actor, optimizer, round, the labels
+    files and evaluation as the other stages. A first stage: it trains from scratch. Its state (actor, optimizer, round, the labels
     gathered) is written to ``checkpoints/distill.pt`` after the fit of given labels and after each
     round; a stop (SIGTERM, SIGINT) is honoured after the round in progress.
 
     Examples:
         >>> import tempfile
-        >>> cfg = load_config("smoke", ["loss.algorithm=distill", "distill.rounds=1", "distill.starts=2",
+        >>> from ks_torchrl.pipeline.config import load_config
+        >>> cfg = load_config("smoke", ["stages=[distill]", "distill.rounds=1", "distill.starts=2",
         ...     "distill.steps=2", "distill.fit_updates=3", "distill.mpc_horizon=0.5", "distill.mpc_first_iters=2",
         ...     "distill.mpc_iters=1", "logger.backend=none"])
-        >>> stats = DistillTrainer(cfg, tempfile.mkdtemp(), log=lambda *a: None).train()
+        >>> stats = DistillStage(cfg, tempfile.mkdtemp(), log=lambda *a: None).train()
         >>> stats["rounds"], stats["pairs"]
         (1, 4)
     """
 
-    def __init__(self, cfg: DictConfig, run, log=print, stop: StopRequest | None = None):
-        self.cfg, self.log, self.stop = cfg, log, stop
-        self.run = run if isinstance(run, RunFolder) else RunFolder(run, cfg)
-        setup(cfg)
+    name = "distill"
+
+    def __init__(self, cfg: DictConfig, run, log=print, stop=None, policy: Policy | None = None):
+        super().__init__(cfg, run, log, stop)
         d = cfg.distill
         bank = get_system(cfg.env.system).initial_bank(TRAIN_BANK_SEED, cfg.env.scheme)
         self.env = make_env(cfg, batch=d.starts, initial=bank)   # attractor starts of the training bank
         self.actor, self.critic = make_actor_critic(cfg, self.env)
+        self.start_from(policy)
         self.plant = self.env.base_env.plant
         self.teacher = MPC(self.plant, horizon=d.mpc_horizon, iters=d.mpc_iters, first_iters=d.mpc_first_iters,
                            lr=d.mpc_lr, objective=d.mpc_objective, success_distance=cfg.eval.success_distance,
-                           tau=cfg.apg.tau)
+                           tau=d.mpc_tau)
         self.reflection = ReflectionAugmentation(d.reflect, state_keys=(), seed=cfg.seed) if d.reflect > 0 else None
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.max_pairs, device=cfg.env.device), batch_size=d.batch,
                                         transform=self.reflection)
@@ -115,13 +83,12 @@ class DistillTrainer:
                 raise RecipeError(f"distill.max_pairs={d.max_pairs} is below the {len(given)} given pairs and the "
                                   f"{d.rounds * d.starts * d.steps} of the rounds")
             self.dagger.buffer.extend(given.to(cfg.env.device))
-        self.round, self.validations, self.history = 0, 0, []
+        self.round, self.history = 0, []
+
+    def counters(self) -> tuple[int, int]:
+        return 0, self.dagger.updates
 
     # -- checkpoints -----------------------------------------------------------------------------
-    @property
-    def checkpoint(self) -> Path:
-        return self.run.path / DISTILL_CHECKPOINT
-
     def state_dict(self) -> dict:
         data = self.dagger.pairs()
         return {"format": TRAINING_FORMAT, "version": VERSION, "stage": "distill", "commit": self.run.commit,
@@ -134,12 +101,7 @@ class DistillTrainer:
                 "best_score": self.run.best_score}
 
     def load_state_dict(self, ckpt: dict) -> None:
-        try:
-            self.actor.load_state_dict(ckpt["actor"])
-            self.critic.load_state_dict(ckpt["critic"])
-            self.dagger.optimizer.load_state_dict(ckpt["optimizer"])
-        except (RuntimeError, KeyError, ValueError) as err:
-            raise CheckpointError(f"distillation checkpoint does not fit this recipe's parts: {err}") from None
+        self.load_parts(ckpt, {"actor": self.actor, "critic": self.critic, "optimizer": self.dagger.optimizer})
         self.dagger.buffer.empty()
         labels = ckpt["labels"]
         self.dagger.buffer.extend(TensorDict(labels, batch_size=[labels["action"].shape[0]]))
@@ -151,19 +113,12 @@ class DistillTrainer:
         self.round, self.validations, self.history = ckpt["round"], ckpt["validations"], ckpt["history"]
         self.dagger.updates, self.run.best_score = ckpt["updates"], ckpt["best_score"]
 
-    def save_checkpoint(self) -> Path:
-        return self.run.save_checkpoint(self.state_dict(), self.checkpoint)
-
     # -- the rounds --------------------------------------------------------------------------------
     def beta(self, r: int) -> float:
         """Teacher share of round ``r``: ``distill.beta ** r`` (1 in round 0); with labels given (their
         round 0 is behind them) ``distill.beta ** (r + 1)``."""
         d = self.cfg.distill
         return d.beta ** (r + 1 if d.labels else r)
-
-    def validate(self) -> dict:
-        self.validations += 1
-        return self.run.validate(self.actor, self.critic, 0, self.dagger.updates)
 
     def train(self) -> dict:
         d = self.cfg.distill
@@ -194,13 +149,18 @@ class DistillTrainer:
             self.save_checkpoint()
             self.log("distill round " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                                                   for k, v in entry.items()))
-            if self.stop is not None and self.stop.requested and self.round < d.rounds:
-                raise Interrupted(self.stop.signum, f"stopped by {self.stop.name} after distillation round "
-                                  f"{self.round}/{d.rounds}; checkpoint in {self.checkpoint}; resume with: "
-                                  f"{self.run.resume_command()}")
-        self.run.save_policy(self.actor, self.critic, 0, self.dagger.updates)
+            if self.stop_requested and self.round < d.rounds:
+                raise self.stopped(f" after distillation round {self.round}/{d.rounds}", self.checkpoint)
+        self.save_policy()
         self.save_checkpoint()
         return self.summary(time.perf_counter() - t0)
+
+    def describe(self, stats: dict) -> str:
+        return (f"distilled in {stats['wall_s']:.0f} s: {stats['rounds']} rounds, {stats['pairs']} labelled pairs, "
+                f"{stats['updates']} regression steps")
+
+    def extra(self, stats: dict) -> dict:
+        return {"distill_rounds": stats["history"], "distill_pairs": stats["pairs"], "distill_wall_s": stats["wall_s"]}
 
     def summary(self, wall_s: float = 0.0) -> dict:
         """What the distillation did so far, in the trainers' statistics keys."""
@@ -208,4 +168,4 @@ class DistillTrainer:
                 "validations": self.validations, "wall_s": wall_s, "history": self.history}
 
 
-__all__ = ["DISTILL_CHECKPOINT", "DistillTrainer", "LABELS_FORMAT", "load_labels", "save_labels", "shipped_labels"]
+__all__ = ["DistillStage"]

@@ -1,0 +1,12 @@
+"""The training stages a recipe lists (``stages: [ddpg, apg]``), each behind the protocol of
+:mod:`ks_torchrl.pipeline.stages.base`, and the runner's registry of them by name."""
+from .apg import APGStage
+from .base import Policy, Stage, StageBase
+from .ddpg import DDPGStage
+from .distill import DistillStage
+from .shac import SHACStage
+
+#: The stages by their name in ``stages:`` (the schema's ``STAGE_SECTIONS`` lists the same names).
+STAGES = {stage.name: stage for stage in (DDPGStage, APGStage, SHACStage, DistillStage)}
+
+__all__ = ["APGStage", "DDPGStage", "DistillStage", "Policy", "SHACStage", "STAGES", "Stage", "StageBase"]
