@@ -1,4 +1,4 @@
-"""``loss.algorithm=distill``: recipe checks, the labels file, resume after a stop, the APG fine-tuning stage."""
+"""The distill stage: recipe checks, the labels file, resume after a stop, the APG fine-tuning stage."""
 import json
 import signal
 import subprocess
@@ -9,11 +9,13 @@ import torch
 
 from ks_torchrl.pipeline.checkpoint import TRAINING_FORMAT, load_checked
 from ks_torchrl.pipeline.config import RecipeError, load_config
-from ks_torchrl.pipeline.distill import DistillTrainer, load_labels, shipped_labels
+from ks_torchrl.pipeline.labels import load_labels
+from ks_torchrl.pipeline.shipped import shipped_labels
+from ks_torchrl.pipeline.stages import DistillStage
 from ks_torchrl.pipeline.run import RunFolder
 
 CLI = [sys.executable, "-m", "ks_torchrl.cli"]
-TINY = ["loss.algorithm=distill", "distill.starts=2", "distill.steps=3", "distill.fit_updates=4",
+TINY = ["stages=[distill]", "distill.starts=2", "distill.steps=3", "distill.fit_updates=4",
         "distill.mpc_horizon=0.5", "distill.mpc_first_iters=2", "distill.mpc_iters=1", "logger.backend=none"]
 
 
@@ -26,7 +28,7 @@ def _cfg(tmp_path, *extra):
     ("distill.beta=1.5", "distill.beta=1.5 must be in"),
     ("distill.starts=0", "distill.starts=0 must be positive"),
     ("distill.mpc_objective=fast", "distill.mpc_objective='fast' is not valid"),
-    ("env.sensor_noise=0.1", "does not model sensor noise"),
+    ("env.sensor_noise=0.1", "the distill stage uses the model, which has no sensor noise"),
     ("distill.teacher=lqr", "distill.teacher"),
 ])
 def test_bad_distill_settings_fail_before_training(override, message):
@@ -36,7 +38,7 @@ def test_bad_distill_settings_fail_before_training(override, message):
 
 def test_labels_written_by_a_run_are_fitted_by_the_next(tmp_path):
     cfg = _cfg(tmp_path / "a", "distill.rounds=2")
-    stats = DistillTrainer(cfg, RunFolder.new(cfg), log=lambda *a: None).train()
+    stats = DistillStage(cfg, RunFolder.new(cfg), log=lambda *a: None).train()
     assert stats["rounds"] == 2 and stats["pairs"] == 2 * 2 * 3
     labels = tmp_path / "a" / "smoke" / "labels.pt"
     n_obs = 4 * cfg.env.frame_stack
@@ -45,7 +47,7 @@ def test_labels_written_by_a_run_are_fitted_by_the_next(tmp_path):
     assert data["action"].abs().max() <= cfg.env.action_bound
     # rounds=0: the given labels only, no teacher call
     cfg2 = _cfg(tmp_path / "b", "distill.rounds=0", f"distill.labels={labels}")
-    trainer = DistillTrainer(cfg2, RunFolder.new(cfg2), log=lambda *a: None)
+    trainer = DistillStage(cfg2, RunFolder.new(cfg2), log=lambda *a: None)
     out = trainer.train()
     assert out["pairs"] == 12 and out["updates"] == 4 and trainer.teacher.stats["steps"] == 0
     # labels of another actor's size: one line naming it
@@ -57,7 +59,7 @@ def test_labels_written_by_a_run_are_fitted_by_the_next(tmp_path):
 
 def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path):
     whole_cfg = _cfg(tmp_path / "whole", "distill.rounds=2")
-    whole = DistillTrainer(whole_cfg, RunFolder.new(whole_cfg), log=lambda *a: None)
+    whole = DistillStage(whole_cfg, RunFolder.new(whole_cfg), log=lambda *a: None)
     whole.train()
 
     class StopAfterFirst:
@@ -66,9 +68,9 @@ def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path):
     run = RunFolder.new(cfg)
     from ks_torchrl.pipeline.faults import Interrupted
     with pytest.raises(Interrupted, match="after distillation round 1/2"):
-        DistillTrainer(cfg, run, log=lambda *a: None, stop=StopAfterFirst()).train()
+        DistillStage(cfg, run, log=lambda *a: None, stop=StopAfterFirst()).train()
     ckpt = load_checked(run.path / "checkpoints" / "distill.pt", TRAINING_FORMAT)
-    resumed = DistillTrainer(cfg, run, log=lambda *a: None)
+    resumed = DistillStage(cfg, run, log=lambda *a: None)
     resumed.load_state_dict(ckpt)
     stats = resumed.train()
     assert stats["rounds"] == 2 and stats["pairs"] == whole.dagger.buffer.__len__()
@@ -77,7 +79,7 @@ def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path):
 
 
 def test_distill_then_apg_through_the_command_keeps_both_policies(tmp_path):
-    proc = subprocess.run(CLI + ["train", "recipe=smoke", *TINY, "distill.rounds=1", "apg.finetune=true",
+    proc = subprocess.run(CLI + ["train", "recipe=smoke", *TINY, "distill.rounds=1", "stages=[distill,apg]",
                                  "apg.iterations=2", "apg.batch=2", "apg.horizon=0.5", f"run_dir={tmp_path}", "--json"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -108,7 +110,7 @@ def test_resume_through_the_command_finds_the_distillation_checkpoint(tmp_path):
     again = train("smoke", [f"resume={run}"], log=lambda *a: None)
     assert again["distill_pairs"] == first["distill_pairs"] == 6
     labels = run / "labels.pt"
-    args = [*TINY, "distill.rounds=0", f"distill.labels={labels}", "apg.finetune=true", "apg.iterations=2",
+    args = [*TINY, "distill.rounds=0", f"distill.labels={labels}", "stages=[distill,apg]", "apg.iterations=2",
             "apg.batch=2", "apg.horizon=0.5", "apg.validate_every=1", f"run_dir={tmp_path / 'b'}"]
     whole = train("smoke", args, log=lambda *a: None)
     resumed = train("smoke", [f"resume={tmp_path / 'b' / 'smoke'}"], log=lambda *a: None)

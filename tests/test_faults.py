@@ -68,7 +68,7 @@ def _resume(run: Path, lines=None) -> dict:
 
 
 def _counters(run: Path) -> dict:
-    ckpt = load_checked(run / "checkpoints" / "latest.pt", TRAINING_FORMAT)
+    ckpt = load_checked(run / "checkpoints" / "ddpg.pt", TRAINING_FORMAT)
     return {k: ckpt[k] for k in ("frames", "updates", "batches", "validations")}
 
 
@@ -93,7 +93,7 @@ def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninte
 
 
 def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
-    args = ["recipe=smoke", "logger.backend=none", "loss.algorithm=apg", "apg.iterations=400", "apg.batch=2",
+    args = ["recipe=smoke", "logger.backend=none", "stages=[apg]", "apg.iterations=400", "apg.batch=2",
             "apg.horizon=0.5", "apg.validate_every=0", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
     _wait_for(proc, "apg iteration 10:")
@@ -199,7 +199,7 @@ def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
     from ks_torchrl.pipeline.train import train
 
     train("smoke", [*SMOKE[1:], "collector.total_frames=800", f"run_dir={tmp_path / 'a'}"], log=lambda *a: None)
-    size = (tmp_path / "a" / "smoke" / "checkpoints" / "latest.pt").stat().st_size
+    size = (tmp_path / "a" / "smoke" / "checkpoints" / "ddpg.pt").stat().st_size
     limit = size + 200 * 700   # room for the first checkpoint, not for the second (800 more rows of ~800 bytes)
 
     def limited():
@@ -211,7 +211,7 @@ def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "could not write" in last and "RLIMIT_FSIZE" in last and "previous one is intact" in last, last
     assert _counters(run)["frames"] == 800        # the previous checkpoint still loads
-    assert [p.name for p in (run / "checkpoints").iterdir()] == ["latest.pt"]   # no partial file
+    assert [p.name for p in (run / "checkpoints").iterdir()] == ["ddpg.pt"]   # no partial file
     assert _resume(run)["frames"] == 1600
 
 
@@ -230,23 +230,23 @@ def test_resume_of_a_live_run_refuses_and_after_a_sigkill_takes_over_the_lock_an
     first.send_signal(signal.SIGKILL)   # killed: no handler runs, its lock file stays behind, its flock is gone
     first.communicate(timeout=60)
     assert f"process {first.pid}" in (run / "run.lock").read_text()
-    before = load_checked(run / "checkpoints" / "latest.pt", TRAINING_FORMAT)   # the latest checkpoint is complete
+    before = load_checked(run / "checkpoints" / "ddpg.pt", TRAINING_FORMAT)   # the latest checkpoint is complete
     assert 0 < before["frames"] < 2400
     lines = []
     result = _resume(run, lines)
     assert any("took over the lock" in line and str(first.pid) in line for line in lines), lines
-    after = load_checked(run / "checkpoints" / "latest.pt", TRAINING_FORMAT)
+    after = load_checked(run / "checkpoints" / "ddpg.pt", TRAINING_FORMAT)
     assert result["frames"] == after["frames"] == 2400 and after["updates"] > before["updates"]
     assert after["buffer"]["_storage"]["_len"] == 2400   # every frame, from before and after the kill
 
 
 def test_non_finite_apg_steps_are_skipped_and_counted(monkeypatch, tmp_path):
     from ks_torchrl.pipeline.config import load_config
-    from ks_torchrl.pipeline.train import APGTrainer
+    from ks_torchrl.pipeline.stages import APGStage
 
-    cfg = load_config("smoke", ["loss.algorithm=apg", "logger.backend=none", "apg.batch=2", "apg.horizon=1.0",
+    cfg = load_config("smoke", ["stages=[apg]", "logger.backend=none", "apg.batch=2", "apg.horizon=1.0",
                                 "apg.validate_every=0"])
-    trainer = APGTrainer(cfg, tmp_path, log=lambda *a: None)
+    trainer = APGStage(cfg, tmp_path, log=lambda *a: None)
     plant = trainer.env.base_env.plant
     step = plant.step
     monkeypatch.setattr(plant, "step", lambda v, a: step(v, a) * float("nan"))   # a blown-up loop

@@ -72,7 +72,7 @@ def test_a_crafted_legacy_pickle_is_refused_too(tmp_path):
 
 def test_crafted_labels_are_refused(tmp_path):
     from ks_torchrl.pipeline.config import RecipeError
-    from ks_torchrl.pipeline.distill import load_labels
+    from ks_torchrl.pipeline.labels import load_labels
 
     marker = tmp_path / "ran"
     path = tmp_path / "labels.pt"

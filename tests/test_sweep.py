@@ -49,7 +49,7 @@ def _wait(predicate, timeout: float, what: str, proc=None):
 def _in_loop(trials: Path, name: str):
     """The training's process id once the run has written its first checkpoint."""
     run = trials / name
-    if (run / "checkpoints" / "latest.pt").is_file() and not (run / "eval.json").exists():
+    if (run / "checkpoints" / "ddpg.pt").is_file() and not (run / "eval.json").exists():
         return lock_holder(run)
     return None
 

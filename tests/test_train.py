@@ -16,11 +16,11 @@ def test_smoke_recipe_end_to_end(tmp_path):
     run = tmp_path / "smoke"
     assert result["frames"] == 400 and result["updates"] > 0 and result["n"] == 3
     assert result["best_validated"]["n"] == 3  # validation ran and kept its best policy
-    for name in ("config.yaml", "policy.pt", "policy_best.pt", "eval.json", "checkpoints/latest.pt"):
+    for name in ("config.yaml", "policy.pt", "policy_best.pt", "eval.json", "checkpoints/ddpg.pt"):
         assert (run / name).is_file(), name
     scalars = run / "smoke" / "scalars"
     assert (scalars / "loss_critic.csv").read_text().strip() and (scalars / "distance.csv").read_text().strip()
-    ckpt = load_checked(run / "checkpoints/latest.pt", TRAINING_FORMAT)
+    ckpt = load_checked(run / "checkpoints/ddpg.pt", TRAINING_FORMAT)
     assert ckpt["frames"] == 400 and ckpt["buffer"]["_storage"]["_len"] == 400
     assert set(json.loads((run / "eval.json").read_text())) >= {
         "target", "n", "successes", "success_rate", "time_to_target", "final_distance", "mean_action_norm"}
@@ -39,7 +39,7 @@ def test_checkpoint_holds_only_the_filled_rows(tmp_path):
     # checkpoint stores the rows written so far, not the capacity
     train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "buffer.size=1000000",
                     "collector.total_frames=400", "checkpoint_every=200"], log=lambda *a: None)
-    path = tmp_path / "smoke" / "checkpoints" / "latest.pt"
+    path = tmp_path / "smoke" / "checkpoints" / "ddpg.pt"
     ckpt = load_checked(path, TRAINING_FORMAT)
     rows = list(_leaves(ckpt["buffer"]["_storage"]["_storage"]))
     assert rows and all(t.shape[0] == 400 for t in rows)
@@ -117,7 +117,7 @@ def test_cudagraphs_update_path_matches_the_plain_update(tmp_path):
     import warnings
 
     from ks_torchrl.pipeline.config import load_config
-    from ks_torchrl.pipeline.train import Trainer
+    from ks_torchrl.pipeline.stages import DDPGStage
 
     trainers = []
     for graphs in (False, True):
@@ -125,7 +125,7 @@ def test_cudagraphs_update_path_matches_the_plain_update(tmp_path):
                                     "collector.total_frames=160", "eval.every_frames=0"])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            trainers.append(Trainer(cfg, tmp_path / f"run{graphs}", log=lambda *a: None))
+            trainers.append(DDPGStage(cfg, tmp_path / f"run{graphs}", log=lambda *a: None))
     plain, graphed = trainers
     plain.train()
     import io

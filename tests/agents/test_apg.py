@@ -7,14 +7,14 @@ import torch
 from ks_torchrl.pipeline.config import RecipeError, load_config
 from ks_torchrl.envs import FixedState, PerturbedState, get_system
 from ks_torchrl.pipeline.evaluate import run_policy
-from ks_torchrl.pipeline.train import APGTrainer
+from ks_torchrl.pipeline.stages import APGStage
 
 
 def _trainer(tmp_path, *extra):
-    cfg = load_config("smoke", ["loss.algorithm=apg", "logger.backend=none", "apg.batch=4", "apg.horizon=5.0",
+    cfg = load_config("smoke", ["stages=[apg]", "logger.backend=none", "apg.batch=4", "apg.horizon=5.0",
                                 "apg.objective=log_distance",
                                 "apg.validate_every=0", *extra])
-    return APGTrainer(cfg, tmp_path, log=lambda *a: None)
+    return APGStage(cfg, tmp_path, log=lambda *a: None)
 
 
 @pytest.mark.parametrize("actor_key", ["observation", "state"])
@@ -55,9 +55,9 @@ def test_apg_learns_only_with_the_gradient_through_the_loop(tmp_path, broken, ac
 
 def test_apg_recipe_checks():
     with pytest.raises(RecipeError, match="apg.batch=0 must be positive"):
-        load_config("smoke", ["loss.algorithm=apg", "apg.batch=0"])
-    with pytest.raises(RecipeError, match="loss.algorithm=apg does not model sensor noise"):
-        load_config("smoke", ["loss.algorithm=apg", "env.sensor_noise=0.05"])   # refused before any training
+        load_config("smoke", ["stages=[apg]", "apg.batch=0"])
+    with pytest.raises(RecipeError, match="the apg stage uses the model, which has no sensor noise"):
+        load_config("smoke", ["stages=[apg]", "env.sensor_noise=0.05"])   # refused before any training
 
 
 def test_apg_starts_from_a_policy_file(tmp_path):
@@ -87,14 +87,14 @@ def test_apg_soft_time_objective_counts_steps_above_the_success_distance(tmp_pat
     # (the log-distance objective alone gives the whole gap, 4.5)
     assert abs((f - n) - (1 + 0.1 * (math.log(1.001) - math.log(0.011)))) < 0.01
     with pytest.raises(RecipeError, match="apg.objective='time'"):
-        load_config("smoke", ["loss.algorithm=apg", "apg.objective=time"])
+        load_config("smoke", ["stages=[apg]", "apg.objective=time"])
 
 
 def test_ddpg_then_apg_finetune_keeps_both_policies(tmp_path):
     from ks_torchrl.pipeline.checkpoint import POLICY_FORMAT, load_checked
     from ks_torchrl.pipeline.train import train
 
-    result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "apg.finetune=true",
+    result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "stages=[ddpg,apg]",
                              "apg.iterations=3", "apg.batch=2", "apg.horizon=2.0", "apg.lr=1e-2",
                              "apg.validate_every=0"], log=lambda *a: None)
     run = tmp_path / "smoke"
@@ -105,9 +105,9 @@ def test_ddpg_then_apg_finetune_keeps_both_policies(tmp_path):
 
 
 def test_finetune_needs_what_apg_models():
-    with pytest.raises(RecipeError, match="apg.finetune=true does not model sensor noise"):
+    with pytest.raises(RecipeError, match="the apg stage uses the model, which has no sensor noise"):
         load_config("E1", ["env.sensor_noise=0.05"])
     # the full-state diagnostic: DDPG and its APG fine-tuning on a state actor
     assert load_config("E1", ["network.actor_key=state"]).network.actor_key == "state"
-    with pytest.raises(RecipeError, match="loss.algorithm=distill trains the sensor actor"):
-        load_config("E1", ["loss.algorithm=distill", "network.actor_key=state", "distill.labels=E1"])
+    with pytest.raises(RecipeError, match="the distill stage trains the sensor actor"):
+        load_config("E1", ["stages=[distill]", "network.actor_key=state", "distill.labels=E1"])

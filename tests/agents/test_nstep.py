@@ -9,7 +9,7 @@ from ks_torchrl.agents.ddpg import make_actor_critic
 from ks_torchrl.envs import make_env
 from ks_torchrl.agents.nstep import NStepReturns
 from ks_torchrl.pipeline.config import RecipeError, load_config
-from ks_torchrl.pipeline.train import Trainer
+from ks_torchrl.pipeline.stages import DDPGStage
 
 
 def _batch(T=8, terminated_at=None, plants=2):
@@ -71,7 +71,7 @@ def test_td0_estimator_bootstraps_with_gamma_to_the_n():
 
 def test_trainer_stores_n_step_targets(tmp_path):
     cfg = load_config("smoke", [f"run_dir={tmp_path}", "loss.n_steps=4", "collector.total_frames=160"])
-    trainer = Trainer(cfg, tmp_path / "run", log=lambda *a: None)
+    trainer = DDPGStage(cfg, tmp_path / "run", log=lambda *a: None)
     trainer.train()
     stored = trainer.buffer[:]
     steps = stored["steps_to_next_obs"]

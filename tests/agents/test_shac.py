@@ -5,15 +5,15 @@ import torch
 
 from ks_torchrl.envs import PerturbedState, get_system
 from ks_torchrl.pipeline.config import RecipeError, load_config
-from ks_torchrl.pipeline.train import SHACTrainer
+from ks_torchrl.pipeline.stages import SHACStage
 from ks_torchrl.plant import closed_loop, frame_histories
 
 
 def _trainer(tmp_path, *extra):
-    cfg = load_config("smoke", ["loss.algorithm=shac", "logger.backend=none", "shac.batch=8", "shac.horizon=1.0",
+    cfg = load_config("smoke", ["stages=[shac]", "logger.backend=none", "shac.batch=8", "shac.horizon=1.0",
                                 "shac.validate_every=0", "shac.warmup=0", "shac.iterations=100",
                                 "shac.value_updates=4", "shac.value_batch=64", *extra])
-    return SHACTrainer(cfg, tmp_path, log=lambda *a: None)
+    return SHACStage(cfg, tmp_path, log=lambda *a: None)
 
 
 def test_windows_continue_one_closed_loop(tmp_path):
@@ -139,22 +139,22 @@ def test_shac_recipe_checks():
                                (["shac.warmup=500"], "shac.warmup=500 leaves none"),
                                (["shac.lmbda=1.5"], r"shac.lmbda=1.5 must be in \[0, 1\]"),
                                (["network.critic_keys=[state]"], "must include the actor's input"),
-                               (["env.sensor_noise=0.05"], "does not model sensor noise"),
+                               (["env.sensor_noise=0.05"], "the shac stage uses the model, which has no sensor noise"),
                                (["shac.init=no/such.pt"], "no such policy file or shipped policy"),
-                               (["shac.finetune=true"], "it has nothing to fine-tune")):
+                               (["stages=[shac,ddpg]"], "the ddpg stage trains from scratch, so it comes first")):
         with pytest.raises(RecipeError, match=message):
-            load_config("smoke", ["loss.algorithm=shac", *overrides])
-    with pytest.raises(RecipeError, match="choose one fine-tuning stage"):
+            load_config("smoke", ["stages=[shac]", *overrides])
+    with pytest.raises(RecipeError, match=r"shac.finetune is now a stage: write stages=\[ddpg,shac\]"):
         load_config("E1", ["shac.finetune=true"])
-    load_config("E1", ["shac.finetune=true", "apg.finetune=false", "network.actor_key=state"])
-    load_config("E1", ["loss.algorithm=shac", "shac.init=seeds/E1_1"])   # a shipped policy by its name
+    load_config("E1", ["stages=[ddpg,shac]", "network.actor_key=state"])
+    load_config("E1", ["stages=[shac]", "shac.init=seeds/E1_1"])   # a shipped policy by its name
 
 
 def test_ddpg_then_shac_finetune_keeps_both_policies(tmp_path):
     from ks_torchrl.pipeline.checkpoint import POLICY_FORMAT, load_checked
     from ks_torchrl.pipeline.train import train
 
-    result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "shac.finetune=true",
+    result = train("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "stages=[ddpg,shac]",
                              "shac.iterations=3", "shac.warmup=1", "shac.batch=2", "shac.horizon=1.0",
                              "shac.validate_every=0", "shac.value_updates=2"], log=lambda *a: None)
     run = tmp_path / "smoke"

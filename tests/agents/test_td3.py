@@ -62,10 +62,10 @@ def test_td3_trains_with_the_asymmetric_critic(tmp_path):
 def test_delayed_actor_steps_leave_the_actor_alone(tmp_path):
     """TD3's policy delay: on the updates without the actor loss the actor does not move, even
     though Adam has momentum from the earlier actor steps."""
-    from ks_torchrl.pipeline.train import Trainer
+    from ks_torchrl.pipeline.stages import DDPGStage
 
     cfg = load_config("smoke", [f"run_dir={tmp_path}", "logger.backend=none", "loss.algorithm=td3"])
-    trainer = Trainer(cfg, tmp_path, log=lambda *a: None)
+    trainer = DDPGStage(cfg, tmp_path, log=lambda *a: None)
     env = make_env(cfg, seed=0)
     with torch.no_grad():
         batch = env.rollout(8, trainer.actor, break_when_any_done=False).reshape(-1)
