@@ -11,7 +11,8 @@ MODULES = ["ks_torchrl.solver.grid", "ks_torchrl.solver.actuation", "ks_torchrl.
            "ks_torchrl.agents.param_noise", "ks_torchrl.agents.nstep", "ks_torchrl.agents.apg", "ks_torchrl.analysis.optimal",
            "ks_torchrl.plant.plant", "ks_torchrl.envs.gym", "ks_torchrl.pipeline.run", "ks_torchrl.pipeline.train",
            "ks_torchrl.pipeline.faults", "ks_torchrl.agents.mpc", "ks_torchrl.agents.dagger", "ks_torchrl.pipeline.distill",
-           "ks_torchrl.agents.shac", "ks_torchrl.agents.mhe"]
+           "ks_torchrl.agents.shac", "ks_torchrl.agents.mhe", "ks_torchrl.envs.spectral", "ks_torchrl.envs.systems",
+           "ks_torchrl.envs.make", "ks_torchrl.transforms.symmetry", "ks_torchrl.pipeline.evaluate"]
 
 
 @pytest.mark.parametrize("name", MODULES)

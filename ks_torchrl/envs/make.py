@@ -23,7 +23,21 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
              horizon: int | None = None, seed: int | None = None, include_state: bool | None = None,
              divergence_threshold: float | None = None, bank_seed: int | None = None) -> TransformedEnv:
     """The env of the recipe's system (``env.system``, see :mod:`ks_torchrl.envs.systems`) with its
-    observation pipeline (noise, delay, history) and trackers."""
+    observation pipeline (noise, delay, history) and trackers.
+
+    ``batch`` plants (``env.num_envs`` by default) start from the training bank (``train``, with
+    the recipe's share of starts near the target) or the evaluation bank, from ``bank_seed``'s
+    bank, or from the sampler ``initial``; ``horizon``, ``seed`` and ``divergence_threshold``
+    override the recipe's.
+
+    Examples:
+        The ``smoke`` recipe's policy reads the last 8 readings of the 4 sensors:
+
+        >>> from ks_torchrl.pipeline.config import load_config
+        >>> env = make_env(load_config("smoke"), batch=2)
+        >>> env.rollout(3)["next", "observation"].shape
+        torch.Size([2, 3, 32])
+    """
     env_cfg = cfg.env
     scale = env_cfg.reward_scale
     reward = REWARDS[env_cfg.reward](scale)
@@ -75,7 +89,12 @@ BANKS = {"evaluation": EVAL_BANK_SEED, "validation": VALIDATION_BANK_SEED, "fres
 
 
 def bank_seed_of(name: str) -> int:
-    """Seed of the attractor bank called ``name`` (a key of :data:`BANKS`)."""
+    """Seed of the attractor bank called ``name`` (a key of :data:`BANKS`).
+
+    Examples:
+        >>> bank_seed_of("evaluation"), bank_seed_of("fresh")
+        (1, 3)
+    """
     if name not in BANKS:
         raise ValueError(f"unknown bank {name!r}; valid banks: {', '.join(BANKS)}")
     return BANKS[name]

@@ -54,6 +54,24 @@ class SpectralPDEEnv(EnvBase):
     Bad input: a NaN or infinite action raises ``ValueError`` naming the plants; a wrong shape
     raises ``ValueError`` with the expected shape; out-of-range actions are clipped to the spec
     (``out_of_range="clip"``, default) or rejected (``"raise"``).
+
+    Examples:
+        The KS plant steered to zero, every episode from the same state :math:`\sin(2\pi x/L)`
+        (RMS distance :math:`1/\sqrt 2` from zero):
+
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> from ks_torchrl.plant import FixedState
+        >>> from ks_torchrl.solver import GaussianActuators, PointSensors, ks_solver
+        >>> solver = ks_solver()
+        >>> plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid), torch.zeros(64))
+        >>> env = SpectralPDEEnv(plant, FixedState(torch.sin(solver.grid.x * 2 * torch.pi / 22.0)),
+        ...                      horizon=10, batch_size=[2])
+        >>> check_env_specs(env)
+        >>> env.reset()["distance"]
+        tensor([[0.7071],
+                [0.7071]])
+        >>> env.rollout(3)["next", "reward"].shape
+        torch.Size([2, 3, 1])
     """
 
     batch_locked = True
@@ -177,31 +195,37 @@ class SpectralPDEEnv(EnvBase):
     # -- the plant's parts, for the baselines and analyses that read them ----------------------
     @property
     def solver(self):
+        """The plant's :class:`~ks_torchrl.solver.SpectralSolver`."""
         return self.plant.solver
 
     @property
     def actuators(self):
+        """The plant's :class:`~ks_torchrl.solver.GaussianActuators`."""
         return self.plant.actuators
 
     @property
     def sensors(self):
+        """The plant's :class:`~ks_torchrl.solver.PointSensors`."""
         return self.plant.sensors
 
     @property
     def target(self) -> torch.Tensor:
+        """The target state ``(N,)`` in the solver's dtype."""
         return self.plant.target
 
     @property
     def control_interval(self) -> int:
+        """Solver steps per control step (an action is held that long)."""
         return self.plant.control_interval
 
     @property
     def action_bound(self) -> float:
+        """The largest actuator amplitude; actions lie in ``[-action_bound, action_bound]``."""
         return self.plant.action_bound
 
     @property
     def control_dt(self) -> float:
-        """Time between two actions: ``control_interval * dt``."""
+        """The time between two actions, ``control_interval * dt``."""
         return self.plant.control_dt
 
     @property

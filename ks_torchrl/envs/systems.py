@@ -21,6 +21,22 @@ from .ks import KuramotoSivashinskyEnv, resolve_target
 
 @dataclass(frozen=True)
 class System:
+    """How :func:`~ks_torchrl.envs.make_env` builds one control problem (module docstring).
+
+    Attributes:
+        env_class: a :class:`~ks_torchrl.envs.SpectralPDEEnv` subclass taking the keyword
+            arguments the module docstring lists.
+        targets: the names a recipe's ``env.target`` may take.
+        target_state: the state ``(N,)`` of a target, by name.
+        initial_bank: the initial-condition sampler of a split, from its bank seed and the
+            solver's scheme (``env.scheme``).
+
+    Examples:
+        >>> ks = get_system("ks")
+        >>> ks.env_class.__name__, ks.targets, ks.target_state("E2").shape
+        ('KuramotoSivashinskyEnv', ('E1', 'E2', 'E3'), torch.Size([64]))
+    """
+
     env_class: type
     targets: tuple
     target_state: Callable[[str], torch.Tensor]
@@ -36,13 +52,31 @@ SYSTEMS: dict[str, System] = {
 
 
 def register_system(name: str, system: System) -> None:
-    """Make ``env.system=name`` available to recipes (replaces an existing entry of that name)."""
+    """Make ``env.system=name`` available to recipes (replaces an existing entry of that name).
+
+    Examples:
+        The KS plant again, its episodes starting at RMS distance 0.1 from E2 instead of on the
+        attractor, trained with ``env.system=ks_near_e2``:
+
+        >>> from ks_torchrl.envs import make_env
+        >>> from ks_torchrl.pipeline.config import load_config
+        >>> from ks_torchrl.plant import PerturbedState
+        >>> ks = get_system("ks")
+        >>> near = lambda seed, scheme: PerturbedState(ks.target_state("E2"), amplitude=0.1, max_mode=8)
+        >>> register_system("ks_near_e2", System(ks.env_class, ("E2",), ks.target_state, near))
+        >>> env = make_env(load_config("smoke", ["env.system=ks_near_e2"]), batch=2)
+        >>> env.reset()["distance"]
+        tensor([[0.1000],
+                [0.1000]])
+        >>> del SYSTEMS["ks_near_e2"]
+    """
     if not isinstance(system, System):
         raise TypeError(f"expected a System, got {type(system).__name__}")
     SYSTEMS[name] = system
 
 
 def get_system(name: str) -> System:
+    """The :class:`System` registered as ``name``; an unknown name is a ``ValueError`` listing the known ones."""
     if name not in SYSTEMS:
         raise ValueError(f"unknown system {name!r}; valid systems: {', '.join(sorted(SYSTEMS))}")
     return SYSTEMS[name]

@@ -155,6 +155,18 @@ def evaluate_policy(cfg: DictConfig, actor, n: int | None = None, t_end: float |
 
     ``return_starts``: the result also holds ``"starts"``, the ``(n, N)`` float64 tensor of the
     states the runs started from (not JSON; ``StateList(result["starts"])`` replays them).
+
+    Examples:
+        The shipped E2 policy from 4 starts of the evaluation bank, for 40 time units:
+
+        >>> cfg, actor, _ = load_policy("E2")
+        >>> result = evaluate_policy(cfg, actor, n=4, t_end=40.0)
+        >>> result["n"], result["t_end"], result["success_rate"] == result["successes"] / 4
+        (4, 40.0, True)
+        >>> sorted(result)
+        ['actuation_energy', 'final_distance', 'final_distance_mean', 'mean_action_norm', 'n', 'reached',
+         'success_rate', 'success_rate_ci95', 'successes', 't_end', 'target', 'time_median', 'time_to_target',
+         'time_worst']
     """
     ev = cfg.eval
     n = ev.n if n is None else n
@@ -182,7 +194,21 @@ def validation_score(cfg: DictConfig, actor, bank_seed: int) -> tuple:
 
 def load_policy(path, target: str | None = None):
     """``(cfg, actor, critic)`` from a policy file, a training checkpoint, or a shipped policy's
-    target name (``"E2"``)."""
+    target name (``"E2"``).
+
+    ``cfg`` is the recipe the policy was trained with; ``target`` runs the policy for another
+    target of its system. The actor is a TorchRL module from ``"observation"`` (the recipe's
+    frame history) to ``"action"``, in eval mode.
+
+    Examples:
+        >>> cfg, actor, critic = load_policy("E2")
+        >>> cfg.env.target, cfg.env.frame_stack, actor.in_keys, actor.out_keys
+        ('E2', 8, ['observation'], ['action'])
+        >>> load_policy("E2", target="E4")
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown target 'E4' for system 'ks'; valid: E1, E2, E3
+    """
     path = policy_file(path) or path
     ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
     cfg = saved_config(ckpt["config"])

@@ -10,17 +10,6 @@ all advance the physics through :meth:`Plant.step`, and the last three close the
 
 As exponax keeps a stepper as a small object that everything else composes, the plant is a
 small object: it holds no batch, no episode and no random generator; the caller holds the state.
-
-Examples:
-    >>> import torch
-    >>> from ks_torchrl.solver import GaussianActuators, PointSensors, ks_solver
-    >>> solver = ks_solver()
-    >>> plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid),
-    ...               target=torch.zeros(64, dtype=torch.float64))
-    >>> v = 0.1 * torch.randn(3, 64, dtype=torch.float64)
-    >>> traj = closed_loop(plant, v, steps=4, actions=torch.zeros(3, 4, 4, dtype=torch.float64))
-    >>> traj.states.shape, traj.distances.shape, traj.observations.shape
-    (torch.Size([3, 5, 64]), torch.Size([3, 5]), torch.Size([3, 5, 4]))
 """
 from __future__ import annotations
 
@@ -40,6 +29,22 @@ class Plant:
     :math:`v_t = \mathcal{L}v + \mathcal{P}f(v) + \sum_i a_i\phi_i(x)`. Amplitudes are bounded
     by ``action_bound`` (the caller clips or refuses; :meth:`step` applies what it is given).
     States are ``(*batch, N)`` tensors of the solver's dtype and device.
+
+    Examples:
+        The paper's actuators and sensors on the KS solver, with the target zero:
+
+        >>> import torch
+        >>> from ks_torchrl.solver import GaussianActuators, PointSensors, ks_solver
+        >>> solver = ks_solver()
+        >>> plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid),
+        ...               target=torch.zeros(64, dtype=torch.float64))
+        >>> v = torch.sin(solver.grid.x * 2 * torch.pi / 22.0).expand(3, 64)   # 3 plants
+        >>> plant.distance(v)
+        tensor([[0.7071],
+                [0.7071],
+                [0.7071]], dtype=torch.float64)
+        >>> plant.step(v, torch.full((3, 4), 0.5)).shape, plant.observe(v).shape, plant.control_dt
+        (torch.Size([3, 64]), torch.Size([3, 4]), 0.25)
     """
 
     def __init__(self, solver: SpectralSolver, actuators: GaussianActuators, sensors: PointSensors,
@@ -59,27 +64,32 @@ class Plant:
 
     @property
     def n_actuators(self) -> int:
+        """The number of actuators (the length of an action)."""
         return self.actuators.n_actuators
 
     @property
     def n_sensors(self) -> int:
+        """The number of sensors (the length of a reading)."""
         return self.sensors.n_sensors
 
     @property
     def grid_size(self) -> int:
+        """The number of grid points ``N`` of a state."""
         return self.solver.grid.N
 
     @property
     def dtype(self) -> torch.dtype:
+        """The solver's dtype, that of the states."""
         return self.solver.dtype
 
     @property
     def device(self) -> torch.device:
+        """The solver's device, that of the states."""
         return self.solver.device
 
     @property
     def control_dt(self) -> float:
-        """Time between two actions: ``control_interval * dt``."""
+        """The time between two actions, ``control_interval * dt``."""
         return self.control_interval * self.solver.dt
 
     def step(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -134,6 +144,24 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
     state. A policy's amplitudes are clipped to the plant's bound as the env clips them.
     ``history`` ``(B, frames * n_sensors)`` (float32) continues a loop that ran before (a window of
     a longer trajectory, as SHAC's); :func:`frame_histories` gives every step's history.
+
+    Examples:
+        Four control steps of 3 plants with the actuators off, then the gradient of the final
+        distance with respect to an action sequence (one autograd node through the solver):
+
+        >>> import torch
+        >>> from ks_torchrl.solver import GaussianActuators, PointSensors, ks_solver
+        >>> solver = ks_solver()
+        >>> plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid), torch.zeros(64))
+        >>> v = 0.1 * torch.randn(3, 64, dtype=torch.float64)
+        >>> off = lambda history: torch.zeros(history.shape[0], 4)   # 2 frames of 4 readings in
+        >>> traj = closed_loop(plant, v, steps=4, policy=off, frames=2)
+        >>> traj.states.shape, traj.observations.shape, traj.distances.shape, traj.actions.shape
+        (torch.Size([3, 5, 64]), torch.Size([3, 5, 4]), torch.Size([3, 5]), torch.Size([3, 4, 4]))
+        >>> actions = torch.zeros(3, 4, 4, dtype=torch.float64, requires_grad=True)
+        >>> closed_loop(plant, v, steps=4, actions=actions, grad=True).distances[:, -1].sum().backward()
+        >>> actions.grad.shape
+        torch.Size([3, 4, 4])
     """
     if (policy is None) == (actions is None):
         raise ValueError("closed_loop: give exactly one of policy= and actions=")

@@ -409,5 +409,11 @@ SINGLE_THREAD_ROWS = 64
 
 
 def ks_solver(**kwargs) -> SpectralSolver:
-    """Kuramoto-Sivashinsky solver with the paper's defaults (L = 22, N = 64, dt = 0.05, RK3)."""
+    """Kuramoto-Sivashinsky solver with the paper's defaults (L = 22, N = 64, dt = 0.05, RK3).
+
+    Examples:
+        >>> solver = ks_solver(backend="dense")   # any other keyword of SpectralSolver
+        >>> solver.grid.L, solver.grid.N, solver.dt, solver.backend
+        (22.0, 64, 0.05, 'dense')
+    """
     return SpectralSolver(pde=KuramotoSivashinsky(), **kwargs)
