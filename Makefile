@@ -3,11 +3,12 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DOCS_STAMP := $(VENV)/.installed-docs
 TARGET ?= E2
 ARGS ?=
 RESUME ?=
 
-.PHONY: setup test train bench figures solutions clean
+.PHONY: setup test docs train bench figures solutions clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -19,6 +20,14 @@ setup: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n auto --dist worksteal
+
+$(DOCS_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[docs]"
+	touch $(DOCS_STAMP)
+
+# The API reference from the docstrings (Sphinx), in docs/_build/html; a warning fails the build.
+docs: $(DOCS_STAMP)
+	$(BIN)/python -m sphinx -E -W --keep-going -q -b html docs/api docs/_build/html
 
 train: $(STAMP)
 	$(BIN)/ks-torchrl train recipe=$(TARGET) $(if $(RESUME),resume=$(RESUME)) $(ARGS)
