@@ -7,7 +7,8 @@ from tensordict import TensorDict
 
 from ks_torchrl.pipeline.checkpoint import CheckpointError, load_checked, TRAINING_FORMAT
 from ks_torchrl.cli import main
-from ks_torchrl.pipeline.train import check_finite, train
+from ks_torchrl.pipeline.stages.ddpg import check_finite
+from ks_torchrl.pipeline.train import train
 
 
 def test_smoke_recipe_end_to_end(tmp_path):

@@ -26,7 +26,8 @@ from omegaconf import DictConfig, OmegaConf, read_write
 from omegaconf.errors import OmegaConfBaseException
 
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
-from .schema import RecipeError, TrainConfig, check, require_labels
+from .schema import (ALWAYS_CHECKED, FIRST_STAGES, MODEL_STAGES, STAGE_SCHEMAS, STAGE_SECTIONS, RecipeError,
+                     TrainConfig, require_labels)
 from .shipped import labels_file, policy_file, shipped_labels, shipped_policy  # noqa: F401  (their old home)
 
 #: The recipes, package data (``ks_torchrl/recipes``; ``recipes/`` of the repository links to it),
@@ -146,11 +147,39 @@ def saved_config(container: dict) -> DictConfig:
     return cfg
 
 
+def check_stages(stages) -> None:
+    """The stage list: known names, each once, the stages that train from scratch first."""
+    stages = list(stages)
+    text = f"stages={stages}"
+    if not stages:
+        raise RecipeError(f"{text}: a recipe lists at least one stage ({', '.join(STAGE_SECTIONS)})")
+    for name in stages:
+        if name not in STAGE_SECTIONS:
+            raise RecipeError(f"{text}: {name!r} is not a stage; stages: {', '.join(STAGE_SECTIONS)}")
+    if len(set(stages)) < len(stages):
+        raise RecipeError(f"{text}: a stage is listed twice")
+    later = [s for s in stages[1:] if s in FIRST_STAGES]
+    if later:
+        raise RecipeError(f"{text}: the {later[0]} stage trains from scratch, so it comes first")
+
+
 def validate(cfg: DictConfig) -> None:
-    """The schema's checks (:func:`ks_torchrl.pipeline.schema.check`)."""
-    check(cfg)
+    """Every check of a merged recipe: the stage list, each section beside its schema, the stages'
+    own sections, and the rules spanning sections."""
+    check_stages(cfg.stages)
+    for name, schema in ALWAYS_CHECKED.items():
+        schema.check(cfg[name], cfg)
+    for name in cfg.stages:
+        if name in STAGE_SCHEMAS:
+            STAGE_SCHEMAS[name].check(cfg[name], cfg)
+    model = [s for s in cfg.stages if s in MODEL_STAGES]
+    if model and (cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0):
+        raise RecipeError(f"the {model[0]} stage uses the model, which has no sensor noise or delay (env.sensor_noise="
+                          f"{cfg.env.sensor_noise}, env.observation_delay={cfg.env.observation_delay})")
+
+
 
 
 __all__ = ["RECIPE_DIR", "RecipeError", "available_recipes", "labels_file", "load_config", "policy_file",
            "require_labels", "saved_config", "shipped_labels", "shipped_policy", "stages_of", "translate_old",
-           "validate"]
+           "check_stages", "validate"]

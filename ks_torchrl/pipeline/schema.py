@@ -3,8 +3,8 @@ express (choices, ranges) beside it.
 
 :func:`~ks_torchrl.pipeline.config.load_config` merges a recipe onto :class:`TrainConfig`
 (OmegaConf structured config: an unknown key or a value of the wrong type fails there) and then
-calls :func:`check`: every section's ``check``, the sections of the recipe's stages, and the
-rules that span sections (written once, in :func:`check`). Every failure is one
+calls :func:`~ks_torchrl.pipeline.config.validate`: every section's ``check``, the sections of
+the recipe's stages, and the rules that span sections (written once, there). Every failure is one
 :class:`RecipeError` line naming the key and the value.
 
 Examples:
@@ -12,12 +12,11 @@ Examples:
     >>> cfg = OmegaConf.structured(TrainConfig(name="example"))
     >>> list(cfg.stages), cfg.loss.algorithm
     (['ddpg'], 'ddpg')
-    >>> check(cfg)
-    >>> cfg.stages = ["ddpg", "ppo"]
-    >>> check(cfg)
+    >>> cfg.apg.lr = 0.0
+    >>> ApgConfig.check(cfg.apg, cfg)
     Traceback (most recent call last):
     ...
-    ks_torchrl.pipeline.schema.RecipeError: stages=['ddpg', 'ppo']: 'ppo' is not a stage; stages: ddpg, apg, shac, distill
+    ks_torchrl.pipeline.schema.RecipeError: apg.lr=0.0 must be positive
 """
 from __future__ import annotations
 
@@ -69,8 +68,7 @@ def unit_interval(section: str, values, keys) -> None:
             raise RecipeError(f"{section}.{key}={values[key]} must be in [0, 1]")
 
 
-def check_init(key: str, source: str) -> None:
-    """``apg.init`` / ``shac.init``: a policy file, or a shipped policy's name (``E1``, ``seeds/E1_1``)."""
+def check_init(key: str, source: str) -> None:   # apg.init, shac.init: a policy file or a shipped name
     if source and policy_file(source) is None:
         raise RecipeError(f"{key}={source!r}: no such policy file or shipped policy")
 
@@ -222,8 +220,7 @@ class ShacConfig:
         unit_interval("shac", s, ("gamma", "lmbda", "target_alpha"))
         if s.warmup >= s.iterations:
             raise RecipeError(f"shac.warmup={s.warmup} leaves none of shac.iterations={s.iterations} to the actor")
-        keys = list(cfg.network.critic_keys)
-        if cfg.network.actor_key not in keys:
+        if cfg.network.actor_key not in (keys := list(cfg.network.critic_keys)):
             raise RecipeError(f"the shac stage's value reads network.critic_keys={keys}, which must include the "
                               f"actor's input network.actor_key={cfg.network.actor_key!r}")
         if "fourier" in keys:
@@ -420,37 +417,5 @@ ALWAYS_CHECKED = {"env": EnvConfig, "network": NetworkConfig, "loss": LossConfig
 STAGE_SCHEMAS = {"apg": ApgConfig, "shac": ShacConfig, "distill": DistillConfig}
 
 
-def check_stages(stages) -> None:
-    stages = list(stages)
-    text = f"stages={stages}"
-    if not stages:
-        raise RecipeError(f"{text}: a recipe lists at least one stage ({', '.join(STAGE_SECTIONS)})")
-    for name in stages:
-        if name not in STAGE_SECTIONS:
-            raise RecipeError(f"{text}: {name!r} is not a stage; stages: {', '.join(STAGE_SECTIONS)}")
-    if len(set(stages)) < len(stages):
-        raise RecipeError(f"{text}: a stage is listed twice")
-    later = [s for s in stages[1:] if s in FIRST_STAGES]
-    if later:
-        raise RecipeError(f"{text}: the {later[0]} stage trains from scratch, so it comes first")
-
-
-def check(cfg) -> None:
-    """Every check of a merged recipe: the stage list, each section beside its schema, the stages'
-    own sections, and the rules spanning sections."""
-    check_stages(cfg.stages)
-    for name, schema in ALWAYS_CHECKED.items():
-        schema.check(cfg[name], cfg)
-    for name in cfg.stages:
-        if name in STAGE_SCHEMAS:
-            STAGE_SCHEMAS[name].check(cfg[name], cfg)
-    model = [s for s in cfg.stages if s in MODEL_STAGES]
-    if model and (cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0):
-        raise RecipeError(f"the {model[0]} stage uses the model, which has no sensor noise or delay (env.sensor_noise="
-                          f"{cfg.env.sensor_noise}, env.observation_delay={cfg.env.observation_delay})")
-
-
-__all__ = ["ALWAYS_CHECKED", "ApgConfig", "BufferConfig", "CollectorConfig", "DistillConfig", "EnvConfig",
-           "EvalConfig", "ExplorationConfig", "FIRST_STAGES", "LoggerConfig", "LossConfig", "MODEL_STAGES",
-           "NetworkConfig", "OptimConfig", "RecipeError", "STAGE_SCHEMAS", "STAGE_SECTIONS", "ShacConfig",
-           "TrainConfig", "check", "check_init", "check_stages", "choice", "require_labels"]
+__all__ = ["ALWAYS_CHECKED", "FIRST_STAGES", "MODEL_STAGES", "RecipeError", "STAGE_SCHEMAS", "STAGE_SECTIONS",
+           "TrainConfig", "require_labels"]

@@ -20,7 +20,6 @@ from .evaluate import evaluate_policy, load_policy
 from .faults import StopRequest
 from .run import RunFolder
 from .stages import STAGES, Policy
-from .stages.ddpg import check_finite  # noqa: F401  (its home before the stages)
 
 #: What a stage's checkpoint holds at least, by stage.
 REQUIRED = {"ddpg": ("config", "loss", "buffer", "frames"), "apg": ("config", "actor", "loop_iteration"),

@@ -3,12 +3,12 @@ name: E3
 env:
   target: E3
   # measured: with 0.5 (the base) 11/15 starts reach E3 and 0/15 within 20 time units;
-  # with 0.1, 15/15 reach it and 1/15 within 20 (README, "Training results")
+  # with 0.1, 15/15 reach it and 1/15 within 20 (docs/history.md, "The recipes on 15 starts")
   action_cost: 0.1
 buffer:
   # half of every replay sample mirrored by the plant's symmetry v(x) -> -v(-x)
-  # (ReflectionAugmentation); measured on 128 evaluation starts, variance plant (README,
-  # "Controllers at the plant's limit"): seeds 0, 1, 2 without it 63, 55, 68 within 20, with it
+  # (ReflectionAugmentation); measured on 128 evaluation starts, variance plant (docs/history.md,
+  # "The first 128-start runs"): seeds 0, 1, 2 without it 63, 55, 68 within 20, with it
   # 81, 80, 73; then the APG fine-tuning below: 99, 94, 95
   reflect: 0.5
 # DDPG, then its final actor fine-tuned through the differentiable closed loop (APG, minimum-time

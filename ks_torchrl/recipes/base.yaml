@@ -1,5 +1,5 @@
-# Shared base of the target recipes E1, E2, E3. Every key is checked against ks_torchrl/config.py.
-# Deviations from the paper's stated settings, each measured (README, "Training"):
+# Shared base of the target recipes E1, E2, E3. Every key is checked against ks_torchrl/pipeline/schema.py.
+# Deviations from the paper's stated settings, each measured (docs/results.md, "Deviations from the paper"):
 #   - the critic sees the full state besides the sensors (asymmetric actor-critic); the actor,
 #     i.e. the controller, still sees only the 4 sensors;
 #   - the actor and the critic see the last 8 sensor readings (CatFrames, 2 time units), not only the last;
@@ -10,15 +10,15 @@
 #     exact equilibrium of the closed loop (measured: final distance 1e-7 instead of 0.02-0.08);
 #   - 5-step returns (loss.n_steps) instead of one-step TD targets (measured, E3: 4/15 instead
 #     of 1/15, median time 26 instead of 35 with the 8-frame history).
-# Speed (README "Time to a controller", measured on 128 evaluation starts): the loss is compiled, and 25
+# Speed (docs/history.md, "Training speed"; measured on 128 evaluation starts): the loss is compiled, and 25
 # updates per batch of 160 frames (49.5k updates over the run, was 40 and 79k) with validation
 # every 32k frames (was 8k) train E2 to the same within-20 share in under half the time.
 name: base
 seed: 0
 compile: true
 env:
-  # the paper's words: sigma = 0.4 is the variance of each unit-area Gaussian actuator (README,
-  # "The actuators"); the reading of sigma as a standard deviation (std) is the E*_std recipes
+  # the paper's words: sigma = 0.4 is the variance of each unit-area Gaussian actuator (docs/physics.md,
+  # "The environment"); the reading of sigma as a standard deviation (std) is the E*_std recipes
   actuator_normalisation: variance
   num_envs: 16
   control_interval: 5
@@ -42,7 +42,7 @@ optim:
   batch_size: 200
   updates_per_batch: 25
 apg:
-  # the APG trainer's settings for loss.algorithm=apg and for apg.finetune=true (E1, E3): the
+  # the apg stage's settings (stages: [ddpg, apg] in E1 and E3): the
   # minimum-time surrogate over the horizon, from 64 training-bank starts per iteration
   objective: soft_time
   iterations: 500
