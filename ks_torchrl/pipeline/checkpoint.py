@@ -1,6 +1,6 @@
 """Checkpoint files: what they hold, their atomic writing and their validation.
 
-Two formats: a *training checkpoint* (``checkpoints/latest.pt``: everything a run needs to resume,
+Two formats: a *training checkpoint* (``checkpoints/<stage>.pt``: everything a run needs to resume,
 built by :func:`training_state` and read back by :func:`restore_training_state`) and a *policy
 file* (``policy*.pt``: the recipe, the counters and the actor and critic weights,
 :func:`save_policy_file`).
@@ -193,7 +193,7 @@ def tree_buffer_state(buffer_state: dict) -> dict:
 
 # -- a training checkpoint's content -------------------------------------------------------------
 def training_state(cfg, counters: dict, parts: dict, buffer, generators: dict, best_score, commit: str) -> dict:
-    """The content of ``checkpoints/latest.pt``.
+    """The content of the ddpg stage's ``checkpoints/ddpg.pt``.
 
     ``counters``: frames, updates, batches; ``parts``: name -> module or optimizer (their
     ``state_dict``); ``buffer``: the replay buffer (its filled rows only); ``generators``: name ->
