@@ -252,10 +252,10 @@ def test_non_finite_apg_steps_are_skipped_and_counted(monkeypatch, tmp_path):
     monkeypatch.setattr(plant, "step", lambda v, a: step(v, a) * float("nan"))   # a blown-up loop
     before = [p.detach().clone() for p in trainer.actor.parameters()]
     stats = trainer.step()
-    assert stats["skipped"] == 1 and trainer.apg.iterations == 0
+    assert stats["skipped"] == 1 and trainer.algo.iterations == 0
     assert all(torch.equal(b, p) for b, p in zip(before, trainer.actor.parameters()))
     monkeypatch.setattr(plant, "step", step)
-    assert trainer.step()["skipped"] == 1 and trainer.apg.iterations == 1
+    assert trainer.step()["skipped"] == 1 and trainer.algo.iterations == 1
     with torch.no_grad():
         next(trainer.actor.parameters()).fill_(float("nan"))
     with pytest.raises(FloatingPointError, match="non-finite actor weights"):

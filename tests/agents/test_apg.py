@@ -23,7 +23,7 @@ def test_closed_loop_is_the_envs_closed_loop(tmp_path, actor_key):
     # full-state diagnostic) and the env driven by the same actor give the same distances
     trainer = _trainer(tmp_path, f"network.actor_key={actor_key}")
     start = get_system("ks").initial_bank(1, "sirk3").sample(1, torch.Generator().manual_seed(3))
-    distance = trainer.apg.rollout(start.reshape(1, -1), grad=False).distances[:, 1:]
+    distance = trainer.algo.rollout(start.reshape(1, -1), grad=False).distances[:, 1:]
     env_run = run_policy(trainer.cfg, trainer.actor, 1, 5.0, initial=FixedState(start.reshape(-1)))
     torch.testing.assert_close(distance.float(), env_run["distance"][:, 1:], rtol=1e-4, atol=1e-5)
 
@@ -40,8 +40,8 @@ def test_apg_learns_only_with_the_gradient_through_the_loop(tmp_path, broken, ac
     fixed = near.sample(8, torch.Generator().manual_seed(0)).reshape(8, -1)
 
     def score():
-        traj = trainer.apg.rollout(fixed, grad=False)
-        return float(trainer.apg.loss(traj.distances[:, 1:], traj.actions))
+        traj = trainer.algo.rollout(fixed, grad=False)
+        return float(trainer.algo.loss(traj.distances[:, 1:], traj.actions))
 
     before = score()
     for _ in range(40):
@@ -80,7 +80,7 @@ def test_apg_soft_time_objective_counts_steps_above_the_success_distance(tmp_pat
     # one step in ten above 0.1: the count term is about a tenth of the all-above value
     mixed = near.clone()
     mixed[:, 0] = 1.0
-    f, n, m = (float(trainer.apg.loss(d, zero)) for d in (far, near, mixed))
+    f, n, m = (float(trainer.algo.loss(d, zero)) for d in (far, near, mixed))
     assert f > m > n
     assert abs((m - n) - 0.1 * (f - n)) < 0.01
     # all-above against all-below: one count of every step plus a tenth of the log-distance gap
