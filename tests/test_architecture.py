@@ -1,5 +1,5 @@
 """The package's layers (docs/architecture.md): no import upward, no project import inside a
-function outside cli.py, and only the plant applies the actuators' forcing outside solver/."""
+function outside cli/, and only the plant applies the actuators' forcing outside solver/."""
 import ast
 from pathlib import Path
 

@@ -276,3 +276,66 @@ def test_optimal_on_the_fresh_bank_starts_where_evaluate_does(capsys):
     assert json.loads(capsys.readouterr().out)["bank"] == "fresh"
     assert main(["optimal", "target=E2", "n=3", "bank=fresh", "warm_start=E2"]) == 2
     assert "warm_start= runs on the evaluation bank" in capsys.readouterr().err
+
+
+# -- the options' schema ---------------------------------------------------------------------------------
+def test_words_set_typed_options_and_the_rest_stays_in_order():
+    from dataclasses import MISSING, dataclass
+
+    from ks_torchrl.cli.options import Command, OptionError, option, parse_words
+
+    @dataclass
+    class Probe(Command):
+        name = "probe"
+        rest = "recipe overrides"
+        leading = ("path",)
+        path: str = option(MISSING, "a file", metavar="file")
+        n: int = option(3, "a count")
+        lr: float | None = option(None, "a rate")
+        mode: str = option("a", "a mode", choices=("a", "b"))
+
+    options, rest = parse_words(Probe, ["x${y}.npy", "env.k=1", "n=7", "lr=1e-3", "junk"])
+    assert (options.path, options.n, options.lr, options.mode) == ("x${y}.npy", 7, 0.001, "a")
+    assert rest == ["env.k=1", "junk"]
+    for words, message in ((["p", "n=two"], "n='two' is not an integer"),
+                           (["p", "lr=fast"], "lr='fast' is not a number"),
+                           (["p", "mode=c"], "mode='c' is not valid; valid values: a, b"),
+                           (["p", "n=1", "n=2"], "more than one n given: 1, 2"),
+                           (["p", "path=q"], "more than one path given: p, q")):
+        with pytest.raises(OptionError) as err:
+            parse_words(Probe, words)
+        assert str(err.value) == message
+    with pytest.raises(SystemExit, match=r"probe needs path=<file>"):
+        parse_words(Probe, ["n=1"])
+
+
+def test_help_lists_each_key_with_its_default_and_help(capsys):
+    from ks_torchrl.cli.references import Optimal
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["optimal", "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert "iters=400" in out and "optimiser iterations" in out and "warm_start=<policy>" in out
+    assert all(f"  {name}=" in out for name in Optimal.__dataclass_fields__)
+    with pytest.raises(SystemExit):
+        main(["lyapunov", "--help"])
+    assert "--t-end T_END" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("args, message", [
+    (["figures", "t_end=abc"], "ks-torchrl figures: t_end='abc' is not a number"),
+    (["mpc", "replan=2"], "ks-torchrl mpc: replan=2 is not valid; valid values: 0, 1"),
+    (["evaluate", "checkpoint=E2", "n=1", "n=2"], "ks-torchrl evaluate: more than one n given: 1, 2")])
+def test_a_bad_option_is_one_line_before_anything_runs(args, message, capsys):
+    assert main(args) == 2
+    captured = capsys.readouterr()
+    assert captured.err.strip() == message and captured.out == ""
+
+
+def test_unknown_words_and_bad_flag_values_are_usage_errors(capsys):
+    with pytest.raises(SystemExit, match=r"unknown arguments \['colour=red'\]; reference takes inputs=, within="):
+        main(["reference", "colour=red"])
+    with pytest.raises(SystemExit) as exit_:
+        main(["lyapunov", "--scheme", "rk4"])
+    assert exit_.value.code == 2 and "'rk4'" in capsys.readouterr().err
