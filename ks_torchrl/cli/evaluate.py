@@ -35,9 +35,9 @@ class Evaluate(Command):
     """a policy on the evaluation protocol, with the 95 % Wilson interval of its success rate"""
 
     name = "evaluate"
-    checkpoint: str = option(MISSING, "the policy: a policy.pt, a run's checkpoints/latest.pt, or a shipped "
+    checkpoint: str = option(MISSING, "the policy: a policy.pt, a run's checkpoints/ddpg.pt, or a shipped "
                              "policy's name (E1, E2, E3, E2_std, seeds/E1_1, ...)",
-                             metavar="policy.pt, checkpoints/latest.pt, or E1|E2|E3 for a shipped policy")
+                             metavar="policy.pt, checkpoints/ddpg.pt, or E1|E2|E3 for a shipped policy")
     target: str | None = option(None, "the target to reach (default: the policy's)", metavar="E1|E2|E3")
     n: int | None = option(None, f"starts (default: {DEFAULT_EVAL_N}; every row of starts=)", metavar="int")
     t_end: float | None = option(None, "time units from each start (default: the recipe's eval.t_end)",

@@ -17,7 +17,7 @@ def _recipe_option():
 
 @dataclass
 class Train(Command):
-    """training of a DDPG policy by a recipe, then its evaluation
+    """training by a recipe's stages, then its evaluation
 
     The recipe's settings with the same overrides: `ks-torchrl recipe <name> [key=value ...]`.
     """
@@ -81,7 +81,7 @@ class Convert(Command):
 
     name = "convert"
     flags = True
-    paths: list = option(MISSING, "checkpoint files (checkpoints/latest.pt of a run folder)", nargs="+")
+    paths: list = option(MISSING, "checkpoint files (checkpoints/<stage>.pt of a run folder)", nargs="+")
 
     def run(self, call: Call) -> int:
         from ..pipeline.checkpoint import CheckpointError, convert_checkpoint
