@@ -39,6 +39,8 @@ class SpectralSolver:
     hand-written reverse sweep of the same plan backward (:mod:`~ks_torchrl.solver.adjoint`),
     the exact gradient of the discrete map. ``compile_gradient=True`` compiles both sweeps once
     per batch shape. ``gradient="autograd"`` records every operation of the backend instead.
+    Both can be set on a built solver (a benchmark switches paths on one plant): a new
+    ``compile_gradient`` rebuilds the sweeps at the next call that differentiates.
     The states the forward computes equal the FFT backend's to round-off (tested to 1e-12 over
     tens of control steps).
 
@@ -97,8 +99,21 @@ class SpectralSolver:
         self._dense = _DensePlan(self) if backend == "dense" else None
         self._compiled_block = None
         self.gradient = gradient
-        self.compile_gradient = bool(compile_gradient)
         self._adjoint = None
+        self.compile_gradient = compile_gradient
+
+    # -- gradient path ---------------------------------------------------------------------
+    @property
+    def compile_gradient(self) -> bool:
+        """Whether the adjoint's sweeps are compiled; a new value drops the sweeps built so far."""
+        return self._compile_gradient
+
+    @compile_gradient.setter
+    def compile_gradient(self, value: bool) -> None:
+        value = bool(value)
+        if self._adjoint is not None and value != self._compile_gradient:
+            self._adjoint = None
+        self._compile_gradient = value
 
     # -- forcing ---------------------------------------------------------------------------
     def _forcing_hat(self, g):

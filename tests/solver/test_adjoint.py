@@ -135,6 +135,19 @@ def test_bad_options_and_shapes_are_named():
         ks_solver().advance_sequence(_state(batch=2), 5, torch.zeros(2, 64, dtype=torch.float64))
 
 
+def test_the_gradient_path_switches_on_a_built_solver():
+    solver, v, g = ks_solver(), _state(batch=2).requires_grad_(), 0.3 * _state(batch=2, seed=1)
+    assert type(solver.advance(v, 3, g).grad_fn).__name__ == "DenseAdvanceBackward"
+    solver.gradient = "autograd"
+    assert type(solver.advance(v, 3, g).grad_fn).__name__ != "DenseAdvanceBackward"
+    solver.gradient = "adjoint"
+    eager = solver._runner()
+    solver.compile_gradient = False                   # the same value keeps the sweeps built
+    assert solver._runner() is eager and not eager.runner.compile
+    solver.compile_gradient = True                    # a new one builds them again, compiled
+    assert solver._runner() is not eager and solver._runner().runner.compile
+
+
 @pytest.mark.timeout(150)   # the first compilation on a fresh machine
 def test_compiled_rollout_in_chunks_equals_autograd():
     v0 = _state(batch=2)
