@@ -6,9 +6,6 @@ from __future__ import annotations
 
 import functools
 import multiprocessing
-import os
-import threading
-import time
 
 import torch
 from omegaconf import DictConfig
@@ -21,6 +18,7 @@ from ..envs.make import make_env
 from ..transforms import ReflectionAugmentation
 from .networks import make_actor, make_critic
 from .param_noise import ParameterNoiseActor
+from .workers import watch_parent
 
 
 def observation_size(cfg: DictConfig, env) -> int:
@@ -71,28 +69,10 @@ def exploration_parts(explorer) -> tuple:
     return param, ou
 
 
-def watch_parent(poll_s: float = 1.0) -> None:
-    """In a collector worker process: exit as soon as the process that started it is gone (killed
-    with SIGKILL, say), as the workers of PyTorch's ``DataLoader`` do, so that no worker outlives
-    its run. Does nothing in a process without a ``multiprocessing`` parent (the training process,
-    a Ray actor: Ray ends its own) or when already watching."""
-    if multiprocessing.parent_process() is None or getattr(watch_parent, "watching", False):
-        return
-    watch_parent.watching = True
-    ppid = os.getppid()
-
-    def watch():
-        while True:
-            time.sleep(poll_s)
-            if os.getppid() != ppid:   # re-parented: the parent died
-                os._exit(1)
-
-    threading.Thread(target=watch, name="ks_torchrl-parent-watch", daemon=True).start()
-
-
 def make_worker_env(cfg: DictConfig, batch: int, seed: int):
     """The env of one collector worker (:func:`~ks_torchrl.envs.make.make_env`), built in the
-    worker's process, which from then on ends with its parent (:func:`watch_parent`)."""
+    worker's process, which from then on ends with its parent
+    (:func:`~ks_torchrl.agents.workers.watch_parent`)."""
     watch_parent()
     return make_env(cfg, batch=batch, seed=seed)
 
