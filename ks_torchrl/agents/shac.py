@@ -35,6 +35,7 @@ are model-free); its value operator and TD(λ) estimator are used as they are.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from typing import Callable
 
@@ -42,7 +43,7 @@ import torch
 from torchrl.modules import ValueOperator
 from torchrl.objectives.value.functional import vec_td_lambda_return_estimate
 
-from ..plant import Plant, closed_loop, frame_histories
+from ..plant import Plant, closed_loop, frame_histories, soft_time
 
 
 class CriticAsValue(torch.nn.Module):
@@ -76,6 +77,8 @@ class SHAC:
 
     ``reward(state, action, distance) -> (..., 1)`` is the env's reward; ``reward="soft_time"``
     uses the minimum-time surrogate per step instead (``-soft_time`` of each step's distance).
+    The settings are taken as given: their ranges are the recipe check's
+    (:func:`~ks_torchrl.pipeline.config.load_config`).
 
     Examples:
         >>> import torch
@@ -97,13 +100,6 @@ class SHAC:
                  value_batch: int = 256, target_alpha: float = 0.2, grad_clip: float = 1.0, episode: int = 200,
                  policy_input: str = "observation", success_distance: float = 0.1, tau: float = 0.25,
                  generator: torch.Generator | None = None):
-        for name, v in (("horizon", horizon), ("batch", batch), ("actor_lr", actor_lr), ("value_lr", value_lr),
-                        ("value_batch", value_batch), ("episode", episode)):
-            if not v > 0:
-                raise ValueError(f"SHAC: {name}={v!r} must be positive")
-        for name, v in (("gamma", gamma), ("lmbda", lmbda), ("target_alpha", target_alpha)):
-            if not 0 <= v <= 1:
-                raise ValueError(f"SHAC: {name}={v!r} must be in [0, 1]")
         self.plant, self.policy, self.value, self.sampler = plant, policy, value, sampler
         self.reward, self.policy_input = reward, policy_input
         self.steps = int(math.ceil(horizon / plant.control_dt))
@@ -140,9 +136,9 @@ class SHAC:
 
     def rewards(self, states: torch.Tensor, actions: torch.Tensor, distances: torch.Tensor) -> torch.Tensor:
         """Per-step rewards ``(B, K)`` of the steps into ``states`` ``(B, K, N)`` under ``actions``."""
-        if self.reward == "soft_time":
-            return -torch.sigmoid((torch.log(distances) - math.log(self.success_distance)) / self.tau) \
-                - 0.1 * torch.log(distances + 1e-3)
+        if self.reward == "soft_time":   # the objective of each step's distance alone
+            per_step = torch.vmap(functools.partial(soft_time, success_distance=self.success_distance, tau=self.tau))
+            return -per_step(distances.reshape(-1, 1)).reshape(distances.shape)
         return self.reward(states, actions, distances.unsqueeze(-1))[..., 0].to(distances.dtype)
 
     def value_inputs(self, states: torch.Tensor, histories: torch.Tensor) -> list:

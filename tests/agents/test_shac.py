@@ -1,12 +1,15 @@
-"""SHAC: its windows continue one trajectory, its value targets are TD(lambda) returns, it learns
-through the loop (and not with the gradient cut), and a stopped run resumes exactly."""
+"""SHAC: its windows continue one trajectory, its value targets are TD(lambda) returns, its
+soft-time reward is the objective of each step, it learns through the loop (and not with the
+gradient cut), and a stopped run resumes exactly."""
 import pytest
 import torch
 
-from ks_torchrl.envs import PerturbedState, get_system
+from ks_torchrl.agents.networks import make_critic
+from ks_torchrl.agents.shac import SHAC, make_value
+from ks_torchrl.envs import KuramotoSivashinskyEnv, PerturbedState, get_system
 from ks_torchrl.pipeline.config import RecipeError, load_config
 from ks_torchrl.pipeline.train import SHACTrainer
-from ks_torchrl.plant import closed_loop, frame_histories
+from ks_torchrl.plant import closed_loop, frame_histories, soft_time
 
 
 def _trainer(tmp_path, *extra):
@@ -50,6 +53,17 @@ def test_value_targets_are_lambda_returns(tmp_path):
         g = r[:, t] + 0.9 * ((1 - 0.7) * v[:, t + 1] + 0.7 * g)
         expected.insert(0, g)
     torch.testing.assert_close(target.reshape(b, k).double(), torch.stack(expected, 1), rtol=1e-5, atol=1e-5)
+
+
+def test_the_soft_time_reward_is_the_objective_of_each_step():
+    plant = KuramotoSivashinskyEnv(target="E2").plant
+    actor = torch.nn.Sequential(torch.nn.Linear(64, 4), torch.nn.Tanh())
+    value = make_value(make_critic(64, 4, in_keys=["state"]), actor, "state")
+    shac = SHAC(plant, actor, value, lambda n: plant.target.expand(n, -1), reward="soft_time",
+                policy_input="state", success_distance=0.2, tau=0.5)
+    d = torch.tensor([[0.05, 0.2, 0.5], [1.0, 2.0, 1e-4]], dtype=torch.float64)
+    expected = [[-float(soft_time(x.reshape(1), 0.2, 0.5)) for x in row] for row in d]
+    assert shac.rewards(None, None, d).tolist() == expected
 
 
 @pytest.mark.parametrize("broken", [False, True])
@@ -138,6 +152,11 @@ def test_shac_recipe_checks():
     for overrides, message in ((["shac.reward=time"], "shac.reward='time' is not valid"),
                                (["shac.warmup=500"], "shac.warmup=500 leaves none"),
                                (["shac.lmbda=1.5"], r"shac.lmbda=1.5 must be in \[0, 1\]"),
+                               # SHAC takes its settings as given: the recipe check is the only one
+                               (["shac.target_alpha=-0.1"], r"shac.target_alpha=-0.1 must be in \[0, 1\]"),
+                               (["shac.horizon=0"], r"shac.horizon=0(\.0)? must be positive"),
+                               (["shac.value_batch=0"], "shac.value_batch=0 must be positive"),
+                               (["env.horizon=0"], "env.horizon=0 must be positive"),
                                (["network.critic_keys=[state]"], "must include the actor's input"),
                                (["env.sensor_noise=0.05"], "does not model sensor noise"),
                                (["shac.init=no/such.pt"], "no such policy file or shipped policy"),
