@@ -26,7 +26,7 @@ whole batch. :meth:`CollectorWatchdog.close` ends every worker however the run e
 ``shutdown`` with a deadline on its own thread, then SIGKILL of whatever is left. This follows
 PyTorch's ``DataLoader`` (a status-check interval on its queue, worker sentinels, a ``timeout`` for
 a stuck worker, a watchdog in each worker for the parent's death:
-:func:`ks_torchrl.agents.ddpg.watch_parent`) and
+:func:`ks_torchrl.agents.workers.watch_parent`) and
 Lightning's checkpoint-then-exit on SIGTERM. Written here because TorchRL's collectors have no
 such watchdog.
 """
