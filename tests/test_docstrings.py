@@ -10,11 +10,12 @@ import pytest
 MODULES = ["ks_torchrl.solver.grid", "ks_torchrl.solver.actuation", "ks_torchrl.solver.solver",
            "ks_torchrl.plant.initial", "ks_torchrl.envs.ks", "ks_torchrl.envs.burgers", "ks_torchrl.plant.symmetry",
            "ks_torchrl.transforms.noise", "ks_torchrl.transforms.delay", "ks_torchrl.agents.linear",
-           "ks_torchrl.agents.param_noise", "ks_torchrl.agents.nstep", "ks_torchrl.agents.apg", "ks_torchrl.analysis.optimal",
-           "ks_torchrl.plant.plant", "ks_torchrl.envs.gym", "ks_torchrl.pipeline.run", "ks_torchrl.pipeline.stages.ddpg",
-           "ks_torchrl.pipeline.stages.apg", "ks_torchrl.pipeline.stages.shac", "ks_torchrl.pipeline.stages.distill",
-           "ks_torchrl.pipeline.schema", "ks_torchrl.pipeline.config", "ks_torchrl.pipeline.shipped",
-           "ks_torchrl.pipeline.progress", "ks_torchrl.pipeline.starts", "ks_torchrl.pipeline.faults", "ks_torchrl.agents.mpc", "ks_torchrl.agents.dagger",
+           "ks_torchrl.agents.param_noise", "ks_torchrl.agents.nstep", "ks_torchrl.agents.apg",
+           "ks_torchrl.analysis.optimal", "ks_torchrl.plant.plant", "ks_torchrl.envs.gym", "ks_torchrl.pipeline.run",
+           "ks_torchrl.pipeline.stages.ddpg", "ks_torchrl.pipeline.stages.apg", "ks_torchrl.pipeline.stages.shac",
+           "ks_torchrl.pipeline.stages.distill", "ks_torchrl.pipeline.schema", "ks_torchrl.pipeline.config",
+           "ks_torchrl.pipeline.shipped", "ks_torchrl.pipeline.progress", "ks_torchrl.pipeline.starts",
+           "ks_torchrl.pipeline.faults", "ks_torchrl.agents.mpc", "ks_torchrl.agents.dagger",
            "ks_torchrl.agents.shac", "ks_torchrl.agents.mhe", "ks_torchrl.envs.spectral", "ks_torchrl.envs.systems",
            "ks_torchrl.envs.make", "ks_torchrl.transforms.symmetry", "ks_torchrl.pipeline.evaluate"]
 QUICKSTART = Path(__file__).resolve().parent.parent / "docs" / "api" / "quickstart.rst"
