@@ -5,14 +5,21 @@ starts (a ``ks-torchrl`` subprocess, its collector workers, a Ray cluster) carri
 ``/proc/<pid>/environ``, whatever started it. The teardown of each test, passed or failed, kills
 the process group of every process with the test's tag, and the session checks at its end that no
 process with the suite's tag is alive (it fails the run and names them if one is).
+
+The ``ks-torchrl`` processes of the fault, sweep and lock tests are forked from a server that has
+the package imported (``forkserver.py``): such a process carries the server's tag, so the tests
+know it, and all it forks, by the session it leads.
 """
 import os
 import signal
 import tempfile
 import time
 import uuid
+from pathlib import Path
 
 import pytest
+
+import forkserver
 
 os.environ.setdefault("WANDB_MODE", "disabled")
 
@@ -35,22 +42,25 @@ HELPERS = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
 
 def tagged(tag: str, prefix: bool = False) -> list:
     """``(pid, pgid, command line)`` of every live process (but this one) tagged ``tag``, or with a tag
-    that starts with ``tag`` where ``prefix``."""
+    that starts with ``tag`` where ``prefix``, and of every process in a session that a process
+    forked for such a test leads (:func:`forkserver.sessions`)."""
     needle = f"{TAG}={tag}".encode()
     match = (lambda item: item.startswith(needle)) if prefix else (lambda item: item == needle)
+    forked = forkserver.sessions(tag, prefix)
     found = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit() or int(entry) == os.getpid():
             continue
         try:
+            with open(f"/proc/{entry}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+            ppid, session = int(fields[1]), int(fields[3])
             with open(f"/proc/{entry}/environ", "rb") as fh:
                 env = fh.read()
-            if not any(match(item) for item in env.split(b"\0")):
-                continue
+            if not env or (session not in forked and not any(match(item) for item in env.split(b"\0"))):
+                continue   # not the test's, or a zombie
             with open(f"/proc/{entry}/cmdline", "rb") as fh:
                 cmd = fh.read().replace(b"\0", b" ").decode(errors="replace").strip()
-            with open(f"/proc/{entry}/stat") as fh:
-                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
             if ppid == os.getpid() and any(helper in cmd for helper in HELPERS):
                 continue   # this test process's own multiprocessing helper, started on first use: not the test's
             found.append((int(entry), os.getpgid(int(entry)), cmd[:200]))
@@ -87,11 +97,65 @@ def pytest_configure(config):
             os.environ["KS_TORCHRL_CACHE"] = config._ks_cache.name
 
 
+#: "<seconds> <test id>" lines: the slowest tests of a ``make test`` run (``--store-durations``
+#: writes it); a test not named there counts as :data:`SHORT_S` seconds, :data:`MARKED_S` if it
+#: has a timeout marker of its own (a whole run in a process of its own)
+DURATIONS = Path(__file__).with_name("durations.txt")
+SHORT_S, MARKED_S, STORED = 1.0, 20.0, 60
+
+
+def pytest_addoption(parser):
+    parser.addoption("--store-durations", action="store_true",
+                     help=f"write the {STORED} slowest tests of this run to tests/{DURATIONS.name}")
+
+
+def _expected(items) -> list:
+    table = {}
+    if DURATIONS.is_file():
+        for line in DURATIONS.read_text().splitlines():
+            if line.strip() and not line.startswith("#"):
+                seconds, nodeid = line.split(None, 1)
+                table[nodeid.strip()] = float(seconds)
+    marked = lambda item: MARKED_S if item.get_closest_marker("timeout") else SHORT_S  # noqa: E731
+    return [table.get(item.nodeid, marked(item)) for item in items]
+
+
 def pytest_collection_modifyitems(config, items):
-    """The whole runs in processes of their own (the tests allowed more than the default timeout)
-    first: under ``--dist worksteal`` a long test started last would hold one core while the other
-    has finished."""
-    items.sort(key=lambda item: item.get_closest_marker("timeout") is None)
+    """The order in which ``--dist worksteal`` gives each of W workers a block of 1/W of the
+    tests: each block starts with its share of the long tests (dealt longest first, each to the
+    block with the least expected time, :data:`DURATIONS`), then the others in collection order.
+    A long test started last would hold one core while the other has finished."""
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    cost = dict(zip(map(id, items), _expected(items)))
+    sizes, left = [], len(items)
+    for k in range(workers):   # the block sizes of worksteal's first distribution
+        sizes.append(left // (workers - k))
+        left -= sizes[-1]
+    longest = sorted((item for item in items if cost[id(item)] > SHORT_S), key=lambda item: -cost[id(item)])
+    blocks, load = [[] for _ in sizes], [0.0] * workers
+    for item in longest:
+        free = [k for k in range(workers) if len(blocks[k]) < sizes[k]]
+        k = min(free, key=lambda k: (load[k] - SHORT_S * len(blocks[k]), k))
+        blocks[k].append(item)
+        load[k] += cost[id(item)]
+    rest = iter(item for item in items if cost[id(item)] <= SHORT_S)
+    for k, block in enumerate(blocks):
+        block.extend(next(rest) for _ in range(sizes[k] - len(block)))
+    items[:] = [item for block in blocks for item in block]
+
+
+_durations = {}
+
+
+def pytest_runtest_logreport(report):
+    if report.when == "call":
+        _durations[report.nodeid] = report.duration
+
+
+def _store_durations(config) -> None:
+    slowest = sorted(_durations.items(), key=lambda kv: -kv[1])[:STORED]
+    lines = [f"# the {STORED} slowest tests of a run (pytest --store-durations): the order of conftest.py's blocks"]
+    DURATIONS.write_text("\n".join(lines + [f"{seconds:.1f} {nodeid}" for nodeid, seconds in slowest]) + "\n")
 
 
 _count = {"n": 0}
@@ -114,8 +178,11 @@ def survivors(process_tag):
 
 
 def pytest_sessionfinish(session, exitstatus):
+    forkserver.close()
     if hasattr(session.config, "workerinput"):   # an xdist worker: the controller checks once for all
         return
+    if session.config.getoption("store_durations"):
+        _store_durations(session.config)
     left = kill_tagged(os.environ[SUITE] + ":", prefix=True, grace_s=5.0)
     if left:
         reporter = session.config.pluginmanager.get_plugin("terminalreporter")

@@ -4,7 +4,9 @@ killed, a file-size limit while a checkpoint is written, two processes on one ru
 non-finite model-based steps, memory.
 
 Every run starts in its own session (process group); the suite's fixtures kill the group at each
-test's teardown, and the fault tests check that no process of the run outlives it."""
+test's teardown, and the fault tests check that no process of the run outlives it. The runs are
+forked from the suite's server with the package imported (``forkserver.py``): a process of its
+own, with its own signals, limits and exit status, without the start's imports."""
 import json
 import os
 import resource
@@ -17,6 +19,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import forkserver
 from ks_torchrl.pipeline.checkpoint import TRAINING_FORMAT, load_checked
 
 CLI = [sys.executable, "-m", "ks_torchrl.cli"]
@@ -33,11 +36,11 @@ FORKED = WORKERS + ["collector.start_method=fork"]
 
 def _start(args, **kwargs):
     kwargs.setdefault("start_new_session", True)
-    return subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+    return forkserver.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
 
 
 def _run(args, timeout: float = 120.0, **kwargs):
-    return subprocess.run(CLI + args, capture_output=True, text=True, timeout=timeout, start_new_session=True,
+    return forkserver.run(CLI + args, capture_output=True, text=True, timeout=timeout, start_new_session=True,
                           **kwargs)
 
 
@@ -201,11 +204,8 @@ def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
     train("smoke", [*SMOKE[1:], "collector.total_frames=800", f"run_dir={tmp_path / 'a'}"], log=lambda *a: None)
     size = (tmp_path / "a" / "smoke" / "checkpoints" / "latest.pt").stat().st_size
     limit = size + 200 * 700   # room for the first checkpoint, not for the second (800 more rows of ~800 bytes)
-
-    def limited():
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-
-    proc = _run(["train", *SMOKE, "collector.total_frames=1600", f"run_dir={tmp_path / 'b'}"], preexec_fn=limited)
+    proc = _run(["train", *SMOKE, "collector.total_frames=1600", f"run_dir={tmp_path / 'b'}"],
+                rlimits={resource.RLIMIT_FSIZE: (limit, limit)})
     run = tmp_path / "b" / "smoke"
     last = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 2, proc.stderr[-2000:]

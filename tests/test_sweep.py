@@ -3,8 +3,9 @@ trial whose training is killed (retried from its checkpoint), a SIGTERM of the s
 ``resume=`` (only the unfinished trials run), the arguments refused before anything runs, and
 the report of run folders written before runs recorded their overrides.
 
-Each sweep runs in a process of its own, in its own session; the suite's fixtures kill what a
-test leaves behind and fail it if a process of the sweep survives."""
+Each sweep runs in a process of its own, in its own session (forked from the suite's server with
+the package imported, ``forkserver.py``); the suite's fixtures kill what a test leaves behind and
+fail it if a process of the sweep survives."""
 import csv
 import json
 import os
@@ -15,6 +16,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+import forkserver
 
 pytest.importorskip("ray.tune")
 
@@ -30,7 +33,7 @@ QUICK = ["checkpoint_every=200", "logger.backend=none", "logger.progress_every_s
 
 
 def _sweep(args, **kwargs):
-    return subprocess.Popen(CLI + ["sweep", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    return forkserver.Popen(CLI + ["sweep", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, **kwargs)
 
 
@@ -112,7 +115,7 @@ def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_a
     assert not all((trials / name(4000, s) / "eval.json").exists() for s in (0, 1))
     assert not survivors()   # the trainings stopped with the sweep, as did Ray
 
-    again = subprocess.run(CLI + ["sweep", f"resume={sweep}", "--json"], capture_output=True, text=True,
+    again = forkserver.run(CLI + ["sweep", f"resume={sweep}", "--json"], capture_output=True, text=True,
                            timeout=240, start_new_session=True)
     assert again.returncode == 0, again.stderr[-3000:]
     result = json.loads(again.stdout)
@@ -138,7 +141,7 @@ def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_a
         assert config["within_mean"] == pytest.approx(sum(t["within"] for t in seeds) / 2)
         assert config["within_min"] == min(t["within"] for t in seeds) and config["seeds"] == "0 1"
     assert (sweep / "within20.png").stat().st_size > 1000 and "| configuration |" in (sweep / "results.md").read_text()
-    report_run = subprocess.run(CLI + ["report", str(sweep), "--json"], capture_output=True, text=True, timeout=120)
+    report_run = forkserver.run(CLI + ["report", str(sweep), "--json"], capture_output=True, text=True, timeout=120)
     assert report_run.returncode == 0, report_run.stderr[-2000:]
     regenerated = json.loads(report_run.stdout)
     assert regenerated["trials"] == result["trials"] and regenerated["configurations"] == result["configurations"]
