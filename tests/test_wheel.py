@@ -48,8 +48,9 @@ def test_an_installed_wheel_has_the_recipes_and_trains_outside_the_repository(tm
 
     away = tmp_path / "elsewhere"
     away.mkdir()
-    where = subprocess.run([str(py), "-c", "import ks_torchrl; print(ks_torchrl.__file__)"], capture_output=True,
-                           text=True, cwd=away, check=True).stdout.strip()
+    # where its import finds the package (without running it: the commands below do)
+    find = "import importlib.util; print(importlib.util.find_spec('ks_torchrl').origin)"
+    where = subprocess.run([str(py), "-c", find], capture_output=True, text=True, cwd=away, check=True).stdout.strip()
     assert where.startswith(str(site)), where   # the wheel's copy, not the repository's
     cli = fresh / "bin" / "ks-torchrl"
     recipe = subprocess.run([str(cli), "recipe", "E2", "--json"], capture_output=True, text=True, cwd=away, timeout=120)
