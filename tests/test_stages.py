@@ -28,7 +28,8 @@ def test_recipes_list_their_stages():
     ("loss.algorithm=apg", r"loss.algorithm=apg is now a stage: write stages=\[apg\]"),
     ("loss.algorithm=distill", r"write stages=\[distill\]"),
     ("apg.finetune=true", r"apg.finetune is now a stage: write stages=\[ddpg,apg\]"),
-    ("shac.finetune=false", r"write stages=\[ddpg,shac\]"),
+    ("shac.finetune=true", r"write stages=\[ddpg,shac\]"),
+    ("shac.finetune=false", "shac.finetune is now a stage: remove it"),
     ("stages=[ddpg,ppo]", "'ppo' is not a stage; stages: ddpg, apg, shac, distill"),
     ("stages=[apg,ddpg]", "the ddpg stage trains from scratch, so it comes first"),
     ("stages=[ddpg,apg,apg]", "a stage is listed twice"),
@@ -51,6 +52,7 @@ def test_stored_recipes_of_the_old_flags_read_as_their_stages():
     assert stages_of({"loss": {"algorithm": "td3"}, "apg": {"finetune": True}}) == ["ddpg", "apg"]
     assert stages_of({"loss": {"algorithm": "distill"}, "shac": {"finetune": True}}) == ["distill", "shac"]
     assert stages_of({"loss": {"algorithm": "shac"}}) == ["shac"]
+    assert stages_of({"loss": {"algorithm": "shac"}, "apg": {"finetune": True}}) == ["shac"]   # E1's flag, not used
     cfg = saved_config({"name": "old", "loss": {"algorithm": "apg"}, "apg": {"tau": 0.5, "finetune": False}})
     assert list(cfg.stages) == ["apg"] and cfg.loss.algorithm == "ddpg"
     assert cfg.shac.tau == cfg.distill.mpc_tau == 0.5   # both read apg.tau then

@@ -43,7 +43,8 @@ def _old_spelling(raw, what: str) -> None:
         raise RecipeError(f"{what}: loss.algorithm={algorithm} is now a stage: write stages=[{algorithm}]")
     for stage in ("apg", "shac"):
         if "finetune" in (raw.get(stage) or {}):
-            raise RecipeError(f"{what}: {stage}.finetune is now a stage: write stages=[ddpg,{stage}]")
+            write = f"write stages=[ddpg,{stage}]" if raw[stage]["finetune"] else "remove it (stages lists the stages)"
+            raise RecipeError(f"{what}: {stage}.finetune is now a stage: {write}")
 
 
 def stages_of(container: dict) -> list:
@@ -51,8 +52,8 @@ def stages_of(container: dict) -> list:
     ``apg.finetune``, ``shac.finetune``)."""
     algorithm = (container.get("loss") or {}).get("algorithm", "ddpg")
     stages = [algorithm if algorithm in ("apg", "shac", "distill") else "ddpg"]
-    for stage in ("apg", "shac"):
-        if (container.get(stage) or {}).get("finetune") and stage not in stages:
+    for stage in ("apg", "shac"):   # a fine-tuning followed ddpg, td3 or distill only
+        if (container.get(stage) or {}).get("finetune") and stages[0] in ("ddpg", "distill"):
             stages.append(stage)
     return stages
 
@@ -178,8 +179,6 @@ def validate(cfg: DictConfig) -> None:
                           f"{cfg.env.sensor_noise}, env.observation_delay={cfg.env.observation_delay})")
 
 
-
-
-__all__ = ["RECIPE_DIR", "RecipeError", "available_recipes", "labels_file", "load_config", "policy_file",
-           "require_labels", "saved_config", "shipped_labels", "shipped_policy", "stages_of", "translate_old",
-           "check_stages", "validate"]
+__all__ = ["RECIPE_DIR", "RecipeError", "available_recipes", "check_stages", "labels_file", "load_config",
+           "policy_file", "require_labels", "saved_config", "shipped_labels", "shipped_policy", "stages_of",
+           "translate_old", "validate"]

@@ -126,6 +126,7 @@ class RunFolder:
         """``eval.json`` (or ``path``), written to a temporary file and renamed: a run killed while
         writing it leaves none (a sweep counts a run with an ``eval.json`` as finished)."""
         path = self.path / "eval.json" if path is None else path
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps(result, indent=1))
         os.replace(tmp, path)

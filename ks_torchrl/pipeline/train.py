@@ -72,10 +72,9 @@ def read_checkpoints(run: RunFolder) -> tuple[DictConfig, dict]:
     if not files:
         raise CheckpointError(f"no checkpoint in {run.path / 'checkpoints'}: the run stopped before its first "
                               f"checkpoint; start it again")
-    config = run.path / "config.yaml"
-    if config.is_file():
-        stages = list(saved_config(OmegaConf.to_container(OmegaConf.load(config))).stages)
-    else:   # the recipe of the first checkpoint found
+    try:
+        stages = list(saved_config(OmegaConf.to_container(OmegaConf.load(run.path / "config.yaml"))).stages)
+    except Exception:   # no config.yaml, or one that does not read: the recipe of the first checkpoint found
         name, path = next(iter(files.items()))
         stages = list(saved_config(load_checked(path, TRAINING_FORMAT, required=REQUIRED[name])["config"]).stages)
     for name in reversed(stages):

@@ -112,6 +112,7 @@ class APGStage(StageBase):
                 self.log(f"{self.name} iteration {it}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
             if self.stop_requested and self.loop_iteration < a.iterations:
                 raise self.stopped(f" at {self.name.upper()} iteration {self.loop_iteration}/{a.iterations}")
+        self.save_checkpoint()   # the stage's end: a resume in a later stage finds it ended
         self.save_policy()
         return self.summary(time.perf_counter() - t0)
 

@@ -253,13 +253,13 @@ class DDPGStage(StageBase):
     def train(self) -> dict:
         """Collect, check, store, update, adapt the noise, validate, log, checkpoint, until
         ``collector.total_frames``; stop at a safe point when asked."""
-        cfg, total, t0 = self.cfg, self.cfg.collector.total_frames, time.perf_counter()
+        cfg, total = self.cfg, self.cfg.collector.total_frames
         checkpoint_due, validation_due = Every(cfg.checkpoint_every, self.frames), Every(cfg.eval.every_frames, self.frames)
-        frames0 = self.frames
         self._log_memory("start")
         with self.collection() as (batches, sync), Progress(self.log, self.logger, total, self.frames,
                                                             cfg.logger.progress_every_s, cfg.logger.log_every,
                                                             calls=self.batches) as progress:
+            t0, frames0 = time.perf_counter(), self.frames   # after the collector (and its workers) started
             for batch in batches:
                 if self.frames >= total:
                     break
