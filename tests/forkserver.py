@@ -9,8 +9,8 @@ own, with its own pid, standard streams (pipes, files, ``DEVNULL``, ``STDOUT``),
 working folder, resource limits (``rlimits={resource.RLIMIT_FSIZE: (soft, hard)}``), signals and
 exit status (``-N`` when a signal ends it), in a session of its own (as with
 ``start_new_session=True``, asked for or not: the suite knows it, and what it starts, by that
-session). It runs the command's module as ``python -m``
-does and ends as an interpreter does (threads joined, ``atexit``, streams flushed).
+session). It runs the command's module as ``python -m`` does and ends as an interpreter does
+(threads joined, ``atexit``, streams flushed).
 
 What such a process shares with the server is what the server imported (:data:`PRELOAD`) and its
 parent, the server, instead of the test's process. A command line of another form, or an
@@ -89,6 +89,7 @@ def serve(path: str):
         readable, _, _ = select.select([listener, wake_r], [], [])
         if listener in readable:
             conn, _ = listener.accept()
+            conn.settimeout(30)   # a client that connects and goes silent does not hold the server
             try:
                 request, fds = _receive(conn)
             except (OSError, EOFError, ValueError):
@@ -98,6 +99,7 @@ def serve(path: str):
             sys.stderr.flush()
             pid = os.fork()
             if pid == 0:
+                conn.settimeout(None)
                 signal.set_wakeup_fd(-1)
                 signal.signal(signal.SIGCHLD, signal.SIG_DFL)
                 for other in (listener, conn, *waiting.values()):
@@ -264,7 +266,7 @@ class Popen(subprocess.Popen):
 
     def __init__(self, args, *, rlimits=None, **kwargs):
         self._rlimits = [(int(k), int(s), int(h)) for k, (s, h) in (rlimits or {}).items()]
-        self._status = None
+        self.pid = None
         super().__init__(args, **kwargs)
 
     def _execute_child(self, args, executable, preexec_fn, close_fds, pass_fds, cwd, env, startupinfo, creationflags,
@@ -274,7 +276,8 @@ class Popen(subprocess.Popen):
         if target is not None and os.environ.get(SWITCH, "").lower() != "off":
             address = _Server.address()
             if _startup(env) == _startup(_Server.env):
-                return self._fork(address, target, env, cwd, (p2cread, p2cwrite, c2pread, c2pwrite, errread, errwrite))
+                pipes = (p2cread, p2cwrite, c2pread, c2pwrite, errread, errwrite)
+                return self._fork(address, target, env, cwd, pipes)
         self._fresh = True
         return super()._execute_child(args, executable, self._with_rlimits(preexec_fn), close_fds, pass_fds, cwd,
                                       env, startupinfo, creationflags, shell, p2cread, p2cwrite, c2pread,

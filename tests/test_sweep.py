@@ -113,6 +113,9 @@ def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_a
                and "stopped by SIGTERM" in (trials / f"{name(4000, s)}.log").read_text()]
     assert stopped and f"{len(stopped)} running trial(s) checkpointed" in last   # its own checkpoint, not a kill
     assert not all((trials / name(4000, s) / "eval.json").exists() for s in (0, 1))
+    deadline = time.monotonic() + 20   # Ray's workers end once its raylet has gone, not with the sweep at once
+    while survivors() and time.monotonic() < deadline:
+        time.sleep(0.2)
     assert not survivors()   # the trainings stopped with the sweep, as did Ray
 
     again = forkserver.run(CLI + ["sweep", f"resume={sweep}", "--json"], capture_output=True, text=True,
