@@ -116,3 +116,42 @@ def test_resume_through_the_command_finds_the_distillation_checkpoint(tmp_path):
     resumed = train("smoke", [f"resume={tmp_path / 'b' / 'smoke'}"], log=lambda *a: None)
     assert whole["distill"]["updates"] == resumed["distill"]["updates"] == 4
     assert resumed["distill"]["final_distance"] == whole["distill"]["final_distance"]
+
+
+def _state_policy(tmp_path, target="E2"):
+    """A full-state actor's policy file (untrained weights: the labels are what it computes)."""
+    from ks_torchrl.agents.ddpg import make_actor_critic
+    from ks_torchrl.envs.make import make_env
+    from ks_torchrl.pipeline.checkpoint import save_policy_file
+    cfg = load_config("smoke", ["network.actor_key=state", f"env.target={target}", "logger.backend=none"])
+    actor, critic = make_actor_critic(cfg, make_env(cfg, batch=1, train=False))
+    path = tmp_path / f"state_{target}.pt"
+    save_policy_file(path, cfg, actor, critic, "test", 0, 0)
+    return path, actor
+
+
+def test_a_policy_teacher_labels_each_visited_state_with_its_action_on_the_state(tmp_path):
+    from ks_torchrl.agents.dagger import DAgger, PolicyTeacher
+    path, teacher_actor = _state_policy(tmp_path)
+    cfg = _cfg(tmp_path, "distill.rounds=1", f"distill.teacher={path}")
+    stage = DistillStage(cfg, RunFolder.new(cfg), log=lambda *a: None)
+    assert isinstance(stage.teacher, PolicyTeacher)
+    stats = stage.train()
+    assert stats["pairs"] == 2 * 3 and stage.teacher.stats["steps"] == 3
+    # the labels are the teacher's actions on the true states (DAgger storing the states)
+    dagger = DAgger(stage.plant, stage.actor.module, stage.teacher, frames=cfg.env.frame_stack, batch_size=4)
+    starts = stage.plant.target.expand(3, -1) + 0.2 * torch.randn(3, stage.plant.grid_size, dtype=stage.plant.dtype)
+    dagger.collect(starts, steps=4, beta=0.0)
+    pairs = dagger.pairs()
+    expected = teacher_actor.module(pairs["state"]).clamp(-cfg.env.action_bound, cfg.env.action_bound)
+    torch.testing.assert_close(pairs["action"], expected)
+    assert pairs["action"].abs().amax() > 0   # not the centred actor's zero at the target
+
+
+def test_a_teacher_of_another_target_or_a_sensor_policy_is_refused_in_one_line(tmp_path):
+    path, _ = _state_policy(tmp_path, target="E1")
+    with pytest.raises(RecipeError, match="has env.target='E1'; this recipe needs 'E2'"):
+        DistillStage(_cfg(tmp_path, f"distill.teacher={path}"), RunFolder.new(_cfg(tmp_path)), log=lambda *a: None)
+    with pytest.raises(RecipeError, match="has network.actor_key='observation'; this recipe needs 'state'"):
+        cfg = _cfg(tmp_path, "distill.teacher=E2")
+        DistillStage(cfg, RunFolder.new(cfg), log=lambda *a: None)

@@ -24,6 +24,8 @@ aggregation loop is written here because TorchRL has no imitation-learning train
 """
 from __future__ import annotations
 
+import time
+
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -163,6 +165,35 @@ class DAgger:
         return r2_score(self.policy(data["observation"]), data["action"])
 
 
+class PolicyTeacher:
+    """A full-state actor as the DAgger teacher: ``act(v)`` is ``actor(v)`` on the true state
+    ``v`` ``(B, N)``, without gradient. A learned actor is a smooth function of the state, so its
+    labels agree across the states a student visits (a receding-horizon plan's need not).
+    ``stats`` has the :class:`~ks_torchrl.agents.mpc.MPC`'s keys, so a round records the same figures.
+
+    Examples:
+        >>> import torch
+        >>> teacher = PolicyTeacher(torch.nn.Linear(64, 4))
+        >>> teacher.act(torch.zeros(3, 64, dtype=torch.float64)).shape, teacher.stats["steps"]
+        (torch.Size([3, 4]), 1)
+    """
+
+    def __init__(self, actor: torch.nn.Module):
+        self.actor = actor
+        self.stats = {"steps": 0, "seconds": 0.0, "skipped": 0}
+
+    def reset(self) -> None:
+        """Nothing to reset: the actor has no plan or memory."""
+
+    @torch.no_grad()
+    def act(self, v: torch.Tensor) -> torch.Tensor:
+        t0 = time.perf_counter()
+        a = self.actor(v.float())
+        self.stats["steps"] += 1
+        self.stats["seconds"] += time.perf_counter() - t0
+        return a
+
+
 def r2_score(prediction: torch.Tensor, label: torch.Tensor) -> float:
     """Coefficient of determination of ``prediction`` for ``label`` (rows), over all components:
     ``1 - sum |p - y|^2 / sum |y - mean y|^2``."""
@@ -175,4 +206,4 @@ def r2_score(prediction: torch.Tensor, label: torch.Tensor) -> float:
     return float(1 - residual / total) if total > 0 else float("nan")
 
 
-__all__ = ["DAgger", "r2_score"]
+__all__ = ["DAgger", "PolicyTeacher", "r2_score"]

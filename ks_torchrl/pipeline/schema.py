@@ -230,8 +230,10 @@ class ShacConfig:
 
 @dataclass
 class DistillConfig:
-    """The ``distill`` stage: the sensor actor distilled from the full-state MPC by DAgger
-    (agents/dagger.py, pipeline/stages/distill.py). Uses the model (the MPC teacher)."""
+    """The ``distill`` stage: the sensor actor distilled from a full-state teacher by DAgger
+    (agents/dagger.py, pipeline/stages/distill.py). Uses the model: the MPC teacher plans with the
+    solver; a policy teacher reads the simulated true state."""
+    teacher: str = "mpc"                # mpc, or a full-state policy (network.actor_key=state): a file or a shipped name
     labels: str = ""                    # a labels file (a run's labels.pt) or a shipped target (E1, E3): fitted first
     rounds: int = 4                     # DAgger rounds, each labelling `starts` x `steps` visited states by the MPC
     starts: int = 64                    # training-bank starts per round
@@ -258,6 +260,8 @@ class DistillConfig:
         positive("distill", d, ("starts", "steps", "batch", "lr", "max_pairs", "fit_updates", "mpc_horizon",
                                 "mpc_first_iters", "mpc_lr", "mpc_tau"))
         non_negative("distill", d, ("rounds", "mpc_iters", "weight_decay"))
+        if d.teacher != "mpc":
+            check_init("distill.teacher", d.teacher)
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
         if d.labels:

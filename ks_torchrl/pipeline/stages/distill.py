@@ -22,13 +22,14 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from ...agents.dagger import DAgger
+from ...agents.dagger import DAgger, PolicyTeacher
 from ...agents.ddpg import make_actor_critic
 from ...agents.mpc import MPC
 from ...envs.make import TRAIN_BANK_SEED, make_env
 from ...envs.systems import get_system
 from ...transforms import ReflectionAugmentation
 from ..checkpoint import TRAINING_FORMAT, VERSION
+from ..evaluate import load_policy
 from ..labels import LABEL_KEYS, load_labels, save_labels
 from ..schema import RecipeError
 from .base import Policy, StageBase
@@ -66,9 +67,7 @@ class DistillStage(StageBase):
         self.actor, self.critic = make_actor_critic(cfg, self.env)
         self.start_from(policy)
         self.plant = self.env.base_env.plant
-        self.teacher = MPC(self.plant, horizon=d.mpc_horizon, iters=d.mpc_iters, first_iters=d.mpc_first_iters,
-                           lr=d.mpc_lr, objective=d.mpc_objective, success_distance=cfg.eval.success_distance,
-                           tau=d.mpc_tau)
+        self.teacher = self.make_teacher()
         self.reflection = ReflectionAugmentation(d.reflect, state_keys=(), seed=cfg.seed) if d.reflect > 0 else None
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.max_pairs, device=cfg.env.device), batch_size=d.batch,
                                         transform=self.reflection)
@@ -84,6 +83,24 @@ class DistillStage(StageBase):
                                   f"{d.rounds * d.starts * d.steps} of the rounds")
             self.dagger.buffer.extend(given.to(cfg.env.device))
         self.round, self.history = 0, []
+
+    def make_teacher(self):
+        """The MPC on the plant, or the full-state actor of the policy file ``distill.teacher``
+        (trained on the same system and target, with ``network.actor_key=state``)."""
+        cfg, d = self.cfg, self.cfg.distill
+        if d.teacher == "mpc":
+            return MPC(self.plant, horizon=d.mpc_horizon, iters=d.mpc_iters, first_iters=d.mpc_first_iters,
+                       lr=d.mpc_lr, objective=d.mpc_objective, success_distance=cfg.eval.success_distance,
+                       tau=d.mpc_tau)
+        tcfg, actor, _ = load_policy(d.teacher)
+        for what, theirs, ours in (("network.actor_key", tcfg.network.actor_key, "state"),
+                                   ("env.system", tcfg.env.system, cfg.env.system),
+                                   ("env.target", tcfg.env.target, cfg.env.target),
+                                   ("env.actuator_normalisation", tcfg.env.actuator_normalisation,
+                                    cfg.env.actuator_normalisation)):
+            if theirs != ours:
+                raise RecipeError(f"distill.teacher={d.teacher!r} has {what}={theirs!r}; this recipe needs {ours!r}")
+        return PolicyTeacher(actor.module.to(cfg.env.device))
 
     def counters(self) -> tuple[int, int]:
         return 0, self.dagger.updates

@@ -1,0 +1,21 @@
+# E1 from the sensors by a full-state teacher (uses the model: the teacher reads the simulated
+# state, the apg stage differentiates the solver). The teacher is the shipped full-state
+# DDPG + APG actor of the same seed (`ks-torchrl train recipe=E1 network.actor_key=state`,
+# shipped as seeds/E1_state_<seed>); DAgger rounds on the student's own closed loops label every
+# visited state with the teacher's action; then the apg stage fine-tunes the student through the
+# closed loop. Figures: (docs/results.md, "Distillation of a full-state actor").
+base: E1
+name: E1_distill
+stages: [distill, apg]
+network:
+  actor_hidden: [512, 512]
+  actor_activations: [swish, tanh]
+distill:
+  teacher: seeds/E1_state_${seed}
+  rounds: 10
+  starts: 512
+  steps: 120
+  beta: 0.5
+  fit_updates: 4000
+  batch: 512
+  max_pairs: 614400
