@@ -6,7 +6,7 @@ Each command is a dataclass of its options (:mod:`ks_torchrl.cli.options`): ``ks
 import argparse
 import sys
 
-from .evaluate import Evaluate, Figures
+from .evaluate import Evaluate, Figures, Readout
 from .options import OptionError, add_command, parse
 from .references import Mpc, Optimal, Reference
 from .runs import Convert, Recipe, Report, Sweep, Train
@@ -14,7 +14,7 @@ from .system import Bench, Lyapunov, Solutions
 
 #: The commands, in the order of ``ks-torchrl --help``.
 COMMANDS = (Solutions, Lyapunov, Bench, Train, Convert, Recipe, Evaluate, Optimal, Mpc, Reference, Sweep, Report,
-            Figures)
+            Readout, Figures)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -125,3 +125,41 @@ class Figures(Command):
         text = "\n".join([f"wrote {path}" for path in result["written"].values()]
                          + ([format_summary(result["summary"]["rows"])] if result["summary"]["rows"] else []))
         return call.done(result, text)
+
+
+@dataclass
+class Readout(Command):
+    """what a policy's input knows of the state: a linear readout from the sensor window to the state,
+    fitted on validation-bank closed loops, its median RMS error on evaluation-bank ones, beside the
+    moving-horizon estimator's"""
+
+    name = "readout"
+    policy: str = option("E1", "the policy whose closed loops are read: a policy.pt or a shipped name",
+                         metavar="E1|policy.pt")
+    frames: str = option("8,16,32", "window lengths (sensor readings) of the readouts, comma-separated",
+                         metavar="8,16,32")
+    fit_n: int = option(256, "validation-bank starts the readouts are fitted on")
+    n: int = option(128, "evaluation-bank starts they are scored on")
+    mhe_n: int = option(16, "of those, starts the moving-horizon estimator runs on (0: none)")
+    ridge: float = option(1e-6, "the ridge penalty, relative to the mean diagonal of the normal matrix")
+
+    def run(self, call: Call) -> int:
+        from ..analysis.readout import readout
+        from ..pipeline.checkpoint import CheckpointError
+
+        try:
+            frames = [int(k) for k in self.frames.split(",")]
+        except ValueError:
+            return call.fail(ValueError(f"frames={self.frames!r}: give comma-separated window lengths, e.g. 8,16,32"))
+        try:
+            result = readout(self.policy, frames=frames, fit_n=self.fit_n, n=self.n, mhe_n=self.mhe_n,
+                             ridge=self.ridge, log=log)
+        except (CheckpointError, ValueError) as err:
+            return call.fail(err)
+        rows = [(f"{k} readings", v) for k, v in result["window"].items()]
+        rows += [("estimator", result["mhe"])] if "mhe" in result else []
+        times = [key for key in rows[0][1] if key[0] == "t" and key[1:2].isdigit()]
+        text = "\n".join([f"{result['target']} ({result['policy']}): median RMS state error at "
+                          + ", ".join(f"t = {t[1:]}" for t in times)]
+                         + [f"  {name}: " + ", ".join(f"{v[t]['median']:.3f}" for t in times) for name, v in rows])
+        return call.done(result, text)
