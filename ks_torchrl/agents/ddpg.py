@@ -16,7 +16,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from ..envs.make import make_env
 from ..transforms import ReflectionAugmentation
-from .networks import make_actor, make_critic
+from .networks import MemoryActor, make_actor, make_critic
 from .param_noise import ParameterNoiseActor
 from .workers import watch_parent
 
@@ -34,8 +34,12 @@ def make_actor_critic(cfg: DictConfig, env):
         base = env.base_env
         center = (base.target.float().cpu() if net.actor_key == "state"
                   else base.sensors(base.target).float().repeat(max(1, cfg.env.frame_stack)).cpu())
-    actor = make_actor(n_obs, n_act, net.actor_hidden, net.actor_activations, cfg.env.action_bound,
-                       in_keys=[net.actor_key], center=center)
+    if net.memory == "gru":
+        actor = MemoryActor(n_obs, n_act, net.memory_size, net.actor_hidden, net.actor_activations,
+                            cfg.env.action_bound, center=center, in_key=net.actor_key)
+    else:
+        actor = make_actor(n_obs, n_act, net.actor_hidden, net.actor_activations, cfg.env.action_bound,
+                           in_keys=[net.actor_key], center=center)
     critic_in = sum(env.observation_spec[k].shape[-1] for k in net.critic_keys)
     critic = make_critic(critic_in, n_act, net.critic_hidden, net.critic_activations, in_keys=net.critic_keys)
     return actor.to(cfg.env.device), critic.to(cfg.env.device)

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torchrl.modules import ValueOperator
-from tensordict.nn import TensorDictModule
+from torchrl.modules import GRUModule, ValueOperator
+from tensordict.nn import TensorDictModule, TensorDictSequential
 
 ACTIVATIONS = {"swish": nn.SiLU, "silu": nn.SiLU, "tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU,
                "gelu": nn.GELU, "identity": nn.Identity}
@@ -96,6 +96,84 @@ def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bo
                in_keys=("observation",), center=None) -> TensorDictModule:
     return TensorDictModule(make_actor_net(n_obs, n_act, hidden, activations, bound, center),
                             in_keys=list(in_keys), out_keys=["action"])
+
+
+class Offset(nn.Module):
+    """``o - o_T``: the readings as deviations from the target's."""
+
+    def __init__(self, center: torch.Tensor):
+        super().__init__()
+        self.register_buffer("center", torch.as_tensor(center, dtype=torch.float32))
+
+    def forward(self, o):
+        return o - self.center.to(o.dtype)
+
+
+class MemoryHead(nn.Module):
+    """The action from the memory ``m`` and the latest input ``o``: ``net(cat(m, o))``."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, memory, o):
+        return self.net(torch.cat([memory, o], dim=-1))
+
+
+class MemoryActor(TensorDictSequential):
+    r"""A recurrent actor: TorchRL's :class:`~torchrl.modules.GRUModule` carries a memory
+    :math:`h_k` of the readings along the closed loop, and the action reads the memory and the
+    latest input, :math:`a_k = b\tanh(f(h_k, o_k) - f(0, o_T))`, with
+
+    .. math:: h_k = \mathrm{GRU}(h_{k-1},\ o_k - o_T),\qquad h = 0 \text{ at an episode's start}
+
+    (``"is_init"``, set by the env's ``InitTracker``). Centred (``center``: the target's input
+    :math:`o_T`), the GRU has no biases, so :math:`h = 0` is a fixed point of the memory at the
+    target's readings, and the action there is exactly zero: the target stays an exact equilibrium of
+    the closed loop, memory included. Without ``center`` the GRU has its biases and the head is a
+    plain :math:`b\tanh(f(h, o))`.
+
+    The memory is ``"recurrent_state"`` ``(1, memory_size)``, written as
+    ``("next", "recurrent_state")``; :meth:`make_tensordict_primer` is the env's transform that
+    declares it (:func:`~ks_torchrl.envs.make.make_env` appends the same one from the recipe).
+    ``set_recurrent_mode(True)`` (TorchRL's) runs it over whole sequences ``(B, T, ...)``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> actor = MemoryActor(4, 4, memory_size=8, center=torch.ones(4))
+        >>> td = TensorDict(observation=torch.ones(2, 4), recurrent_state=torch.zeros(2, 1, 8),
+        ...                 is_init=torch.ones(2, 1, dtype=torch.bool), batch_size=[2])
+        >>> out = actor(td)
+        >>> out["action"].abs().max().item(), out["next", "recurrent_state"].abs().max().item()
+        (0.0, 0.0)
+    """
+
+    def __init__(self, n_obs: int, n_act: int, memory_size: int = 64, hidden=(128, 64),
+                 activations=("swish", "tanh"), bound: float = 0.5, center=None, in_key: str = "observation"):
+        centred = center is not None
+        gru = GRUModule(input_size=n_obs, hidden_size=int(memory_size), bias=not centred,
+                        in_keys=["memory_input", "recurrent_state", "is_init"],
+                        out_keys=["memory", ("next", "recurrent_state")])
+        body = mlp(int(memory_size) + n_obs, hidden, activations, n_act)
+        if centred:
+            center = torch.as_tensor(center, dtype=torch.float32)
+            offset = Offset(center)
+            head = CenteredAtTarget(body, bound, torch.cat([torch.zeros(int(memory_size)), center]))
+        else:
+            offset, head = nn.Identity(), body.append(ScaledTanh(bound))
+        super().__init__(TensorDictModule(offset, in_keys=[in_key], out_keys=["memory_input"]), gru,
+                         TensorDictModule(MemoryHead(head), in_keys=["memory", in_key], out_keys=["action"]),
+                         selected_out_keys=["action", ("next", "recurrent_state")])
+        self.memory_size = int(memory_size)
+
+    @property
+    def gru(self) -> GRUModule:
+        return self.module[1]
+
+    def make_tensordict_primer(self):
+        """TorchRL's primer of the memory (``"recurrent_state"``), for an env that runs this actor."""
+        return self.gru.make_tensordict_primer()
 
 
 def make_critic(n_in: int, n_act: int, hidden=(256, 128), activations=("swish", "swish"),

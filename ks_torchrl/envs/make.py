@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import torch
 from omegaconf import DictConfig
-from torchrl.envs import CatFrames, Compose, DoubleToFloat, InitTracker, RewardSum, StepCounter, TransformedEnv
+from torchrl.data import Unbounded
+from torchrl.envs import (CatFrames, Compose, DoubleToFloat, InitTracker, RewardSum, StepCounter, TensorDictPrimer,
+                          TransformedEnv)
 
 from ..plant.initial import Mixture, PerturbedState
 from ..plant.rewards import REWARDS, WithActionCost, WithDistanceCost
@@ -77,9 +79,18 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         transforms.append(ObservationDelay(env_cfg.observation_delay))
     if env_cfg.frame_stack > 1:
         transforms.append(CatFrames(env_cfg.frame_stack, dim=-1, in_keys=["observation"], out_keys=["observation"]))
+    if cfg.network.memory != "none":   # a recurrent actor's memory (the primer of agents.networks.MemoryActor)
+        transforms.append(memory_primer(cfg.network.memory_size))
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(cfg.seed if seed is None else seed)
     return env
+
+
+def memory_primer(size: int) -> TensorDictPrimer:
+    """The env's transform that declares a recurrent actor's memory ``"recurrent_state"`` ``(1, size)``,
+    zero at each reset: the primer of TorchRL's ``GRUModule.make_tensordict_primer``, built from the
+    recipe so that every env that runs the policy (collector workers included) has it."""
+    return TensorDictPrimer({"recurrent_state": Unbounded(shape=(1, int(size)))}, expand_specs=True)
 
 
 #: Attractor banks a policy can be evaluated on (``ks-torchrl evaluate bank=``): the evaluation bank
@@ -101,4 +112,4 @@ def bank_seed_of(name: str) -> int:
 
 
 __all__ = ["BANKS", "EVAL_BANK_SEED", "FRESH_BANK_SEED", "TRAIN_BANK_SEED", "VALIDATION_BANK_SEED", "bank_seed_of",
-           "make_env"]
+           "make_env", "memory_primer"]

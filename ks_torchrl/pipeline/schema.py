@@ -141,10 +141,22 @@ class NetworkConfig:
     critic_keys: list = field(default_factory=lambda: ["observation"])  # add "state" for an asymmetric critic
     center_actor: bool = False          # actor exactly zero at the target's observation (CenteredAtTarget)
     actor_key: str = "observation"      # what the actor (the controller) sees: observation (sensors) | state
+    memory: str = "none"                # none | gru: a recurrent actor (MemoryActor: TorchRL's GRUModule)
+    memory_size: int = 64               # the GRU's hidden units
 
     @staticmethod
     def check(network, cfg) -> None:
         choice("network.actor_key", network.actor_key, ("observation", "state"))
+        choice("network.memory", network.memory, ("none", "gru"))
+        positive("network", network, ("memory_size",))
+        if network.memory != "none":
+            refused_with = [(f"stages={list(cfg.stages)}", [s for s in cfg.stages if s != "ddpg"]),
+                              ("exploration.param_noise=true", cfg.exploration.param_noise),
+                              (f"buffer.reflect={cfg.buffer.reflect}", cfg.buffer.reflect > 0)]
+            for what, refused in refused_with:
+                if refused:
+                    raise RecipeError(f"network.memory={network.memory} trains in the ddpg stage, with OU noise and "
+                                      f"no reflection so far; {what} is not supported with it")
         for key in network.critic_keys:
             choice("network.critic_keys", key, ("observation", "state", "fourier"))
 

@@ -1,0 +1,110 @@
+"""The recurrent actor (network.memory=gru): centred on the target with its memory, reset at an
+episode's start, rebuilt from its policy file, and read by the DDPG loss from the stored memory."""
+import pytest
+import torch
+
+from ks_torchrl.agents.ddpg import make_actor_critic
+from ks_torchrl.agents.losses import make_loss, stored_keys
+from ks_torchrl.agents.networks import MemoryActor
+from ks_torchrl.envs import FixedState, make_env
+from ks_torchrl.pipeline.config import RecipeError, load_config
+
+MEMORY = ["network.memory=gru", "network.memory_size=16", "env.frame_stack=1", "exploration.param_noise=false",
+          "logger.backend=none"]
+
+
+def _cfg(*extra):
+    return load_config("E2", [*MEMORY, *extra])
+
+
+def _shake(actor):
+    """Weights of a trained size: the memory moves with the readings (the default init is small)."""
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    return actor
+
+
+def test_the_target_stays_an_exact_equilibrium_with_the_memory_at_rest():
+    torch.manual_seed(0)
+    cfg = _cfg("network.center_actor=true")
+    target = make_env(cfg, batch=1).base_env.target.clone()
+    env = make_env(cfg, batch=2, train=False, include_state=True, divergence_threshold=1e6, initial=FixedState(target))
+    actor, _ = make_actor_critic(cfg, env)
+    assert isinstance(actor, MemoryActor) and actor.in_keys == ["observation", "recurrent_state", "is_init"]
+    _shake(actor)
+    traj = env.rollout(40, actor)
+    assert traj["action"].abs().max() == 0 and traj["next", "recurrent_state"].abs().max() == 0
+    assert traj["next", "distance"].max() < 1e-6
+    # off the target the memory moves and acts
+    env.base_env.initial = FixedState(target + 0.1 * torch.randn(target.shape, dtype=target.dtype))
+    traj = env.rollout(5, actor)
+    assert traj["next", "recurrent_state"].abs().max() > 1e-3 and traj["action"].abs().max() > 1e-3
+    plain, _ = make_actor_critic(_cfg("network.center_actor=false"), env)
+    env.base_env.initial = FixedState(target)
+    assert env.rollout(40, _shake(plain))["next", "distance"].max() > 1e-3
+
+
+def test_the_memory_starts_from_zero_at_each_episode_start():
+    torch.manual_seed(1)
+    cfg = _cfg("env.horizon=4")
+    env = make_env(cfg, batch=3, train=False)
+    actor, _ = _shake(make_actor_critic(cfg, env)[0]), None
+    traj = env.rollout(10, actor, break_when_any_done=False)   # two resets inside the rollout
+    first = traj["is_init"][..., 0]
+    assert first[:, 0].all() and first[:, 4].all() and first.sum() == 3 * 3
+    # at an episode's first step the memory is the GRU's step from zero on that reading alone
+    gru = actor.gru.gru
+    x = traj["observation"][first] - actor.module[0].module.center
+    h = gru(x[:, None], torch.zeros(1, x.shape[0], gru.hidden_size))[1][0]
+    torch.testing.assert_close(traj["next", "recurrent_state"][first][:, 0], h)
+    assert (traj["recurrent_state"][first] == 0).all()
+    # inside an episode it is carried: the step's input memory is the previous step's output
+    inside = ~first[:, 1:]
+    torch.testing.assert_close(traj["recurrent_state"][:, 1:][inside], traj["next", "recurrent_state"][:, :-1][inside])
+
+
+def test_the_ddpg_loss_reads_the_stored_memory_now_and_at_the_next_step():
+    torch.manual_seed(2)
+    cfg = _cfg()
+    env = make_env(cfg, batch=4)
+    actor, critic = make_actor_critic(cfg, env)
+    loss, _ = make_loss(cfg, _shake(actor), critic, env)
+    keys = stored_keys(loss)
+    assert "recurrent_state" in keys and ("next", "recurrent_state") in keys and ("next", "is_init") in keys
+    data = env.rollout(6, actor, break_when_any_done=False).reshape(-1).select(*keys)
+    base = loss(data.clone())
+    moved = data.clone()
+    moved["recurrent_state"] += 1.0
+    out = loss(moved)
+    assert out["loss_actor"] != base["loss_actor"] and out["loss_value"] == base["loss_value"]
+    moved = data.clone()
+    moved["next", "recurrent_state"] += 1.0   # the target actor's next action reads the next memory
+    out = loss(moved)
+    assert out["loss_value"] != base["loss_value"] and out["loss_actor"] == base["loss_actor"]
+
+
+def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
+    from ks_torchrl.pipeline.checkpoint import save_policy_file
+    from ks_torchrl.pipeline.evaluate import evaluate_policy, load_policy
+    torch.manual_seed(3)
+    cfg = _cfg()
+    actor, critic = make_actor_critic(cfg, make_env(cfg, batch=1))
+    save_policy_file(tmp_path / "p.pt", cfg, _shake(actor), critic, "test", 0, 0)
+    cfg2, loaded, _ = load_policy(tmp_path / "p.pt")
+    assert isinstance(loaded, MemoryActor) and cfg2.network.memory == "gru"
+    a = evaluate_policy(cfg, actor.eval(), n=3, t_end=2.0)
+    b = evaluate_policy(cfg2, loaded, n=3, t_end=2.0)
+    assert a["final_distance"] == b["final_distance"] and a["mean_action_norm"] > 0
+
+
+@pytest.mark.parametrize("override, message", [
+    ("stages=[ddpg,apg]", "stages=\\['ddpg', 'apg'\\] is not supported"),
+    ("exploration.param_noise=true", "exploration.param_noise=true is not supported"),
+    ("buffer.reflect=0.5", "buffer.reflect=0.5 is not supported"),
+    ("network.memory=lstm", "network.memory='lstm' is not valid"),
+    ("network.memory_size=0", "network.memory_size=0 must be positive"),
+])
+def test_what_the_memory_actor_does_not_train_with_is_refused_in_one_line(override, message):
+    with pytest.raises(RecipeError, match=message):
+        _cfg(override)
