@@ -57,9 +57,13 @@ class APG:
         self.iterations = self.skipped = 0
 
     def rollout(self, starts: torch.Tensor, grad: bool = True) -> Trajectory:
-        """The closed loop of the policy from ``starts`` ``(B, N)`` over the horizon."""
+        """The closed loop of the policy from ``starts`` ``(B, N)`` over the horizon; a recurrent
+        policy (one with ``initial_memory``, e.g. :class:`~ks_torchrl.agents.networks.RecurrentPolicy`)
+        starts from its zero memory and is differentiated through it."""
+        memory = (self.policy.initial_memory(starts.shape[0], starts.device)
+                  if hasattr(self.policy, "initial_memory") else None)
         return closed_loop(self.plant, starts, self.steps, policy=self.policy, frames=self.frames,
-                           policy_input=self.policy_input, grad=grad)
+                           policy_input=self.policy_input, grad=grad, memory=memory)
 
     def loss(self, distance: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """:math:`J` of distances ``(B, K)`` after each step and the actions ``(B, K, n)`` that led there."""

@@ -171,9 +171,35 @@ class MemoryActor(TensorDictSequential):
     def gru(self) -> GRUModule:
         return self.module[1]
 
+    def step(self, o: torch.Tensor, memory: torch.Tensor):
+        """One step on plain tensors: the input ``o`` ``(B, n_obs)`` and the memory ``(B, 1, H)`` ->
+        ``(action, memory)``, the same function as the TensorDict call (for the closed loop of
+        :func:`~ks_torchrl.plant.closed_loop`, which backpropagates through it)."""
+        x = self.module[0].module(o)
+        out, h = self.gru.gru(x.unsqueeze(1), memory.transpose(0, 1).contiguous())
+        return self.module[2].module(out[:, 0], o), h.transpose(0, 1)
+
+    def initial_memory(self, batch: int, device=None) -> torch.Tensor:
+        return torch.zeros(batch, 1, self.memory_size, device=device)
+
     def make_tensordict_primer(self):
         """TorchRL's primer of the memory (``"recurrent_state"``), for an env that runs this actor."""
         return self.gru.make_tensordict_primer()
+
+
+class RecurrentPolicy(nn.Module):
+    """A :class:`MemoryActor` as a module on plain tensors, ``(input, memory) -> (action, memory)``:
+    what :func:`~ks_torchrl.plant.closed_loop` calls with ``memory=`` (its parameters are the actor's)."""
+
+    def __init__(self, actor: MemoryActor):
+        super().__init__()
+        self.actor = actor
+
+    def forward(self, o, memory):
+        return self.actor.step(o, memory)
+
+    def initial_memory(self, batch: int, device=None) -> torch.Tensor:
+        return self.actor.initial_memory(batch, device)
 
 
 def make_critic(n_in: int, n_act: int, hidden=(256, 128), activations=("swish", "swish"),

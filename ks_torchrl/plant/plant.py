@@ -122,17 +122,19 @@ class Trajectory:
 
     ``states`` ``(B, K+1, N)`` and ``observations`` ``(B, K+1, n_sensors)`` hold the start and
     every control step; ``distances`` ``(B, K+1)`` the RMS distance of each state (index 0: the
-    start); ``actions`` ``(B, K, n_actuators)`` the amplitudes applied at steps ``0..K-1``.
+    start); ``actions`` ``(B, K, n_actuators)`` the amplitudes applied at steps ``0..K-1``;
+    ``memory`` a recurrent policy's memory after the last step (``None`` for a policy without one).
     """
     states: torch.Tensor
     observations: torch.Tensor
     distances: torch.Tensor
     actions: torch.Tensor
+    memory: torch.Tensor | None = None
 
 
 def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable | None = None,
                 actions: torch.Tensor | None = None, frames: int = 1, policy_input: str = "observation",
-                grad: bool = False, history: torch.Tensor | None = None) -> Trajectory:
+                grad: bool = False, history: torch.Tensor | None = None, memory: torch.Tensor | None = None) -> Trajectory:
     r"""Step ``plant`` from ``state`` ``(B, N)`` for ``steps`` control steps, under a ``policy`` or
     under an action sequence ``actions`` ``(B, steps, n_actuators)``, with the autograd graph kept
     when ``grad`` (backpropagation through time through the solver).
@@ -144,6 +146,9 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
     state. A policy's amplitudes are clipped to the plant's bound as the env clips them.
     ``history`` ``(B, frames * n_sensors)`` (float32) continues a loop that ran before (a window of
     a longer trajectory, as SHAC's); :func:`frame_histories` gives every step's history.
+    ``memory``: the policy is recurrent, ``policy(input, memory) -> (amplitudes, memory)``, run from
+    this memory (zeros at an episode's start); the trajectory's ``memory`` is the last one, and the
+    gradient flows through the memory as through the solver.
 
     Examples:
         Four control steps of 3 plants with the actuators off, then the gradient of the final
@@ -194,7 +199,11 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
             history = list(history.float().reshape(state.shape[0], frames, plant.n_sensors).unbind(1))
         for k in range(steps):
             x = v.float() if policy_input == "state" else torch.cat(history[-frames:], dim=-1)
-            a = policy(x).clamp(-plant.action_bound, plant.action_bound)
+            if memory is None:
+                a = policy(x)
+            else:
+                a, memory = policy(x, memory)
+            a = a.clamp(-plant.action_bound, plant.action_bound)
             v = plant.step(v, a)
             reading = plant.observe(v)
             states.append(v)
@@ -203,7 +212,7 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
             history.append(reading.float())
         states = torch.stack(states, 1)
         return Trajectory(states=states, observations=torch.stack(readings, 1),
-                          distances=plant.distance(states)[..., 0], actions=torch.stack(applied, 1))
+                          distances=plant.distance(states)[..., 0], actions=torch.stack(applied, 1), memory=memory)
 
 
 def frame_histories(observations: torch.Tensor, frames: int, history: torch.Tensor | None = None) -> torch.Tensor:

@@ -67,7 +67,7 @@ def test_the_memory_starts_from_zero_at_each_episode_start():
 def test_the_ddpg_loss_reads_the_stored_memory_now_and_at_the_next_step():
     torch.manual_seed(2)
     cfg = _cfg()
-    env = make_env(cfg, batch=4)
+    env = make_env(cfg, batch=4, train=False)
     actor, critic = make_actor_critic(cfg, env)
     loss, _ = make_loss(cfg, _shake(actor), critic, env)
     keys = stored_keys(loss)
@@ -99,7 +99,7 @@ def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
 
 
 @pytest.mark.parametrize("override, message", [
-    ("stages=[ddpg,apg]", "stages=\\['ddpg', 'apg'\\] is not supported"),
+    ("stages=[ddpg,shac]", "is not supported with it"),
     ("exploration.param_noise=true", "exploration.param_noise=true is not supported"),
     ("buffer.reflect=0.5", "buffer.reflect=0.5 is not supported"),
     ("network.memory=lstm", "network.memory='lstm' is not valid"),
@@ -108,3 +108,26 @@ def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
 def test_what_the_memory_actor_does_not_train_with_is_refused_in_one_line(override, message):
     with pytest.raises(RecipeError, match=message):
         _cfg(override)
+
+
+def test_the_plain_tensor_step_is_the_tensordict_call_and_the_closed_loop_backpropagates_through_the_memory():
+    from ks_torchrl.agents.apg import APG
+    from ks_torchrl.agents.networks import RecurrentPolicy
+    torch.manual_seed(4)
+    cfg = _cfg()
+    env = make_env(cfg, batch=3, train=False)
+    actor = _shake(make_actor_critic(cfg, env)[0])
+    traj = env.rollout(5, actor, break_when_any_done=False)
+    memory = actor.initial_memory(3)
+    for k in range(5):   # the closed loop's call gives the env's actions and memories
+        a, memory = actor.step(traj["observation"][:, k], memory)
+        torch.testing.assert_close(a, traj["action"][:, k])
+        torch.testing.assert_close(memory, traj["next", "recurrent_state"][:, k])
+    plant = env.base_env.plant
+    apg = APG(plant, RecurrentPolicy(actor), horizon=1.0, lr=1e-3)
+    starts = plant.target.expand(2, -1) + 0.3 * torch.randn(2, plant.grid_size, dtype=plant.dtype)
+    out = apg.rollout(starts)
+    assert out.memory.shape == (2, 1, 16) and out.memory.abs().max() > 0
+    out.distances[:, -1].sum().backward()
+    recurrent = actor.gru.gru.weight_hh_l0.grad   # reached only through the memory carried between steps
+    assert recurrent is not None and recurrent.abs().max() > 0

@@ -15,6 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ...agents.apg import APG
 from ...agents.ddpg import make_actor_critic
+from ...agents.networks import MemoryActor, RecurrentPolicy
 from ...envs.make import make_env
 from ..checkpoint import POLICY_FORMAT, TRAINING_FORMAT, VERSION, load_checked
 from ..shipped import policy_file
@@ -59,9 +60,13 @@ class APGStage(StageBase):
 
     def make_algorithm(self):
         cfg, a = self.cfg, self.cfg.apg
-        return APG(self.env.base_env.plant, self.actor.module, horizon=a.horizon, frames=cfg.env.frame_stack,
+        return APG(self.env.base_env.plant, self.policy_module(), horizon=a.horizon, frames=cfg.env.frame_stack,
                    objective=a.objective, action_cost=cfg.env.action_cost, success_distance=cfg.eval.success_distance,
                    tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip, policy_input=cfg.network.actor_key)
+
+    def policy_module(self):
+        """The actor as the closed loop calls it: its network, or a memory actor's step on plain tensors."""
+        return RecurrentPolicy(self.actor) if isinstance(self.actor, MemoryActor) else self.actor.module
 
     def counters(self) -> tuple[int, int]:
         return 0, self.algo.iterations
