@@ -11,7 +11,7 @@ import torch
 from omegaconf import DictConfig
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from ..envs.make import make_env
@@ -130,11 +130,23 @@ class ResidentTensorStorage(LazyTensorStorage):
         self._storage.apply_(lambda t: t.zero_())
 
 
+#: The collector's id of the episode a row belongs to: what sequence replay slices by.
+TRAJECTORY_KEY = ("collector", "traj_ids")
+
+
 def make_buffer(cfg: DictConfig):
+    """The replay buffer: TorchRL's prioritized or uniform one over single steps; with
+    ``buffer.slice_len`` (a memory actor) its ``SliceSampler`` over sequences of that many steps of
+    one episode (``optim.batch_size`` rows: ``batch_size / slice_len`` sequences). A batch of the
+    collector is stored plant by plant, so a plant's steps of one batch are contiguous and a
+    sequence never spans two plants or two episodes."""
     buf = cfg.buffer
     storage = ResidentTensorStorage(buffer_capacity(cfg), device=cfg.env.device)
     # buffer.reflect: a share of every sample mirrored by the plant's symmetry (drawn from its own generator)
     transform = ReflectionAugmentation(p=buf.reflect, seed=cfg.seed + 4321) if buf.reflect > 0 else None
+    if buf.slice_len:   # sequences of one plant's episode: the collector's trajectory ids tell them apart
+        sampler = SliceSampler(slice_len=buf.slice_len, traj_key=TRAJECTORY_KEY, strict_length=True)
+        return TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=cfg.optim.batch_size)
     if buf.prioritized:
         return TensorDictPrioritizedReplayBuffer(alpha=buf.alpha, beta=buf.beta, storage=storage, transform=transform,
                                                  batch_size=cfg.optim.batch_size, priority_key="td_error")

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import torch
 from omegaconf import DictConfig
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.envs.transforms import BurnInTransform
+from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
 
@@ -32,6 +34,34 @@ class ForeachSoftUpdate(SoftUpdate):
         sources, targets = self._pairs()
         with torch.no_grad():
             torch._foreach_lerp_(targets, sources, 1 - self.eps)
+
+
+class MemoryBurnIn(BurnInTransform):
+    """TorchRL's :class:`~torchrl.envs.transforms.BurnInTransform` over a
+    :class:`~ks_torchrl.agents.networks.MemoryActor`'s memory, for sequences ``(B, T)`` of the replay
+    buffer: the first ``burn_in`` steps run the memory with today's weights (no gradient) from the
+    memory stored at collection, and are dropped; the first kept step starts from that memory.
+
+    TorchRL's transform refreshes the memory the step reads (``"recurrent_state"``) and leaves
+    the stored one after it (``("next", "recurrent_state")``), from which the loss's next-step
+    actor starts its sequence: the two would disagree. This also recomputes that one, by one more
+    step of the memory, so that the next-step actions follow from the same refreshed memory.
+    """
+
+    def __init__(self, actor, burn_in: int):
+        memory = TensorDictSequential(actor.module[0], actor.module[1])
+        super().__init__([memory], burn_in, out_keys=["recurrent_state"])
+        self.memory = memory
+
+    def forward(self, tensordict):
+        if self.burn_in == 0:
+            return tensordict
+        with set_recurrent_mode(True):
+            out = super().forward(tensordict)
+            with torch.no_grad():
+                first = self.memory(out[..., :1].exclude("next").clone())
+        out.get("next").get("recurrent_state")[:, 0] = first.get(("next", "recurrent_state"))[:, 0]
+        return out
 
 
 def stored_keys(loss, n_steps: int = 1) -> list:
@@ -90,4 +120,4 @@ def make_loss(cfg: DictConfig, actor, critic, env):
     return loss, ForeachSoftUpdate(loss, tau=spec.tau)
 
 
-__all__ = ["AsymmetricTD3Loss", "ForeachSoftUpdate", "make_loss", "stored_keys"]
+__all__ = ["AsymmetricTD3Loss", "ForeachSoftUpdate", "MemoryBurnIn", "make_loss", "stored_keys"]

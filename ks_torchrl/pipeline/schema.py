@@ -323,10 +323,29 @@ class BufferConfig:
     alpha: float = 0.6
     beta: float = 0.4
     reflect: float = 0.0                # share of each sample mirrored by v(x) -> -v(-x) (ReflectionAugmentation)
+    slice_len: int = 0                  # >0 (network.memory): sequences of this many steps (TorchRL's SliceSampler)
+    burn_in: int = 0                    # of each sequence, the first steps that only refresh the memory (no loss)
 
     @staticmethod
     def check(buffer, cfg) -> None:
         positive("buffer", buffer, ("size",))
+        non_negative("buffer", buffer, ("slice_len", "burn_in"))
+        if buffer.slice_len:
+            chunk = cfg.collector.frames_per_batch // cfg.env.num_envs
+            for what, bad in ((f"network.memory={cfg.network.memory}", cfg.network.memory == "none"),
+                              ("buffer.prioritized=true", buffer.prioritized),
+                              (f"loss.n_steps={cfg.loss.n_steps}", cfg.loss.n_steps > 1),
+                              (f"optim.batch_size={cfg.optim.batch_size} (not a multiple of it)",
+                               cfg.optim.batch_size % buffer.slice_len),
+                              (f"{chunk} steps a plant per batch (collector.frames_per_batch / env.num_envs)",
+                               buffer.slice_len > chunk)):
+                if bad:
+                    raise RecipeError(f"buffer.slice_len={buffer.slice_len} (sequence replay of a memory actor) does "
+                                      f"not go with {what}")
+            if buffer.burn_in >= buffer.slice_len:
+                raise RecipeError(f"buffer.burn_in={buffer.burn_in} must be below buffer.slice_len={buffer.slice_len}")
+        elif buffer.burn_in:
+            raise RecipeError(f"buffer.burn_in={buffer.burn_in} needs buffer.slice_len > 0")
         unit_interval("buffer", buffer, ("reflect",))
         if buffer.reflect > 0 and cfg.env.system != "ks":
             raise RecipeError(f"buffer.reflect={buffer.reflect} needs env.system=ks (the reflection of the "

@@ -131,3 +131,103 @@ def test_the_plain_tensor_step_is_the_tensordict_call_and_the_closed_loop_backpr
     out.distances[:, -1].sum().backward()
     recurrent = actor.gru.gru.weight_hh_l0.grad   # reached only through the memory carried between steps
     assert recurrent is not None and recurrent.abs().max() > 0
+
+
+SEQ = ["buffer.prioritized=false", "buffer.slice_len=6", "optim.batch_size=24", "loss.n_steps=1", "env.num_envs=4",
+       "collector.frames_per_batch=40", "env.horizon=15"]
+
+
+def _sequences(burn_in=0):
+    """Slices of a memory actor's collected episodes, as the ddpg stage samples them, and the parts."""
+    from ks_torchrl.agents.ddpg import TRAJECTORY_KEY, make_buffer, make_collector
+    from ks_torchrl.agents.losses import MemoryBurnIn
+    torch.manual_seed(5)
+    cfg = _cfg(*SEQ, f"buffer.burn_in={burn_in}")
+    env = make_env(cfg, batch=4, train=False)
+    actor, critic = make_actor_critic(cfg, env)
+    loss, _ = make_loss(cfg, _shake(actor), critic, env)
+    with torch.no_grad():
+        for p in loss.target_actor_network_params.values(True, True):   # a target actor unlike the online one
+            p.add_(0.1 * torch.randn_like(p))
+    buffer = make_buffer(cfg)
+    keys = [*stored_keys(loss), TRAJECTORY_KEY]
+    for batch in make_collector(cfg, env, actor, total_frames=160):   # 4 batches of 10 steps a plant
+        buffer.extend(batch.reshape(-1).select(*keys))   # as the ddpg stage stores it
+    sample = buffer.sample().reshape(-1, 6)
+    return cfg, actor, critic, loss, sample, MemoryBurnIn(actor, burn_in)
+
+
+def _by_hand(loss, actor, s, gamma):
+    """DDPG's two losses on sequences ``s`` (B, T), written out step by step."""
+    def run(params, obs, memory):   # from the memory stored at the sequence's start
+        with params.to_module(actor):
+            actions = []
+            for t in range(obs.shape[1]):
+                a, memory = actor.step(obs[:, t], memory)
+                actions.append(a)
+        return torch.stack(actions, 1)
+
+    def q(params, obs, state, action):
+        with params.to_module(loss.value_network):
+            return loss.value_network.module(obs, state, action)[..., 0]
+    a = run(loss.actor_network_params, s["observation"], s["recurrent_state"][:, 0])
+    actor_loss = -q(loss.value_network_params.detach(), s["observation"], s["state"], a).mean()
+    n = s["next"]
+    with torch.no_grad():
+        a_next = run(loss.target_actor_network_params, n["observation"], n["recurrent_state"][:, 0])
+        target = (n["reward"][..., 0] + gamma * (~n["terminated"][..., 0]).float()
+                  * q(loss.target_value_network_params, n["observation"], n["state"], a_next))
+    value_loss = (q(loss.value_network_params, s["observation"], s["state"], s["action"]) - target).pow(2).mean()
+    return actor_loss, value_loss
+
+
+def test_the_loss_of_a_sequence_equals_the_loss_written_out_step_by_step():
+    from torchrl.modules import set_recurrent_mode
+    cfg, actor, _, loss, s, _ = _sequences()
+    assert s.shape == (4, 6)
+    traj = s["collector", "traj_ids"]
+    assert (traj == traj[:, :1]).all()   # one episode of one plant per sequence
+    torch.testing.assert_close(s["observation"][:, 1:], s["next", "observation"][:, :-1])   # consecutive steps
+    assert s["is_init"][:, 0].all()   # SliceSampler marks each start: recurrent mode reads the stored memory there
+    with set_recurrent_mode(True):
+        out = loss(s.clone())
+    actor_loss, value_loss = _by_hand(loss, actor, s, cfg.loss.gamma)
+    torch.testing.assert_close(out["loss_actor"], actor_loss)
+    torch.testing.assert_close(out["loss_value"], value_loss)
+    for key in ("recurrent_state", ("next", "recurrent_state")):   # both memories reach the loss, each its own part
+        moved = s.clone()
+        moved[key][:, 0] += 1.0
+        with set_recurrent_mode(True):
+            changed = loss(moved)
+        assert (changed["loss_actor"] != out["loss_actor"]) == (key == "recurrent_state")
+        assert (changed["loss_value"] != out["loss_value"]) == (key != "recurrent_state")
+
+
+def test_no_memory_crosses_an_episode_start_in_what_the_collector_stores():
+    """A sequence that starts an episode starts from zero: the env's primer zeroes the stored memory
+    at a reset inside a collector's batch, and zero is what the actor read there."""
+    from ks_torchrl.agents.ddpg import make_collector
+    torch.manual_seed(6)
+    cfg = _cfg(*SEQ)
+    env = make_env(cfg, batch=4, train=False)
+    actor = _shake(make_actor_critic(cfg, env)[0])
+    data = torch.cat([b.clone() for b in make_collector(cfg, env, actor, total_frames=80)], 1)   # (plants, 20)
+    init = data["is_init"][..., 0]
+    assert init[:, 15].all() and init.sum() == 2 * 4   # the reset after 15 steps
+    assert (data["recurrent_state"][init] == 0).all() and data["recurrent_state"][:, 14].abs().max() > 0
+    with torch.no_grad():
+        memory = actor.step(data["observation"][:, 15], torch.zeros(4, 1, 16))[1]
+    torch.testing.assert_close(data["next", "recurrent_state"][:, 15], memory)
+
+
+def test_the_burn_in_refreshes_both_memories_of_the_first_kept_step():
+    cfg, actor, _, loss, s, burn = _sequences(burn_in=2)
+    out = burn(s.clone())
+    assert out.shape == (4, 4)
+    with torch.no_grad():
+        memory = s["recurrent_state"][:, 0]
+        for t in range(2):
+            memory = actor.step(s["observation"][:, t], memory)[1]
+        torch.testing.assert_close(out["recurrent_state"][:, 0], memory)
+        torch.testing.assert_close(out["next", "recurrent_state"][:, 0], actor.step(out["observation"][:, 0], memory)[1])
+    torch.testing.assert_close(out["observation"], s["observation"][:, 2:])

@@ -18,10 +18,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import CudaGraphModule
+from torchrl.modules import set_recurrent_mode
 
-from ...agents.ddpg import (buffer_capacity, exploration_parts, make_actor_critic, make_buffer, make_collector,
-                            make_exploration, make_optimizer)
-from ...agents.losses import make_loss, stored_keys
+from ...agents.ddpg import (TRAJECTORY_KEY, buffer_capacity, exploration_parts, make_actor_critic, make_buffer,
+                            make_collector, make_exploration, make_optimizer)
+from ...agents.losses import MemoryBurnIn, make_loss, stored_keys
 from ...agents.nstep import NStepReturns
 from ...envs.make import make_env
 from ..checkpoint import restore_training_state, training_state
@@ -53,12 +54,14 @@ def make_update(cfg: DictConfig, loss, optimizer):
     TorchRL's sota-implementations do; without CUDA it passes through.
     """
     loss_forward = torch.compile(loss) if cfg.compile else loss
+    sequences = cfg.buffer.slice_len > 0   # a memory actor over (sequences, steps): TorchRL's recurrent mode
     actor_params = list(loss.actor_network_params.flatten_keys().values(True, True))
     params = [p for group in optimizer.param_groups for p in group["params"]]
     critic_key = "loss_qvalue" if cfg.loss.algorithm == "td3" else "loss_value"
 
     def update(sample, actor_on: bool):
-        out = loss_forward(sample)
+        with set_recurrent_mode(sequences):
+            out = loss_forward(sample)
         critic_loss, actor_loss = out[critic_key], out["loss_actor"]
         optimizer.zero_grad(set_to_none=True)
         (critic_loss + (actor_loss if actor_on else 0.0 * actor_loss)).backward()
@@ -118,6 +121,9 @@ class DDPGStage(StageBase):
         self.update_fn = make_update(cfg, self.loss, self.optimizer)
         self.n_step = NStepReturns(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else None
         self.stored_keys = stored_keys(self.loss, cfg.loss.n_steps)   # what a buffer row holds: what the loss reads
+        if cfg.buffer.slice_len:   # sequence replay: the episode of each row, and the memory's burn-in
+            self.stored_keys.append(TRAJECTORY_KEY)
+            self.burn_in = MemoryBurnIn(self.actor, cfg.buffer.burn_in)
         self.logger = self.run.make_logger()
         self.frames = self.updates = self.batches = 0
         self.memory = []   # (frames, resident MB) at the start and at each checkpoint
@@ -183,6 +189,8 @@ class DDPGStage(StageBase):
         with self._compiled_stance():
             for _ in range(cfg.optim.updates_per_batch):
                 sample = self.buffer.sample()
+                if cfg.buffer.slice_len:   # (sequences, steps), the burn-in steps dropped
+                    sample = self.burn_in(sample.reshape(-1, cfg.buffer.slice_len))
                 losses.append(self.update_fn(sample, self.updates % every == 0))
                 if cfg.buffer.prioritized:
                     self.buffer.update_tensordict_priority(sample)
