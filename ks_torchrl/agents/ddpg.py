@@ -52,8 +52,12 @@ def make_exploration(cfg: DictConfig, actor, env):
     noise = cfg.exploration
     modules = []
     if noise.param_noise:
+        memory = isinstance(actor, MemoryActor)   # a memory actor: the memory as it is, its head perturbed
+        if memory:
+            modules.append(actor.features())
+        net, key = (actor.head, actor.features_key) if memory else (actor.module, cfg.network.actor_key)
         modules.append(ParameterNoiseActor(
-            actor.module, env.batch_size, in_key=cfg.network.actor_key, init_std=noise.param_init_std,
+            net, env.batch_size, in_key=key, init_std=noise.param_init_std,
             target_std=noise.param_target_std, target_std_end=noise.param_target_std_end, anneal_steps=noise.param_anneal_batches,
             adapt_factor=noise.param_adapt_factor, resample_every=noise.param_resample_every, seed=cfg.seed))
     else:

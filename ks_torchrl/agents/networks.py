@@ -109,15 +109,11 @@ class Offset(nn.Module):
         return o - self.center.to(o.dtype)
 
 
-class MemoryHead(nn.Module):
-    """The action from the memory ``m`` and the latest input ``o``: ``net(cat(m, o))``."""
+class Concat(nn.Module):
+    """``cat(inputs, -1)``."""
 
-    def __init__(self, net: nn.Module):
-        super().__init__()
-        self.net = net
-
-    def forward(self, memory, o):
-        return self.net(torch.cat([memory, o], dim=-1))
+    def forward(self, *inputs):
+        return torch.cat(inputs, dim=-1)
 
 
 class MemoryActor(TensorDictSequential):
@@ -134,7 +130,8 @@ class MemoryActor(TensorDictSequential):
     plain :math:`b\tanh(f(h, o))`.
 
     The memory is ``"recurrent_state"`` ``(1, memory_size)``, written as
-    ``("next", "recurrent_state")``; :meth:`make_tensordict_primer` is the env's transform that
+    ``("next", "recurrent_state")``; the head reads ``"features"`` (the memory and the input side by
+    side), which is where parameter noise perturbs it (:attr:`head`, :attr:`features_key`); :meth:`make_tensordict_primer` is the env's transform that
     declares it (:func:`~ks_torchrl.envs.make.make_env` appends the same one from the recipe).
     ``set_recurrent_mode(True)`` (TorchRL's) runs it over whole sequences ``(B, T, ...)``.
 
@@ -163,9 +160,21 @@ class MemoryActor(TensorDictSequential):
         else:
             offset, head = nn.Identity(), body.append(ScaledTanh(bound))
         super().__init__(TensorDictModule(offset, in_keys=[in_key], out_keys=["memory_input"]), gru,
-                         TensorDictModule(MemoryHead(head), in_keys=["memory", in_key], out_keys=["action"]),
+                         TensorDictModule(Concat(), in_keys=["memory", in_key], out_keys=[self.features_key]),
+                         TensorDictModule(head, in_keys=[self.features_key], out_keys=["action"]),
                          selected_out_keys=["action", ("next", "recurrent_state")])
         self.memory_size = int(memory_size)
+
+    features_key = "features"
+
+    @property
+    def head(self) -> nn.Module:
+        """The network from the features to the action."""
+        return self.module[3].module
+
+    def features(self) -> TensorDictSequential:
+        """The part before the head: the memory's step and the features (written beside the action)."""
+        return TensorDictSequential(*self.module[:3])
 
     @property
     def gru(self) -> GRUModule:
@@ -177,7 +186,7 @@ class MemoryActor(TensorDictSequential):
         :func:`~ks_torchrl.plant.closed_loop`, which backpropagates through it)."""
         x = self.module[0].module(o)
         out, h = self.gru.gru(x.unsqueeze(1), memory.transpose(0, 1).contiguous())
-        return self.module[2].module(out[:, 0], o), h.transpose(0, 1)
+        return self.head(torch.cat([out[:, 0], o], dim=-1)), h.transpose(0, 1)
 
     def initial_memory(self, batch: int, device=None) -> torch.Tensor:
         return torch.zeros(batch, 1, self.memory_size, device=device)

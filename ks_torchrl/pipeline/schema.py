@@ -151,12 +151,11 @@ class NetworkConfig:
         positive("network", network, ("memory_size",))
         if network.memory != "none":
             refused_with = [(f"stages={list(cfg.stages)}", [s for s in cfg.stages if s not in ("ddpg", "apg")]),
-                              ("exploration.param_noise=true", cfg.exploration.param_noise),
                               (f"buffer.reflect={cfg.buffer.reflect}", cfg.buffer.reflect > 0)]
             for what, refused in refused_with:
                 if refused:
-                    raise RecipeError(f"network.memory={network.memory} trains in the ddpg and apg stages, with OU noise "
-                                      f"and no reflection so far; {what} is not supported with it")
+                    raise RecipeError(f"network.memory={network.memory} trains in the ddpg and apg stages, without "
+                                      f"reflection so far; {what} is not supported with it")
         for key in network.critic_keys:
             choice("network.critic_keys", key, ("observation", "state", "fourier"))
 

@@ -6,11 +6,10 @@ import torch
 from ks_torchrl.agents.ddpg import make_actor_critic
 from ks_torchrl.agents.losses import make_loss, stored_keys
 from ks_torchrl.agents.networks import MemoryActor
-from ks_torchrl.envs import FixedState, make_env
+from ks_torchrl.envs import FixedState, StateList, make_env
 from ks_torchrl.pipeline.config import RecipeError, load_config
 
-MEMORY = ["network.memory=gru", "network.memory_size=16", "env.frame_stack=1", "exploration.param_noise=false",
-          "logger.backend=none"]
+MEMORY = ["network.memory=gru", "network.memory_size=16", "env.frame_stack=1", "logger.backend=none"]
 
 
 def _cfg(*extra):
@@ -25,6 +24,7 @@ def _shake(actor):
     return actor
 
 
+@torch.no_grad()   # the env's steps without the gradient path's compilation
 def test_the_target_stays_an_exact_equilibrium_with_the_memory_at_rest():
     torch.manual_seed(0)
     cfg = _cfg("network.center_actor=true")
@@ -45,10 +45,13 @@ def test_the_target_stays_an_exact_equilibrium_with_the_memory_at_rest():
     assert env.rollout(40, _shake(plain))["next", "distance"].max() > 1e-3
 
 
+@torch.no_grad()   # the env's steps without the gradient path's compilation
 def test_the_memory_starts_from_zero_at_each_episode_start():
     torch.manual_seed(1)
     cfg = _cfg("env.horizon=4")
-    env = make_env(cfg, batch=3, train=False)
+    target = make_env(cfg, batch=1).base_env.target.clone()
+    starts = target + 0.2 * torch.randn(5, target.shape[-1], dtype=target.dtype)
+    env = make_env(cfg, batch=3, train=False, initial=StateList(starts))
     actor, _ = _shake(make_actor_critic(cfg, env)[0]), None
     traj = env.rollout(10, actor, break_when_any_done=False)   # two resets inside the rollout
     first = traj["is_init"][..., 0]
@@ -64,6 +67,7 @@ def test_the_memory_starts_from_zero_at_each_episode_start():
     torch.testing.assert_close(traj["recurrent_state"][:, 1:][inside], traj["next", "recurrent_state"][:, :-1][inside])
 
 
+@torch.no_grad()   # the env's steps without the gradient path's compilation
 def test_the_ddpg_loss_reads_the_stored_memory_now_and_at_the_next_step():
     torch.manual_seed(2)
     cfg = _cfg()
@@ -84,6 +88,7 @@ def test_the_ddpg_loss_reads_the_stored_memory_now_and_at_the_next_step():
     assert out["loss_value"] != base["loss_value"] and out["loss_actor"] == base["loss_actor"]
 
 
+@torch.no_grad()   # the env's steps without the gradient path's compilation
 def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
     from ks_torchrl.pipeline.checkpoint import save_policy_file
     from ks_torchrl.pipeline.evaluate import evaluate_policy, load_policy
@@ -100,7 +105,6 @@ def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
 
 @pytest.mark.parametrize("override, message", [
     ("stages=[ddpg,shac]", "is not supported with it"),
-    ("exploration.param_noise=true", "exploration.param_noise=true is not supported"),
     ("buffer.reflect=0.5", "buffer.reflect=0.5 is not supported"),
     ("network.memory=lstm", "network.memory='lstm' is not valid"),
     ("network.memory_size=0", "network.memory_size=0 must be positive"),
@@ -231,3 +235,21 @@ def test_the_burn_in_refreshes_both_memories_of_the_first_kept_step():
         torch.testing.assert_close(out["recurrent_state"][:, 0], memory)
         torch.testing.assert_close(out["next", "recurrent_state"][:, 0], actor.step(out["observation"][:, 0], memory)[1])
     torch.testing.assert_close(out["observation"], s["observation"][:, 2:])
+
+
+@torch.no_grad()   # the env's steps without the gradient path's compilation
+def test_parameter_noise_perturbs_the_head_and_leaves_the_memory_as_the_actor_keeps_it():
+    from ks_torchrl.agents.ddpg import exploration_parts, make_exploration
+    torch.manual_seed(7)
+    cfg = _cfg("exploration.param_noise=true", "exploration.ou_sigma=0", "exploration.param_init_std=0.5")
+    env = make_env(cfg, batch=3, train=False)
+    actor = _shake(make_actor_critic(cfg, env)[0])
+    explorer = make_exploration(cfg, actor, env)
+    noise, _ = exploration_parts(explorer)
+    assert noise.in_key == "features" and noise.actor_net is actor.head
+    traj = env.rollout(6, explorer)
+    with torch.no_grad():
+        clean = actor(traj.select("observation", "recurrent_state", "is_init").clone())
+    torch.testing.assert_close(clean["next", "recurrent_state"], traj["next", "recurrent_state"])
+    assert (clean["action"] - traj["action"]).abs().max() > 1e-3
+    assert noise.adapt(traj["features"].transpose(0, 1)) > 0

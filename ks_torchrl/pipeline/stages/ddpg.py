@@ -216,7 +216,7 @@ class DDPGStage(StageBase):
         """The parameter noise's adaptation to the batch's perturbation (none without parameter noise)."""
         if self.param_noise is None:
             return {}
-        key = self.cfg.network.actor_key
+        key = self.param_noise.in_key   # the actor's input, or a memory actor's features
         distance = self.param_noise.adapt(batch[key].reshape(-1, self.param_noise.n_plants, batch[key].shape[-1]))
         return {"param_noise_distance": distance, "param_noise_sigma": float(self.param_noise.sigma)}
 
