@@ -208,7 +208,8 @@ class DDPGStage(StageBase):
         compiled entries that exist. Eager runs, and the first updates of a compiled run, keep
         the default stance.
         """
-        if not self.cfg.compile or self.updates < 2 * self.cfg.optim.updates_per_batch:
+        if (not self.cfg.compile or self.updates < 2 * self.cfg.optim.updates_per_batch
+                or self.cfg.network.memory != "none"):   # a recurrent actor's loss recompiles on some samples
             return contextlib.nullcontext()
         return torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
 
