@@ -52,3 +52,16 @@ def test_the_command_reports_each_window_and_refuses_bad_input(tmp_path):
     assert bad.returncode != 0 and "mhe_n=9 must be in [0, n=8]" in bad.stderr
     with pytest.raises(ValueError, match="frames="):
         readout("E2", frames=(0,))
+
+
+def test_a_memory_policy_is_read_from_its_memory_too(tmp_path):
+    from ks_torchrl.agents.ddpg import make_actor_critic
+    from ks_torchrl.envs import make_env
+    from ks_torchrl.pipeline.checkpoint import save_policy_file
+    from ks_torchrl.pipeline.config import load_config
+    torch.manual_seed(0)
+    cfg = load_config("E2", ["network.memory=gru", "network.memory_size=8", "env.frame_stack=1", "logger.backend=none"])
+    actor, critic = make_actor_critic(cfg, make_env(cfg, batch=1))
+    save_policy_file(tmp_path / "memory.pt", cfg, actor, critic, "test", 0, 0)
+    out = readout(str(tmp_path / "memory.pt"), frames=(1,), fit_n=8, n=4, t_end=3.0, mhe_n=0, times=(2.5,), log=lambda *a: None)
+    assert out["memory"]["size"] == 8 and 0 < out["memory"]["t2.5"]["median"] < float("inf")

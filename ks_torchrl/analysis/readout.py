@@ -1,5 +1,5 @@
 r"""What a controller's input knows of the state: a linear readout from the sensor window (or a
-memory) to the full state, beside the moving-horizon estimator on the same closed loops.
+memory actor's memory, :class:`~ks_torchrl.agents.networks.MemoryActor`) to the full state, beside the moving-horizon estimator on the same closed loops.
 
 Along a policy's closed loops from ``fit_n`` validation-bank starts, the readout
 
@@ -81,10 +81,14 @@ def rms(estimate: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
 def closed_loops(cfg, actor, n: int, t_end: float, bank_seed: int) -> dict:
     """The policy's closed loops: ``readings`` ``(n, steps, s)``, the ``state`` before each action
     ``(n, steps, N)``, the ``action`` ``(n, steps, m)`` and the control step ``dt``."""
-    res = run_policy(cfg, actor, n, t_end, bank_seed=bank_seed)
+    memory = cfg.network.memory != "none"
+    res = run_policy(cfg, actor, n, t_end, bank_seed=bank_seed, keep=[("next", "recurrent_state")] if memory else [])
     s = res["observation"].shape[-1] // max(1, cfg.env.frame_stack)
-    return {"readings": res["observation"][..., -s:].double(), "state": res["state"][:, :-1].double(),
-            "action": res["action"].double(), "dt": float(res["time"][1])}
+    out = {"readings": res["observation"][..., -s:].double(), "state": res["state"][:, :-1].double(),
+           "action": res["action"].double(), "dt": float(res["time"][1])}
+    if memory:   # the memory the action at each step reads (after that step's reading)
+        out["memory"] = res[("next", "recurrent_state")].flatten(-2).double()
+    return out
 
 
 def mhe_errors(plant, loops: dict, window: float, iters: int, lr: float, candidates=None) -> torch.Tensor:
@@ -124,6 +128,12 @@ def readout(policy: str = "E1", frames=(8, 16, 32), fit_n: int = 256, n: int = 1
         err = rms(apply_readout(weights, windows(ev["readings"], int(k))), ev["state"])
         out["window"][str(int(k))] = {"time_units": int(k) * dt, **error_at(err, dt, times)}
         log(f"{cfg.env.target}: {int(k)} readings ({int(k) * dt:g} time units): "
+            + ", ".join(f"t={t[1:]} {v['median']:.3f}" for t, v in error_at(err, dt, times).items()))
+    if "memory" in ev:   # a memory actor: the readout from its memory
+        weights = fit_readout(fit["memory"], fit["state"], ridge)
+        err = rms(apply_readout(weights, ev["memory"]), ev["state"])
+        out["memory"] = {"size": int(ev["memory"].shape[-1]), **error_at(err, dt, times)}
+        log(f"{cfg.env.target}: the policy's memory ({out['memory']['size']} values): "
             + ", ".join(f"t={t[1:]} {v['median']:.3f}" for t, v in error_at(err, dt, times).items()))
     if mhe_n:
         from ..envs.make import make_env

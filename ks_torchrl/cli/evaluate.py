@@ -157,6 +157,7 @@ class Readout(Command):
         except (CheckpointError, ValueError) as err:
             return call.fail(err)
         rows = [(f"{k} readings", v) for k, v in result["window"].items()]
+        rows += [(f"memory ({result['memory']['size']})", result["memory"])] if "memory" in result else []
         rows += [("estimator", result["mhe"])] if "mhe" in result else []
         times = [key for key in rows[0][1] if key[0] == "t" and key[1:2].isdigit()]
         text = "\n".join([f"{result['target']} ({result['policy']}): median RMS state error at "
