@@ -57,7 +57,7 @@ def format_train(rows: list[dict]) -> str:
     return table(rows, [("recipe", "recipe", ""), ("compile", "compile", ""), ("updates/s", "updates_per_s", ".1f"),
                         ("plain updates/s", "plain_updates_per_s", ".1f"),
                         ("torchrl/plain time", "torchrl_over_plain_time", ".2f"),
-                        ("collect frames/s", "collect_frames_per_s", ".0f")])
+                        ("sample ms", "sample_ms", ".2f"), ("collect frames/s", "collect_frames_per_s", ".0f")])
 
 
 def format_stages(rows: list[dict]) -> str:

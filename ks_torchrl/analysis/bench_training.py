@@ -173,15 +173,21 @@ def plain_ddpg_updates_per_s(cfg=None, buffer_size: int = 20000) -> float:
     return _best_rate(update, 1, min_time=1.5)
 
 
-def train_throughput(recipes=("E2", "paper"), compile_modes=(False, True)) -> list[dict]:
+def train_throughput(recipes=("E2", "paper", "E1_memory"), compile_modes=(False, True)) -> list[dict]:
     """Gradient updates/s of the trainer's update (prioritized sample, DDPGLoss, backward, clip,
     Adam, priority update, soft update) for each recipe's networks and batch, eager and compiled,
     against the plain-torch loop of the same networks (:func:`plain_ddpg_updates_per_s`), and env
-    frames/s of its collection."""
+    frames/s of its collection. A recipe with a memory actor (``E1_memory``: sequences of
+    ``buffer.slice_len`` steps from TorchRL's ``SliceSampler``, the loss in recurrent mode) runs
+    eager only, as its recipe does; its plain-torch figure is that of the feed-forward networks of
+    the same widths, the loop without the memory."""
     rows = []
     for recipe in recipes:
-        plain = plain_ddpg_updates_per_s(load_config(recipe))
-        for compiled in compile_modes:
+        base = load_config(recipe)
+        plain = plain_ddpg_updates_per_s(load_config(recipe, ["network.memory=none", "buffer.slice_len=0",
+                                                              "buffer.burn_in=0"]) if base.network.memory != "none"
+                                         else base)
+        for compiled in (compile_modes if base.network.memory == "none" else (False,)):
             cfg = load_config(recipe, [f"compile={str(compiled).lower()}", "logger.backend=none",
                                        "optim.updates_per_batch=1", "collector.frames_per_batch=1600",
                                        "collector.total_frames=3200"])
@@ -199,8 +205,10 @@ def train_throughput(recipes=("E2", "paper"), compile_modes=(False, True)) -> li
                 for _ in range(20 if not compiled else 60):  # warm-up (compilation)
                     trainer.update()
                 rate = _best_rate(trainer.update, 1, min_time=1.5)
+                sample_rate = _best_rate(trainer.buffer.sample, 1, min_time=0.5)   # the sampler alone
             rows.append({"recipe": recipe, "compile": compiled, "updates_per_s": rate, "plain_updates_per_s": plain,
                          "torchrl_over_plain_time": plain / rate, "collect_frames_per_s": collect_fps,
+                         "sample_ms": 1e3 / sample_rate,
                          "batch_size": cfg.optim.batch_size})
     return rows
 
