@@ -32,7 +32,7 @@ import scipy.linalg
 import torch
 
 from ..agents.mhe import MovingHorizonEstimator
-from ..envs.make import EVAL_BANK_SEED, VALIDATION_BANK_SEED
+from ..envs.make import EVAL_BANK_SEED, VALIDATION_BANK_SEED, make_env
 from ..pipeline.evaluate import load_policy, run_policy
 
 #: Times (time units after the start) at which the readout's error is reported.
@@ -136,7 +136,6 @@ def readout(policy: str = "E1", frames=(8, 16, 32), fit_n: int = 256, n: int = 1
         log(f"{cfg.env.target}: the policy's memory ({out['memory']['size']} values): "
             + ", ".join(f"t={t[1:]} {v['median']:.3f}" for t, v in error_at(err, dt, times).items()))
     if mhe_n:
-        from ..envs.make import make_env
         plant = make_env(cfg, batch=mhe_n, train=False).base_env.plant
         train_env = make_env(cfg, batch=1).base_env   # candidates from the training sampler, never the evaluation bank
         cands = (train_env.initial.sample(mhe_candidates, train_env.rng).reshape(-1, plant.grid_size)

@@ -149,13 +149,11 @@ class NetworkConfig:
         choice("network.actor_key", network.actor_key, ("observation", "state"))
         choice("network.memory", network.memory, ("none", "gru"))
         positive("network", network, ("memory_size",))
-        if network.memory != "none":
-            refused_with = [(f"stages={list(cfg.stages)}", [s for s in cfg.stages if s not in ("ddpg", "apg")]),
-                              (f"buffer.reflect={cfg.buffer.reflect}", cfg.buffer.reflect > 0)]
-            for what, refused in refused_with:
-                if refused:
-                    raise RecipeError(f"network.memory={network.memory} trains in the ddpg and apg stages, without "
-                                      f"reflection so far; {what} is not supported with it")
+        other = [s for s in cfg.stages if s not in ("ddpg", "apg")]
+        if network.memory != "none" and (other or cfg.buffer.reflect > 0):
+            what = f"stages={list(cfg.stages)}" if other else f"buffer.reflect={cfg.buffer.reflect}"
+            raise RecipeError(f"network.memory={network.memory} trains in the ddpg and apg stages, without reflection "
+                              f"so far; {what} is not supported with it")
         for key in network.critic_keys:
             choice("network.critic_keys", key, ("observation", "state", "fourier"))
 
@@ -271,8 +269,7 @@ class DistillConfig:
         positive("distill", d, ("starts", "steps", "batch", "lr", "max_pairs", "fit_updates", "mpc_horizon",
                                 "mpc_first_iters", "mpc_lr", "mpc_tau"))
         non_negative("distill", d, ("rounds", "mpc_iters", "weight_decay"))
-        if d.teacher != "mpc":
-            check_init("distill.teacher", d.teacher)
+        check_init("distill.teacher", "" if d.teacher == "mpc" else d.teacher)   # a policy file or a shipped name
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
         if d.labels:
@@ -341,10 +338,8 @@ class BufferConfig:
                 if bad:
                     raise RecipeError(f"buffer.slice_len={buffer.slice_len} (sequence replay of a memory actor) does "
                                       f"not go with {what}")
-            if buffer.burn_in >= buffer.slice_len:
-                raise RecipeError(f"buffer.burn_in={buffer.burn_in} must be below buffer.slice_len={buffer.slice_len}")
-        elif buffer.burn_in:
-            raise RecipeError(f"buffer.burn_in={buffer.burn_in} needs buffer.slice_len > 0")
+        if buffer.burn_in and buffer.burn_in >= max(1, buffer.slice_len):
+            raise RecipeError(f"buffer.burn_in={buffer.burn_in} must be below buffer.slice_len={buffer.slice_len}")
         unit_interval("buffer", buffer, ("reflect",))
         if buffer.reflect > 0 and cfg.env.system != "ks":
             raise RecipeError(f"buffer.reflect={buffer.reflect} needs env.system=ks (the reflection of the "

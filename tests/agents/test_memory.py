@@ -253,3 +253,18 @@ def test_parameter_noise_perturbs_the_head_and_leaves_the_memory_as_the_actor_ke
     torch.testing.assert_close(clean["next", "recurrent_state"], traj["next", "recurrent_state"])
     assert (clean["action"] - traj["action"]).abs().max() > 1e-3
     assert noise.adapt(traj["features"].transpose(0, 1)) > 0
+
+
+@pytest.mark.parametrize("override, message", [
+    ("buffer.slice_len=7", "does not go with optim.batch_size=24 \\(not a multiple of it\\)"),
+    ("buffer.slice_len=12", "does not go with 10 steps a plant per batch"),
+    ("buffer.burn_in=6", "buffer.burn_in=6 must be below buffer.slice_len=6"),
+    ("buffer.prioritized=true", "does not go with buffer.prioritized=true"),
+])
+def test_a_sequence_replay_that_cannot_work_is_refused_in_one_line(override, message):
+    with pytest.raises(RecipeError, match=message):
+        _cfg(*SEQ, override)
+    with pytest.raises(RecipeError, match="buffer.burn_in=2 must be below buffer.slice_len=0"):
+        load_config("E2", ["buffer.burn_in=2"])
+    with pytest.raises(RecipeError, match="does not go with network.memory=none"):
+        load_config("E2", ["buffer.slice_len=4", "buffer.prioritized=false", "loss.n_steps=1", "optim.batch_size=200"])
