@@ -19,7 +19,8 @@ QUIET = lambda *a: None   # noqa: E731
 
 
 def test_recipes_list_their_stages():
-    assert list(load_config("E1").stages) == ["ddpg", "apg"] and list(load_config("E3").stages) == ["ddpg", "apg"]
+    assert list(load_config("E1_sensors").stages) == ["ddpg", "apg"] and list(load_config("E3").stages) == ["ddpg", "apg"]
+    assert list(load_config("E1").stages) == ["distill", "apg"] and load_config("E1").distill.teacher == "seeds/E1_state_0"
     assert list(load_config("E2").stages) == ["ddpg"] and list(load_config("E1_teacher").stages) == ["distill"]
     assert set(STAGES) == set(STAGE_SECTIONS)   # the runner has a class for every name the schema allows
 

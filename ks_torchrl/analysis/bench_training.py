@@ -34,18 +34,18 @@ STAGE_PATHS = {"autograd": {"gradient": "autograd", "compile_gradient": False},
 
 def stage_times(paths=None, repeats: int = 3) -> list[dict]:
     """Seconds per iteration of each model-based stage, on each gradient path, side by side:
-    an APG iteration of the E1 and E3 recipes (``apg.batch`` starts over ``apg.horizon`` with the
+    an APG iteration of the E1_sensors and E3 recipes (``apg.batch`` starts over ``apg.horizon`` with the
     recipe's actor in the loop), an iteration of the open-loop optimiser over 128 starts and
     20 time units (``ks-torchrl optimal``), and one MPC control step of the DAgger teacher's
     settings (``distill.mpc_iters`` iterations over ``distill.mpc_horizon``) for 128 starts, a
-    SHAC iteration of the E1 recipe (``shac.*``), and a moving-horizon estimator's update for 128
+    SHAC iteration of the E1_sensors recipe (``shac.*``), and a moving-horizon estimator's update for 128
     starts with its window full (the output-feedback reference's estimator, beside its MPC step).
     ``stage_s`` is the stage's iterations at the recipe's settings times that figure (the APG
     stage's validations and the MPC's first plan not included). The first call (compilation) is
     left out."""
     rows = []
     for name, options in (paths or STAGE_PATHS).items():
-        work = [_apg_stage("E1"), _apg_stage("E3"), *_shac_and_mhe_stages(), *_open_loop_stages()]
+        work = [_apg_stage("E1_sensors"), _apg_stage("E3"), *_shac_and_mhe_stages(), *_open_loop_stages()]
         for stage, plant, fn, iterations in work:
             for key, value in options.items():
                 setattr(plant.solver, key, value)
@@ -79,8 +79,8 @@ def _apg_stage(recipe: str) -> tuple:
 
 
 def _shac_and_mhe_stages() -> list:
-    """A SHAC iteration of E1 and a moving-horizon estimator's update for 128 starts, its window full."""
-    cfg, env, actor, critic = _recipe_parts("E1")
+    """A SHAC iteration of E1_sensors and a moving-horizon estimator's update for 128 starts, its window full."""
+    cfg, env, actor, critic = _recipe_parts("E1_sensors")
     plant, s = env.base_env.plant, cfg.shac
     shac = SHAC(plant, actor, make_value(critic, actor, cfg.network.actor_key), lambda n: _bank_starts(cfg, n),
                 reward=env.base_env.reward_fn, horizon=s.horizon, batch=s.batch, frames=cfg.env.frame_stack,
@@ -98,7 +98,7 @@ def _shac_and_mhe_stages() -> list:
         state = plant.step(state, zero)
         mhe.update(plant.observe(state), zero)
 
-    return [("SHAC iteration, E1 (shac.* defaults)", plant, shac.step, s.iterations),
+    return [("SHAC iteration, E1_sensors (shac.* defaults)", plant, shac.step, s.iterations),
             ("MHE update (window 5, 30 iterations), 128 starts", plant, mhe_update, 100)]
 
 

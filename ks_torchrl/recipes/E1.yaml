@@ -1,9 +1,21 @@
-base: base
+# E1 from the sensors, distilled from a full-state teacher (uses the model: the teacher reads the
+# simulated state, the apg stage differentiates the solver). The teacher is the shipped
+# full-state DDPG + APG actor of the same seed (recipe E1_state, shipped as seeds/E1_state_<seed>);
+# DAgger rounds on the student's own closed loops label every visited state with the teacher's
+# action; then the apg stage fine-tunes the student through the closed loop. The model-free result
+# beside it is E1_sensors' ddpg stage. Figures: (docs/results.md, "Distillation of a full-state actor").
+base: E1_sensors
 name: E1
-env:
-  target: E1
-# DDPG, then its final actor fine-tuned through the differentiable closed loop (APG)
-stages: [ddpg, apg]
-apg:
-  # the minimum-time surrogate over 30 time units: E1 takes longer than 20
-  horizon: 30.0
+stages: [distill, apg]
+network:
+  actor_hidden: [512, 512]
+  actor_activations: [swish, tanh]
+distill:
+  teacher: seeds/E1_state_${seed}
+  rounds: 10
+  starts: 512
+  steps: 120
+  beta: 0.5
+  fit_updates: 4000
+  batch: 512
+  max_pairs: 614400

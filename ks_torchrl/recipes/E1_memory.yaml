@@ -4,7 +4,7 @@
 # critic reading the state (asymmetric, feed-forward); then the apg stage backpropagates through
 # the memory and the solver (uses the model). The ddpg stage's policy is the model-free result.
 # Figures: (docs/results.md, "Memory in the actor").
-base: E1
+base: E1_sensors
 name: E1_memory
 compile: false   # the recurrent loss recompiles under torch.compile: 7 updates/s against 32 eager (bench train)
 network:

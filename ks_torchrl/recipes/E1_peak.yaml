@@ -4,7 +4,7 @@
 # optimal control (`ks-torchrl optimal target=E1`) reaches E1 within 20 time units from 0 of the
 # 15 evaluation starts with the paper's actuators and from 11 of 15 with these (docs/history.md,
 # "The choice of plant").
-base: E1
+base: E1_sensors
 name: E1_peak
 env:
   actuator_normalisation: peak

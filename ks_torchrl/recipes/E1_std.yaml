@@ -5,7 +5,7 @@
 # default (docs/results.md, "The other reading of the actuators"). This is today's recipe of that target on the
 # first plant; the policies shipped before the switch (E*_std.pt) were trained on this plant with the
 # recipes of their time (plain DDPG: no mirrored samples, no APG fine-tuning).
-base: E1
+base: E1_sensors
 name: E1_std
 env:
   actuator_normalisation: std

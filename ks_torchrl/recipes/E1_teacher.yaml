@@ -2,7 +2,7 @@
 # teacher (horizon 20, 400 first iterations then 5 a control step, soft_time) along the sensor
 # student's own trajectories, from 64 training-bank starts x 80 control steps a round; writes
 # labels.pt into the run folder (shipped as ks_torchrl/data/labels/E1.pt). Cost: (docs/results.md, "Distillation of the MPC").
-base: E1
+base: E1_sensors
 name: E1_teacher
 stages: [distill]
 distill:

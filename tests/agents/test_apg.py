@@ -106,8 +106,8 @@ def test_ddpg_then_apg_finetune_keeps_both_policies(tmp_path):
 
 def test_finetune_needs_what_apg_models():
     with pytest.raises(RecipeError, match="the apg stage uses the model, which has no sensor noise"):
-        load_config("E1", ["env.sensor_noise=0.05"])
-    # the full-state diagnostic: DDPG and its APG fine-tuning on a state actor
-    assert load_config("E1", ["network.actor_key=state"]).network.actor_key == "state"
+        load_config("E1_sensors", ["env.sensor_noise=0.05"])
+    # the full-state diagnostic (E1's teacher): DDPG and its APG fine-tuning on a state actor
+    assert load_config("E1_state").network.actor_key == "state" and list(load_config("E1_state").stages) == ["ddpg", "apg"]
     with pytest.raises(RecipeError, match="the distill stage trains the sensor actor"):
         load_config("E1", ["stages=[distill]", "network.actor_key=state", "distill.labels=E1"])
