@@ -155,3 +155,15 @@ def test_a_teacher_of_another_target_or_a_sensor_policy_is_refused_in_one_line(t
     with pytest.raises(RecipeError, match="has network.actor_key='observation'; this recipe needs 'state'"):
         cfg = _cfg(tmp_path, "distill.teacher=E2")
         DistillStage(cfg, RunFolder.new(cfg), log=lambda *a: None)
+
+
+def test_the_e1_recipe_distils_the_shipped_teacher_of_its_seed():
+    from ks_torchrl.pipeline.evaluate import load_policy
+    for seed in (0, 1, 2):
+        cfg = load_config("E1", [f"seed={seed}"])
+        assert cfg.distill.teacher == f"seeds/E1_state_{seed}"
+        tcfg, actor, _ = load_policy(cfg.distill.teacher)
+        assert (tcfg.network.actor_key, tcfg.env.target, tcfg.seed) == ("state", "E1", seed)
+        assert actor.module.body[0].in_features == 64   # the full state, not the sensors
+    with pytest.raises(RecipeError, match="distill.teacher='seeds/E1_state_5': no such policy file"):
+        load_config("E1", ["seed=5"])
