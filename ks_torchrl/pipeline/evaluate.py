@@ -61,8 +61,10 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     else:
         control_dt = env.base_env.control_dt
         steps = int(math.ceil(t_end / control_dt))
-    if hasattr(policy, "make_tensordict_primer"):
-        env = env.append_transform(policy.make_tensordict_primer())
+    if hasattr(policy, "make_tensordict_primer"):   # unless the env has its memory already (make_env's primer)
+        primer = policy.make_tensordict_primer()
+        if not set(primer.primers.keys(True, True)) <= set(env.observation_spec.keys(True, True)):
+            env = env.append_transform(primer)
     if control_from > 0:
         policy = SwitchOn(policy, int(round(control_from / control_dt)))
     td = env.reset()
