@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 from omegaconf import DictConfig
-from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.transforms import BurnInTransform
 from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
@@ -49,7 +49,7 @@ class MemoryBurnIn(BurnInTransform):
     """
 
     def __init__(self, actor, burn_in: int):
-        memory = TensorDictSequential(actor.module[0], actor.module[1])
+        memory = actor.memory()
         super().__init__([memory], burn_in, out_keys=["recurrent_state"])
         self.memory = memory
 

@@ -172,6 +172,10 @@ class MemoryActor(TensorDictSequential):
         """The network from the features to the action."""
         return self.module[3].module
 
+    def memory(self) -> TensorDictSequential:
+        """The memory's step alone: the offset input and the GRU (what a burn-in runs)."""
+        return TensorDictSequential(*self.module[:2])
+
     def features(self) -> TensorDictSequential:
         """The part before the head: the memory's step and the features (written beside the action)."""
         return TensorDictSequential(*self.module[:3])
