@@ -1,11 +1,12 @@
 """The distill stage: recipe checks, the labels file, resume after a stop, the APG fine-tuning stage."""
 import json
 import signal
-import subprocess
 import sys
 
 import pytest
 import torch
+
+import forkserver
 
 from ks_torchrl.pipeline.checkpoint import TRAINING_FORMAT, load_checked
 from ks_torchrl.pipeline.config import RecipeError, load_config
@@ -79,7 +80,7 @@ def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path):
 
 
 def test_distill_then_apg_through_the_command_keeps_both_policies(tmp_path):
-    proc = subprocess.run(CLI + ["train", "recipe=smoke", *TINY, "distill.rounds=1", "stages=[distill,apg]",
+    proc = forkserver.run(CLI + ["train", "recipe=smoke", *TINY, "distill.rounds=1", "stages=[distill,apg]",
                                  "apg.iterations=2", "apg.batch=2", "apg.horizon=0.5", f"run_dir={tmp_path}", "--json"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -1,10 +1,11 @@
 """The readout of what a window of readings knows of the state (analysis/readout.py, ``ks-torchrl readout``)."""
 import json
-import subprocess
 import sys
 
 import pytest
 import torch
+
+import forkserver
 
 from ks_torchrl.analysis.readout import apply_readout, error_at, fit_readout, readout, rms, windows
 
@@ -42,13 +43,13 @@ def test_a_longer_window_knows_no_less_of_the_state_on_the_loops_it_was_fitted_o
 
 def test_the_command_reports_each_window_and_refuses_bad_input(tmp_path):
     cli = [sys.executable, "-m", "ks_torchrl.cli", "readout", "policy=E2"]
-    proc = subprocess.run(cli + ["frames=2,8", "fit_n=16", "n=8", "mhe_n=0", "--json"], capture_output=True,
+    proc = forkserver.run(cli + ["frames=2,8", "fit_n=16", "n=8", "mhe_n=0", "--json"], capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout)
     assert set(result["window"]) == {"2", "8"} and result["target"] == "E2" and "mhe" not in result
     assert all(0 < v["t5"]["median"] < result["baseline_rms"] for v in result["window"].values())
-    bad = subprocess.run(cli + ["frames=8", "n=8", "mhe_n=9"], capture_output=True, text=True, timeout=300)
+    bad = forkserver.run(cli + ["frames=8", "n=8", "mhe_n=9"], capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "mhe_n=9 must be in [0, n=8]" in bad.stderr
     with pytest.raises(ValueError, match="frames="):
         readout("E2", frames=(0,))

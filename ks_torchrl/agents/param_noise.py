@@ -90,14 +90,17 @@ class ParameterNoiseActor(TensorDictModuleBase):
         self.steps_since_resample[idx.to(self.steps_since_resample.device)] = 0
 
     def _perturbed(self, obs: torch.Tensor) -> torch.Tensor:
+        """Each plant's perturbed actor on ``obs`` (``(..., n_plants, n_obs)``): one vmap over the plants,
+        each copy on all of its plant's rows."""
         params = {n: p.detach() for n, p in self.actor_net.named_parameters()}
         perturbed = {n: params[n].unsqueeze(0) + self.sigma * eps for n, eps in zip(self._names, self.noise)}
-        flat = obs.reshape(self.n_plants, -1)
+        per_plant = obs.reshape(-1, self.n_plants, obs.shape[-1]).transpose(0, 1)   # (n_plants, rows, n_obs)
 
         def one(prm, x):
             return functional_call(self.actor_net, prm, (x,))
 
-        return vmap(one)(perturbed, flat).reshape(*obs.shape[:-1], -1)
+        out = vmap(one)(perturbed, per_plant)                                       # (n_plants, rows, n_act)
+        return out.transpose(0, 1).reshape(*obs.shape[:-1], -1)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         is_init = tensordict.get(self.is_init_key, None)
@@ -116,7 +119,7 @@ class ParameterNoiseActor(TensorDictModuleBase):
         """Adapt ``sigma`` from the action distance on ``observations`` (``(..., n_plants, n_obs)``); returns it."""
         obs = observations.reshape(-1, self.n_plants, observations.shape[-1])
         clean = self.actor_net(obs)
-        noisy = torch.stack([self._perturbed(o) for o in obs])
+        noisy = self._perturbed(obs)
         distance = float((noisy - clean).pow(2).mean().sqrt())
         if distance < self.target_std:
             self.sigma.mul_(self.adapt_factor)

@@ -19,7 +19,7 @@ def transitions(n, gen):
                                 "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
 
 
-def train(tau=0.02, flip_sign=False, updates=1500):
+def train(tau=0.02, flip_sign=False, updates=500):
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
     actor = make_actor(2, 2, [32, 32], ["swish", "tanh"], bound=0.5)
