@@ -1,0 +1,22 @@
+# E3 from the sensors, distilled from a full-state teacher (uses the model: the teacher reads the
+# simulated state, the apg stage differentiates the solver). The teacher is the shipped
+# full-state DDPG + APG actor of the same seed (recipe E3_state, shipped as seeds/E3_state_<seed>);
+# DAgger rounds on the student's own closed loops label every visited state with the teacher's
+# action; then the apg stage (E3's: 25 time units, 1000 iterations) fine-tunes the student through
+# the closed loop. The model-free result beside it is E3's ddpg stage.
+# Figures: (docs/results.md, "Distillation of a full-state actor").
+base: E3
+name: E3_distill
+stages: [distill, apg]
+network:
+  actor_hidden: [512, 512]
+  actor_activations: [swish, tanh]
+distill:
+  teacher: seeds/E3_state_${seed}
+  rounds: 10
+  starts: 512
+  steps: 120
+  beta: 0.5
+  fit_updates: 4000
+  batch: 512
+  max_pairs: 614400
