@@ -215,6 +215,21 @@ class RecurrentPolicy(nn.Module):
         return self.actor.initial_memory(batch, device)
 
 
+class MemoryAtRest(nn.Module):
+    """A :class:`MemoryActor`'s action with its memory at rest (``h = 0``), on the input alone:
+    ``o -> head(0, o)``. A feed-forward stand-in for the actor where a function of the input alone
+    is needed (SHAC's value from a DDPG critic, :class:`~ks_torchrl.agents.shac.CriticAsValue`);
+    at the target's input it is the actor's zero action."""
+
+    def __init__(self, actor: MemoryActor):
+        super().__init__()
+        self.actor = actor
+
+    def forward(self, o):
+        rest = o.new_zeros(*o.shape[:-1], self.actor.memory_size)
+        return self.actor.head(torch.cat([rest, o], dim=-1))
+
+
 def make_critic(n_in: int, n_act: int, hidden=(256, 128), activations=("swish", "swish"),
                 in_keys=("observation",)) -> ValueOperator:
     r"""The paper's critic :math:`(4 + 4) \to 256\ (\mathrm{swish}) \to 128\ (\mathrm{swish}) \to 1`."""

@@ -23,6 +23,12 @@ control steps of a longer episode, its frame history carried over). An iteration
 4. trajectories older than ``episode`` control steps, or whose state is no longer finite, start
    again from ``sampler()``.
 
+A recurrent actor (one with ``initial_memory``, e.g.
+:class:`~ks_torchrl.agents.networks.RecurrentPolicy`) carries its memory across the windows as the
+frame history is carried: each window starts from the memory the last one ended with (detached:
+the gradient is truncated at the window's start, as it is for the state), and a restarted
+trajectory starts from the zero memory.
+
 The value is asymmetric: it is the recipe's critic (TorchRL's ``ValueOperator`` on
 ``network.critic_keys``, the sensor history and the state), read as
 :math:`V(o, v) = Q(o, v, \pi_0(o))` with :math:`\pi_0` a frozen copy of the starting actor, so a
@@ -113,7 +119,8 @@ class SHAC:
         self.value_optimizer = torch.optim.Adam([p for p in value.parameters() if p.requires_grad], lr=value_lr)
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
         self.iterations = self.skipped = self.resets = 0
-        self.states = self.history = self.age = None
+        self.recurrent = hasattr(policy, "initial_memory")
+        self.states = self.history = self.age = self.memory = None
 
     # -- the trajectories --------------------------------------------------------------------------
     def _restart(self, rows: torch.Tensor) -> None:
@@ -123,6 +130,8 @@ class SHAC:
         fresh = self.sampler(n).to(self.plant.device, self.plant.dtype).reshape(n, -1)
         self.states[rows] = fresh
         self.history[rows] = self.plant.observe(fresh).float().repeat(1, self.frames)
+        if self.recurrent:
+            self.memory[rows] = 0.0
         self.age[rows] = 0
         self.resets += n
 
@@ -131,6 +140,8 @@ class SHAC:
             return
         self.states = self.sampler(self.batch).to(self.plant.device, self.plant.dtype).reshape(self.batch, -1)
         self.history = self.plant.observe(self.states).float().repeat(1, self.frames)
+        if self.recurrent:
+            self.memory = self.policy.initial_memory(self.batch, self.plant.device)
         # staggered ages, so that the restarts spread over the iterations
         self.age = torch.randint(0, self.episode, (self.batch,), generator=self.generator).to(self.plant.device)
 
@@ -153,12 +164,14 @@ class SHAC:
         """One iteration; ``train_actor=False`` trains the value only (a warm-up)."""
         self._ensure_started()
         start, start_history = self.states.detach(), self.history.detach()
-        traj, hist, r, ret = self._window(start, start_history, train_actor)
+        start_memory = self.memory.detach() if self.recurrent else None
+        traj, hist, r, ret = self._window(start, start_history, train_actor, start_memory)
         finite = torch.isfinite(ret) & torch.isfinite(traj.states[:, -1]).all(-1)
         if train_actor and finite.any() and not finite.all():
             # a diverged row's NaNs would reach the shared weights through the batched backward
             # (0 * nan): the actor's loss is taken from the window of the finite rows alone
-            ret = self._window(start[finite], start_history[finite], True)[3]
+            ret = self._window(start[finite], start_history[finite], True,
+                               start_memory[finite] if self.recurrent else None)[3]
         else:
             ret = ret[finite]
         stats = {"loss": float("nan"), "value_loss": float("nan")}
@@ -181,17 +194,20 @@ class SHAC:
                 stats["value_loss"] = self.fit_value(states[finite], hist[finite], r[finite])
             # the trajectories go on from the window's end; old or diverged ones start again
             self.states, self.history = states[:, -1].clone(), hist[:, -1].clone()
+            if self.recurrent:
+                self.memory = traj.memory.detach().clone()
             self.age += self.steps
             self._restart((self.age >= self.episode) | ~finite)
         stats.update(final_distance=float(traj.distances[finite, -1].detach().mean()) if finite.any() else float("nan"),
                      skipped=self.skipped, resets=self.resets)
         return stats
 
-    def _window(self, start: torch.Tensor, start_history: torch.Tensor, grad: bool) -> tuple:
-        """The actor's window from ``start``: trajectory, frame histories, rewards and the return
-        with the target value at its end."""
+    def _window(self, start: torch.Tensor, start_history: torch.Tensor, grad: bool,
+                start_memory: torch.Tensor | None = None) -> tuple:
+        """The actor's window from ``start`` (and a recurrent actor's ``start_memory``): trajectory,
+        frame histories, rewards and the return with the target value at its end."""
         traj = closed_loop(self.plant, start, self.steps, policy=self.policy, frames=self.frames,
-                           policy_input=self.policy_input, grad=grad, history=start_history)
+                           policy_input=self.policy_input, grad=grad, history=start_history, memory=start_memory)
         hist = frame_histories(traj.observations, self.frames, start_history)          # (B, K+1, F n)
         r = self.rewards(traj.states[:, 1:], traj.actions, traj.distances[:, 1:])        # (B, K)
         with torch.set_grad_enabled(grad):
@@ -231,7 +247,8 @@ class SHAC:
         return {"value": self.value.state_dict(), "target_value": self.target_value.state_dict(),
                 "actor_optimizer": self.actor_optimizer.state_dict(), "value_optimizer": self.value_optimizer.state_dict(),
                 "iterations": self.iterations, "skipped": self.skipped, "resets": self.resets,
-                "states": self.states, "history": self.history, "age": self.age, "generator": self.generator.get_state()}
+                "states": self.states, "history": self.history, "age": self.age, "memory": self.memory,
+                "generator": self.generator.get_state()}
 
     def load_state_dict(self, state: dict) -> None:
         self.value.load_state_dict(state["value"])
@@ -240,6 +257,7 @@ class SHAC:
         self.value_optimizer.load_state_dict(state["value_optimizer"])
         self.iterations, self.skipped, self.resets = state["iterations"], state["skipped"], state["resets"]
         self.states, self.history, self.age = state["states"], state["history"], state["age"]
+        self.memory = state.get("memory")
         self.generator.set_state(state["generator"])
 
 

@@ -149,11 +149,11 @@ class NetworkConfig:
         choice("network.actor_key", network.actor_key, ("observation", "state"))
         choice("network.memory", network.memory, ("none", "gru"))
         positive("network", network, ("memory_size",))
-        other = [s for s in cfg.stages if s not in ("ddpg", "apg")]
+        other = [s for s in cfg.stages if s not in ("ddpg", "apg", "shac")]
         if network.memory != "none" and (other or cfg.buffer.reflect > 0):
             what = f"stages={list(cfg.stages)}" if other else f"buffer.reflect={cfg.buffer.reflect}"
-            raise RecipeError(f"network.memory={network.memory} trains in the ddpg and apg stages, without reflection "
-                              f"so far; {what} is not supported with it")
+            raise RecipeError(f"network.memory={network.memory} trains in the ddpg, apg and shac stages, without "
+                              f"reflection so far; {what} is not supported with it")
         for key in network.critic_keys:
             choice("network.critic_keys", key, ("observation", "state", "fourier"))
 

@@ -1,5 +1,6 @@
 """The recurrent actor (network.memory=gru): centred on the target with its memory, reset at an
-episode's start, rebuilt from its policy file, and read by the DDPG loss from the stored memory."""
+episode's start, rebuilt from its policy file, read by the DDPG loss from the stored memory, and
+carried across SHAC's windows."""
 import pytest
 import torch
 
@@ -104,7 +105,7 @@ def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
 
 
 @pytest.mark.parametrize("override, message", [
-    ("stages=[ddpg,shac]", "is not supported with it"),
+    ("stages=[distill,apg]", "is not supported with it"),
     ("buffer.reflect=0.5", "buffer.reflect=0.5 is not supported"),
     ("network.memory=lstm", "network.memory='lstm' is not valid"),
     ("network.memory_size=0", "network.memory_size=0 must be positive"),
@@ -135,6 +136,73 @@ def test_the_plain_tensor_step_is_the_tensordict_call_and_the_closed_loop_backpr
     out.distances[:, -1].sum().backward()
     recurrent = actor.gru.gru.weight_hh_l0.grad   # reached only through the memory carried between steps
     assert recurrent is not None and recurrent.abs().max() > 0
+
+
+def _shac(tmp_path, *extra):
+    from ks_torchrl.pipeline.stages import SHACStage
+    cfg = load_config("smoke", [*MEMORY, "stages=[shac]", "network.center_actor=true", "shac.batch=4",
+                                "shac.horizon=1.0", "shac.validate_every=0", "shac.warmup=0", "shac.iterations=10",
+                                "shac.value_updates=2", "shac.value_batch=16", "env.horizon=6", *extra])
+    return SHACStage(cfg, tmp_path, log=lambda *a: None)
+
+
+def test_shac_carries_the_memory_across_its_windows_and_a_restart_starts_from_zero(tmp_path):
+    from ks_torchrl.agents.networks import RecurrentPolicy
+    from ks_torchrl.plant import closed_loop
+    torch.manual_seed(6)
+    trainer = _shac(tmp_path)
+    algo, actor = trainer.algo, _shake(trainer.actor)
+    assert isinstance(algo.policy, RecurrentPolicy) and algo.recurrent
+    algo._ensure_started()
+    algo.age.zero_()
+    algo.age[0] = algo.episode - algo.steps   # row 0 ends its episode with this window
+    start, memory = algo.states.clone(), algo.memory.clone()
+    with torch.no_grad():   # the window, as the next iteration will run it
+        whole = closed_loop(algo.plant, start, algo.steps, policy=algo.policy, frames=algo.frames, history=algo.history,
+                            memory=memory)
+    algo.step(train_actor=False)
+    assert memory.abs().max() == 0 and whole.memory[1:].abs().min() > 0
+    torch.testing.assert_close(algo.memory[1:], whole.memory[1:])   # the next window starts where this one ended
+    torch.testing.assert_close(algo.states[1:], whole.states[1:, -1])
+    assert algo.memory[0].abs().max() == 0 and algo.resets == 1      # a restarted trajectory: the memory at rest
+    carried = algo.memory.clone()
+    algo.age.zero_()   # no restart after the second window either
+    with torch.no_grad():   # the second window starts from the first one's memory, not from rest
+        again = closed_loop(algo.plant, algo.states, algo.steps, policy=algo.policy, frames=algo.frames,
+                            history=algo.history, memory=carried)
+        rest = closed_loop(algo.plant, algo.states, algo.steps, policy=algo.policy, frames=algo.frames,
+                           history=algo.history, memory=torch.zeros_like(carried))
+    algo.step(train_actor=False)
+    torch.testing.assert_close(algo.states, again.states[:, -1])
+    assert not torch.allclose(again.states[:, -1], rest.states[:, -1])
+    # two windows with the memory carried over are one closed loop of both
+    with torch.no_grad():
+        first = closed_loop(algo.plant, start, 3, policy=algo.policy, frames=1, memory=memory)
+        second = closed_loop(algo.plant, first.states[:, -1], 2, policy=algo.policy, frames=1,
+                             history=first.observations[:, -1].float(), memory=first.memory)
+        long = closed_loop(algo.plant, start, 5, policy=algo.policy, frames=1, memory=memory)
+    torch.testing.assert_close(second.states, long.states[:, 3:])
+    torch.testing.assert_close(second.memory, long.memory)
+
+
+def test_shac_trains_the_memory_through_the_loop_and_its_value_reads_the_actor_at_rest(tmp_path):
+    from ks_torchrl.agents.networks import MemoryAtRest
+    torch.manual_seed(7)
+    trainer = _shac(tmp_path)
+    actor = trainer.actor
+    at_rest = trainer.algo.value.module.actor   # the value's frozen copy of the starting actor
+    assert isinstance(at_rest, MemoryAtRest)
+    target_obs = trainer.env.base_env.plant.observe(trainer.env.base_env.target.reshape(1, -1)).float()
+    assert at_rest(target_obs).abs().max() == 0   # the centred actor's zero action at the target
+    o = torch.randn(3, target_obs.shape[-1])
+    torch.testing.assert_close(at_rest(o), actor.head(torch.cat([torch.zeros(3, actor.memory_size), o], -1)))
+    assert at_rest(o).abs().min() > 0
+    _shake(actor)
+    before = {k: v.clone() for k, v in actor.state_dict().items()}
+    stats = trainer.algo.step()
+    assert stats["skipped"] == 0 and torch.isfinite(torch.tensor(stats["loss"]))
+    moved = {k for k, v in actor.state_dict().items() if not torch.equal(v, before[k])}
+    assert any("weight_hh" in k for k in moved) and any("weight_ih" in k for k in moved), moved
 
 
 SEQ = ["buffer.prioritized=false", "buffer.slice_len=6", "optim.batch_size=24", "loss.n_steps=1", "env.num_envs=4",
