@@ -31,6 +31,7 @@ def _cfg(tmp_path, *extra):
     ("distill.mpc_objective=fast", "distill.mpc_objective='fast' is not valid"),
     ("env.sensor_noise=0.1", "the distill stage uses the model, which has no sensor noise"),
     ("distill.teacher=lqr", "distill.teacher"),
+    ("distill.state_head=-1", "distill.state_head=-1"),
 ])
 def test_bad_distill_settings_fail_before_training(override, message):
     with pytest.raises(RecipeError, match=message):
@@ -58,14 +59,15 @@ def test_labels_written_by_a_run_are_fitted_by_the_next(tmp_path):
         load_labels(str(tmp_path / "missing.pt"), n_obs, 4)
 
 
-def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path):
-    whole_cfg = _cfg(tmp_path / "whole", "distill.rounds=2")
+@pytest.mark.parametrize("head", [[], ["distill.state_head=0.5"]], ids=["actor", "with_state_head"])
+def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path, head):
+    whole_cfg = _cfg(tmp_path / "whole", "distill.rounds=2", *head)
     whole = DistillStage(whole_cfg, RunFolder.new(whole_cfg), log=lambda *a: None)
     whole.train()
 
     class StopAfterFirst:
         requested, signum, name = True, signal.SIGTERM, "SIGTERM"
-    cfg = _cfg(tmp_path / "cut", "distill.rounds=2")
+    cfg = _cfg(tmp_path / "cut", "distill.rounds=2", *head)
     run = RunFolder.new(cfg)
     from ks_torchrl.pipeline.faults import Interrupted
     with pytest.raises(Interrupted, match="after distillation round 1/2"):
@@ -77,6 +79,13 @@ def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path):
     assert stats["rounds"] == 2 and stats["pairs"] == whole.dagger.buffer.__len__()
     for key, value in whole.actor.state_dict().items():
         torch.testing.assert_close(resumed.actor.state_dict()[key], value, msg=key)
+    if head:   # the head, its stored states and what it knows came back too
+        for key, value in whole.state_head.state_dict().items():
+            torch.testing.assert_close(resumed.state_head.state_dict()[key], value, msg=key)
+        assert resumed.dagger.pairs()["state"].shape == (stats["pairs"], whole.plant.grid_size)
+        assert resumed.history[-1]["state_r2"] == whole.history[-1]["state_r2"] is not None
+    with pytest.raises(RecipeError, match="distill.state_head=0.5 needs the states of the rounds"):
+        _cfg(tmp_path, "distill.state_head=0.5", "distill.labels=E1")
 
 
 def test_distill_then_apg_through_the_command_keeps_both_policies(tmp_path):

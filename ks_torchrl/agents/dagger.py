@@ -45,6 +45,11 @@ class DAgger:
     ``weight_decay``: Adam's (AdamW). A start whose state is no longer finite or whose distance
     exceeds ``divergence_threshold`` (the env's episode end) is no longer labelled.
 
+    ``state_head`` (a :class:`~ks_torchrl.agents.networks.StateHead` on the student, with
+    ``store_state``) adds ``state_weight`` times its mean squared error on the stored state's
+    deviation from ``state_center`` (the target) to the regression loss; the optimiser trains it
+    with the student.
+
     Examples:
         >>> import torch
         >>> from ks_torchrl.envs import KuramotoSivashinskyEnv
@@ -62,17 +67,24 @@ class DAgger:
     def __init__(self, plant: Plant, policy: torch.nn.Module, teacher, frames: int = 1, buffer=None,
                  max_size: int = 200_000, batch_size: int = 256, lr: float = 1e-3, weight_decay: float = 0.0,
                  grad_clip: float = 1.0, seed: int = 0, store_state: bool = True,
-                 divergence_threshold: float = float("inf")):
+                 divergence_threshold: float = float("inf"), state_head: torch.nn.Module | None = None,
+                 state_weight: float = 0.0, state_center: torch.Tensor | None = None):
         if not (isinstance(batch_size, int) and batch_size > 0):
             raise ValueError(f"DAgger: batch_size={batch_size!r} must be a positive integer")
         if not lr > 0:
             raise ValueError(f"DAgger: lr={lr!r} must be positive")
         if not (isinstance(frames, int) and frames >= 1):
             raise ValueError(f"DAgger: frames={frames!r} must be a positive integer")
+        if state_head is not None and not store_state:
+            raise ValueError("DAgger: a state_head needs store_state=True (the stored states are its labels)")
         self.plant, self.policy, self.teacher, self.frames = plant, policy, teacher, max(1, int(frames))
+        self.state_head, self.state_weight = state_head, float(state_weight)
+        self.state_center = (torch.zeros(plant.grid_size) if state_center is None else
+                             torch.as_tensor(state_center)).float()
         self.buffer = buffer if buffer is not None else TensorDictReplayBuffer(
             storage=LazyTensorStorage(max_size), batch_size=batch_size)
-        self.optimizer = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=weight_decay)
+        params = list(policy.parameters()) + ([] if state_head is None else list(state_head.parameters()))
+        self.optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
         self.grad_clip, self.store_state = float(grad_clip), bool(store_state)
         self.divergence_threshold = float(divergence_threshold)
         self.generator = torch.Generator().manual_seed(seed)
@@ -130,7 +142,11 @@ class DAgger:
                 "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
 
     def loss(self, batch) -> torch.Tensor:
-        return (self.policy(batch["observation"]) - batch["action"]).pow(2).sum(-1).mean()
+        loss = (self.policy(batch["observation"]) - batch["action"]).pow(2).sum(-1).mean()
+        if self.state_head is not None and self.state_weight > 0:
+            deviation = batch["state"] - self.state_center.to(batch["state"])
+            loss = loss + self.state_weight * (self.state_head(batch["observation"]) - deviation).pow(2).mean()
+        return loss
 
     def fit(self, updates: int) -> dict:
         """``updates`` AdamW steps of the student on batches sampled from the buffer; a non-finite
@@ -147,7 +163,8 @@ class DAgger:
                                          "the student's weights were not changed by it")
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip)
+            torch.nn.utils.clip_grad_norm_([p for group in self.optimizer.param_groups for p in group["params"]],
+                                           self.grad_clip)
             self.optimizer.step()
             losses.append(float(loss.detach()))
             self.updates += 1
@@ -163,6 +180,14 @@ class DAgger:
         """The student's :func:`r2_score` on ``data`` (all the pairs gathered by default)."""
         data = self.pairs() if data is None else data
         return r2_score(self.policy(data["observation"]), data["action"])
+
+    @torch.no_grad()
+    def state_r2(self, data=None) -> float:
+        """The state head's :func:`r2_score` for the state's deviation from the target (NaN without a head)."""
+        if self.state_head is None:
+            return float("nan")
+        data = self.pairs() if data is None else data
+        return r2_score(self.state_head(data["observation"]), data["state"] - self.state_center.to(data["state"]))
 
 
 class PolicyTeacher:

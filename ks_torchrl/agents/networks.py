@@ -92,6 +92,28 @@ def make_actor_net(n_obs: int, n_act: int, hidden=(128, 64), activations=("swish
     return net
 
 
+class StateHead(nn.Module):
+    r"""An auxiliary head on an actor network (:func:`make_actor_net`): a linear map from the
+    activations of its last hidden layer to the deviation of the full state from the target's,
+    :math:`\hat v(o) - v_T = W\,\phi(o) + c`. Trained beside the actor's own loss (the distill
+    stage's ``distill.state_head``), it asks the shared layers to carry what they can of the state;
+    the actor's output does not read it, and a policy file holds the actor alone."""
+
+    def __init__(self, actor_net: nn.Module, n_state: int):
+        super().__init__()
+        body = actor_net.body if isinstance(actor_net, CenteredAtTarget) else actor_net
+        linears = [m for m in body if isinstance(m, nn.Linear)]
+        if len(linears) < 2:
+            raise ValueError("StateHead: the actor network has no hidden layer to read")
+        last = max(i for i, m in enumerate(body) if isinstance(m, nn.Linear))
+        # the actor's layers (shared, not copied): the head reads them, so its loss trains them
+        self.trunk = [body[:last]]
+        self.linear = nn.Linear(linears[-1].in_features, int(n_state))
+
+    def forward(self, o):
+        return self.linear(self.trunk[0](o))
+
+
 def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bound=0.5,
                in_keys=("observation",), center=None) -> TensorDictModule:
     return TensorDictModule(make_actor_net(n_obs, n_act, hidden, activations, bound, center),

@@ -254,6 +254,8 @@ class DistillConfig:
     weight_decay: float = 0.0
     reflect: float = 0.5                # share of each regression batch mirrored by v(x) -> -v(-x) (ks only)
     max_pairs: int = 200000
+    state_head: float = 0.0             # > 0: weight of an auxiliary head that predicts the state from the student's
+                                        # last hidden layer (StateHead), in the regression loss; 0: no head
     mpc_horizon: float = 20.0           # the teacher (agents/mpc.py): time units planned ahead
     mpc_iters: int = 5                  # Adam iterations per control step on the shifted plan
     mpc_first_iters: int = 400          # iterations of each round's first plan (from zero actuation)
@@ -268,7 +270,10 @@ class DistillConfig:
                               f"{cfg.network.actor_key!r} is not supported")
         positive("distill", d, ("starts", "steps", "batch", "lr", "max_pairs", "fit_updates", "mpc_horizon",
                                 "mpc_first_iters", "mpc_lr", "mpc_tau"))
-        non_negative("distill", d, ("rounds", "mpc_iters", "weight_decay"))
+        non_negative("distill", d, ("rounds", "mpc_iters", "weight_decay", "state_head"))
+        if d.state_head > 0 and d.labels:
+            raise RecipeError(f"distill.state_head={d.state_head} needs the states of the rounds; "
+                              f"distill.labels={d.labels!r} holds none")
         check_init("distill.teacher", "" if d.teacher == "mpc" else d.teacher)   # a policy file or a shipped name
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")

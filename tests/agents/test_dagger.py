@@ -111,3 +111,26 @@ def test_r2_score_and_bad_settings(plant):
         dagger.fit(1)
     with pytest.raises(ValueError, match="batch_size=0"):
         DAgger(plant, _student(), LinearTeacher(plant), batch_size=0)
+
+
+@pytest.mark.parametrize("weight", [1.0, 0.0])
+def test_the_state_head_learns_the_visited_states_only_from_its_loss(plant, weight):
+    """The auxiliary head on the student's last hidden layer regresses the stored states'
+    deviations from the target; with its weight at 0 it stays untrained (the loss is what trains it)."""
+    from ks_torchrl.agents.networks import StateHead, make_actor_net
+    torch.manual_seed(0)
+    student = make_actor_net(4 * FRAMES, 4, hidden=(64, 64), activations=("tanh", "tanh"),
+                             center=plant.observe(plant.target).float().repeat(FRAMES))
+    head = StateHead(student, plant.grid_size)
+    assert len(head.state_dict()) == 2   # its own linear map; the layers it reads are the student's
+    dagger = DAgger(plant, student, LinearTeacher(plant), frames=FRAMES, batch_size=64, lr=3e-3,
+                    state_head=head, state_weight=weight, state_center=plant.target)
+    dagger.collect(_starts(plant, n=16, amplitude=0.3), steps=20, beta=1.0)
+    assert dagger.pairs()["state"].shape == (16 * 20, plant.grid_size)
+    dagger.fit(300)
+    if weight > 0:
+        assert dagger.state_r2() > 0.4, dagger.state_r2()   # measured: 0.58 (2 frames do not pin the state)
+    else:
+        assert dagger.state_r2() < 0.1, dagger.state_r2()   # measured: -1.5
+    with pytest.raises(ValueError, match="state_head needs store_state=True"):
+        DAgger(plant, student, LinearTeacher(plant), state_head=head, store_state=False)

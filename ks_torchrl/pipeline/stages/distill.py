@@ -24,6 +24,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from ...agents.dagger import DAgger, PolicyTeacher
 from ...agents.ddpg import make_actor_critic
+from ...agents.networks import StateHead
 from ...agents.mpc import MPC
 from ...envs.make import TRAIN_BANK_SEED, make_env
 from ...envs.systems import get_system
@@ -68,13 +69,17 @@ class DistillStage(StageBase):
         self.start_from(policy)
         self.plant = self.env.base_env.plant
         self.teacher = self.make_teacher()
-        self.reflection = ReflectionAugmentation(d.reflect, state_keys=(), seed=cfg.seed) if d.reflect > 0 else None
+        # an auxiliary state head (distill.state_head) learns from the visited states, which are then stored
+        self.state_head = StateHead(self.actor.module, self.plant.grid_size).to(cfg.env.device) if d.state_head > 0 else None
+        stored = ("state",) if self.state_head is not None else ()
+        self.reflection = ReflectionAugmentation(d.reflect, state_keys=stored, seed=cfg.seed) if d.reflect > 0 else None
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.max_pairs, device=cfg.env.device), batch_size=d.batch,
                                         transform=self.reflection)
         self.dagger = DAgger(self.plant, self.actor.module, self.teacher, frames=cfg.env.frame_stack, buffer=buffer,
                              batch_size=d.batch, lr=d.lr, weight_decay=d.weight_decay, seed=cfg.seed,
-                             store_state=False,   # labels files hold the student's inputs, not the states
-                             divergence_threshold=cfg.env.divergence_threshold)
+                             store_state=bool(stored),   # labels files hold the student's inputs, not the states
+                             divergence_threshold=cfg.env.divergence_threshold, state_head=self.state_head,
+                             state_weight=d.state_head, state_center=self.plant.target)
         n_obs, n_act = self.env.observation_spec["observation"].shape[-1], self.env.action_spec.shape[-1]
         if d.labels and not self.checkpoint.is_file():   # a resumed run takes its pairs from the checkpoint
             given = load_labels(d.labels, n_obs, n_act, cfg.env.target)
@@ -108,17 +113,22 @@ class DistillStage(StageBase):
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict:
         data = self.dagger.pairs()
+        keys = LABEL_KEYS + (("state",) if self.state_head is not None else ())
         return {"format": TRAINING_FORMAT, "version": VERSION, "stage": "distill", "commit": self.run.commit,
                 "config": OmegaConf.to_container(self.cfg), "round": self.round, "validations": self.validations,
                 "updates": self.dagger.updates, "history": self.history, "actor": self.actor.state_dict(),
                 "critic": self.critic.state_dict(), "optimizer": self.dagger.optimizer.state_dict(),
-                "labels": {k: data[k].clone() for k in LABEL_KEYS}, "torch_rng": torch.get_rng_state(),
+                "labels": {k: data[k].clone() for k in keys}, "torch_rng": torch.get_rng_state(),
+                "state_head": None if self.state_head is None else self.state_head.state_dict(),
                 "env_rng": self.env.base_env.rng.get_state(), "mix_rng": self.dagger.generator.get_state(),
                 "reflect_rng": None if self.reflection is None else self.reflection.generator.get_state(),
                 "best_score": self.run.best_score}
 
     def load_state_dict(self, ckpt: dict) -> None:
-        self.load_parts(ckpt, {"actor": self.actor, "critic": self.critic, "optimizer": self.dagger.optimizer})
+        parts = {"actor": self.actor, "critic": self.critic, "optimizer": self.dagger.optimizer}
+        if self.state_head is not None:
+            parts["state_head"] = self.state_head
+        self.load_parts(ckpt, parts)
         self.dagger.buffer.empty()
         labels = ckpt["labels"]
         self.dagger.buffer.extend(TensorDict(labels, batch_size=[labels["action"].shape[0]]))
@@ -160,6 +170,8 @@ class DistillStage(StageBase):
                      "r2_after": _finite(self.dagger.r2()), "loss": fit["loss"], "teacher_skipped": self.teacher.stats["skipped"],
                      "reached": int((final < self.cfg.eval.success_distance).sum()),
                      "teacher_s": self.teacher.stats["seconds"], "wall_s": time.perf_counter() - t_round}
+            if self.state_head is not None:   # what the head knows of the state, on all the pairs
+                entry["state_r2"] = _finite(self.dagger.state_r2())
             entry.update(self.validate())
             self.history.append(entry)
             save_labels(self.run.path / "labels.pt", self.dagger.pairs(), self.cfg, self.run.commit)
