@@ -10,7 +10,7 @@ def test_target_recipes_share_the_base():
         cfg = load_config(target)
         assert cfg.env.target == target and cfg.optim.batch_size == 200 and cfg.loss.gamma == 0.99
         assert list(cfg.network.critic_hidden) == [256, 128]
-        assert list(cfg.network.actor_hidden) == ([512, 512] if target == "E1" else [128, 64])   # E1: the distilled student
+        assert list(cfg.network.actor_hidden) == ([128, 64] if target == "E2" else [512, 512])   # E1, E3: the distilled student
 
 
 def test_overrides_apply():
@@ -45,7 +45,7 @@ def test_default_plant_is_the_variance_reading_and_std_recipes_keep_the_first(ta
 
 def test_unknown_recipe_lists_recipes():
     with pytest.raises(RecipeError, match="valid recipes: E1, E1_memory, E1_peak, E1_sensors, E1_state, E1_std, E1_teacher, E2, E2_std, "
-                                          "E2_teacher, E3, E3_std, E3_teacher, base"):
+                                          "E2_teacher, E3, E3_sensors, E3_state, E3_std, E3_teacher, base"):
         load_config("E7")
 
 

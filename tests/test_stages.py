@@ -19,8 +19,10 @@ QUIET = lambda *a: None   # noqa: E731
 
 
 def test_recipes_list_their_stages():
-    assert list(load_config("E1_sensors").stages) == ["ddpg", "apg"] and list(load_config("E3").stages) == ["ddpg", "apg"]
+    assert list(load_config("E1_sensors").stages) == ["ddpg", "apg"] and list(load_config("E3_sensors").stages) == ["ddpg", "apg"]
     assert list(load_config("E1").stages) == ["distill", "apg"] and load_config("E1").distill.teacher == "seeds/E1_state_0"
+    assert list(load_config("E3").stages) == ["distill", "apg"] and load_config("E3", ["seed=2"]).distill.teacher == "seeds/E3_state_2"
+    assert load_config("E3").buffer.reflect == load_config("E3_sensors").buffer.reflect == 0.5   # the recipes E3 builds on
     assert list(load_config("E2").stages) == ["ddpg"] and list(load_config("E1_teacher").stages) == ["distill"]
     assert set(STAGES) == set(STAGE_SECTIONS)   # the runner has a class for every name the schema allows
 

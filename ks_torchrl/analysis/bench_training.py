@@ -34,7 +34,7 @@ STAGE_PATHS = {"autograd": {"gradient": "autograd", "compile_gradient": False},
 
 def stage_times(paths=None, repeats: int = 3) -> list[dict]:
     """Seconds per iteration of each model-based stage, on each gradient path, side by side:
-    an APG iteration of the E1_sensors and E3 recipes (``apg.batch`` starts over ``apg.horizon`` with the
+    an APG iteration of the E1_sensors and E3_sensors recipes (``apg.batch`` starts over ``apg.horizon`` with the
     recipe's actor in the loop), an iteration of the open-loop optimiser over 128 starts and
     20 time units (``ks-torchrl optimal``), and one MPC control step of the DAgger teacher's
     settings (``distill.mpc_iters`` iterations over ``distill.mpc_horizon``) for 128 starts, a
@@ -45,7 +45,7 @@ def stage_times(paths=None, repeats: int = 3) -> list[dict]:
     left out."""
     rows = []
     for name, options in (paths or STAGE_PATHS).items():
-        work = [_apg_stage("E1_sensors"), _apg_stage("E3"), *_shac_and_mhe_stages(), *_open_loop_stages()]
+        work = [_apg_stage("E1_sensors"), _apg_stage("E3_sensors"), *_shac_and_mhe_stages(), *_open_loop_stages()]
         for stage, plant, fn, iterations in work:
             for key, value in options.items():
                 setattr(plant.solver, key, value)

@@ -1,19 +1,22 @@
-base: base
+# E3 from the sensors, distilled from a full-state teacher (uses the model: the teacher reads the
+# simulated state, the apg stage differentiates the solver). The teacher is the shipped
+# full-state DDPG + APG actor of the same seed (recipe E3_state, shipped as seeds/E3_state_<seed>);
+# DAgger rounds on the student's own closed loops label every visited state with the teacher's
+# action; then the apg stage (E3's: 25 time units, 1000 iterations) fine-tunes the student through
+# the closed loop. The model-free result beside it is E3_sensors' ddpg stage.
+# Figures: (docs/results.md, "Distillation of a full-state actor").
+base: E3_sensors
 name: E3
-env:
-  target: E3
-  # measured: with 0.5 (the base) 11/15 starts reach E3 and 0/15 within 20 time units;
-  # with 0.1, 15/15 reach it and 1/15 within 20 (docs/history.md, "The recipes on 15 starts")
-  action_cost: 0.1
-buffer:
-  # half of every replay sample mirrored by the plant's symmetry v(x) -> -v(-x)
-  # (ReflectionAugmentation); measured on 128 evaluation starts, variance plant (docs/history.md,
-  # "The first 128-start runs"): seeds 0, 1, 2 without it 63, 55, 68 within 20, with it
-  # 81, 80, 73; then the APG fine-tuning below: 99, 94, 95
-  reflect: 0.5
-# DDPG, then its final actor fine-tuned through the differentiable closed loop (APG, minimum-time
-# surrogate over 25 time units, 1000 iterations)
-stages: [ddpg, apg]
-apg:
-  horizon: 25.0
-  iterations: 1000
+stages: [distill, apg]
+network:
+  actor_hidden: [512, 512]
+  actor_activations: [swish, tanh]
+distill:
+  teacher: seeds/E3_state_${seed}
+  rounds: 10
+  starts: 512
+  steps: 120
+  beta: 0.5
+  fit_updates: 4000
+  batch: 512
+  max_pairs: 614400
