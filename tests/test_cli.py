@@ -266,13 +266,15 @@ def test_optimal_on_the_fresh_bank_starts_where_evaluate_does(capsys):
     from ks_torchrl.pipeline.evaluate import evaluate_policy, load_policy
 
     cfg, actor, _ = load_policy("E2")
+    cfg.env.compile_gradient = False   # eager: the compilation is tested in solver/
     r = open_loop_optimal(cfg, n=3, horizon=0.25, iters=1, bank_seed=3)
     plant = make_env(cfg, batch=1, train=False).base_env.plant
     for bank_seed, same in ((3, True), (1, False)):
         starts = evaluate_policy(cfg, actor, n=3, t_end=0.25, bank_seed=bank_seed, return_starts=True)["starts"]
         d = plant.distance(plant.step(starts, torch.zeros(3, 4, dtype=starts.dtype)))[..., 0]
         assert torch.allclose(d, torch.tensor(r["final_distance"], dtype=d.dtype), atol=1e-10) == same
-    assert main(["optimal", "target=E2", "n=2", "horizon=0.5", "iters=1", "bank=fresh", "--json"]) == 0
+    assert main(["optimal", "target=E2", "n=2", "horizon=0.5", "iters=1", "bank=fresh", "env.compile_gradient=false",
+                 "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["bank"] == "fresh"
     assert main(["optimal", "target=E2", "n=3", "bank=fresh", "warm_start=E2"]) == 2
     assert "warm_start= runs on the evaluation bank" in capsys.readouterr().err

@@ -113,7 +113,7 @@ def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
 
 
 def test_sigterm_stops_the_optimiser_with_its_best_so_far(tmp_path):
-    proc = _start(["optimal", "target=E2", "n=2", "horizon=2", "iters=100000", "--json"])
+    proc = _start(["optimal", "target=E2", "n=2", "horizon=2", "iters=100000", "env.compile_gradient=false", "--json"])
     _wait_for(proc, "iteration 50:")
     proc.send_signal(signal.SIGTERM)
     code, out, err = _finish(proc)
@@ -278,7 +278,7 @@ def test_non_finite_optimiser_iterates_are_skipped(monkeypatch):
         return traj
 
     monkeypatch.setattr(optimal, "closed_loop", sometimes_nan)
-    r = optimal.open_loop_optimal(load_config("E2"), n=2, horizon=1.0, iters=4)
+    r = optimal.open_loop_optimal(load_config("E2", ["env.compile_gradient=false"]), n=2, horizon=1.0, iters=4)
     assert r["skipped"] == 1 and len(r["objective"]) == 3
     assert all(d == d for d in r["final_distance"])   # no NaN reaches the result
 

@@ -10,7 +10,7 @@ from ks_torchrl.analysis.optimal import open_loop_optimal
 
 
 def test_optimised_actuation_returns_to_E2_where_none_leaves():
-    cfg = load_config("E2")
+    cfg = load_config("E2", ["env.compile_gradient=false"])   # eager: the compilation is tested in solver/
     near = PerturbedState(get_system("ks").target_state("E2"), amplitude=0.3, max_mode=8)
     free = open_loop_optimal(cfg, n=3, horizon=10.0, iters=1, lr=0.0, initial=near)   # a = 0 throughout
     assert free["reached"] == 0   # never below 0.1 without actuation

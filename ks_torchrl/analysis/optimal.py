@@ -108,7 +108,7 @@ def open_loop_optimal(cfg: DictConfig, n: int = 15, horizon: float = 20.0, iters
     Examples:
         >>> from ks_torchrl.pipeline.config import load_config
         >>> from ks_torchrl.envs import PerturbedState, get_system
-        >>> cfg = load_config("E2")
+        >>> cfg = load_config("E2", ["env.compile_gradient=false"])   # a short run: eager beats compiling
         >>> near = PerturbedState(get_system("ks").target_state("E2"), amplitude=0.3, max_mode=8)
         >>> r = open_loop_optimal(cfg, n=2, horizon=5.0, iters=20, initial=near)
         >>> r["objective"][-1] < r["objective"][0]

@@ -74,8 +74,7 @@ def check_init(key: str, source: str) -> None:   # apg.init, shac.init: a policy
 
 
 def require_labels(source: str):
-    """The labels file ``distill.labels`` names (:func:`~ks_torchrl.pipeline.shipped.labels_file`), or a
-    :class:`RecipeError` naming it."""
+    """The labels file ``distill.labels`` names (:func:`~ks_torchrl.pipeline.shipped.labels_file`), or a RecipeError."""
     path = labels_file(source)
     if path is None:
         raise RecipeError(f"distill.labels={source!r}: no such labels file or shipped target "
@@ -152,8 +151,7 @@ class NetworkConfig:
         other = [s for s in cfg.stages if s not in ("ddpg", "apg", "shac")]
         if network.memory != "none" and (other or cfg.buffer.reflect > 0):
             what = f"stages={list(cfg.stages)}" if other else f"buffer.reflect={cfg.buffer.reflect}"
-            raise RecipeError(f"network.memory={network.memory} trains in the ddpg, apg and shac stages, without "
-                              f"reflection so far; {what} is not supported with it")
+            raise RecipeError(f"network.memory={network.memory} is for ddpg, apg and shac, unreflected; {what} is not supported")
         for key in network.critic_keys:
             choice("network.critic_keys", key, ("observation", "state", "fourier"))
 
@@ -254,8 +252,7 @@ class DistillConfig:
     weight_decay: float = 0.0
     reflect: float = 0.5                # share of each regression batch mirrored by v(x) -> -v(-x) (ks only)
     max_pairs: int = 200000
-    state_head: float = 0.0             # > 0: weight of an auxiliary head that predicts the state from the student's
-                                        # last hidden layer (StateHead), in the regression loss; 0: no head
+    state_head: float = 0.0             # > 0: loss weight of a head predicting the state from the last hidden layer
     mpc_horizon: float = 20.0           # the teacher (agents/mpc.py): time units planned ahead
     mpc_iters: int = 5                  # Adam iterations per control step on the shifted plan
     mpc_first_iters: int = 400          # iterations of each round's first plan (from zero actuation)
@@ -272,8 +269,7 @@ class DistillConfig:
                                 "mpc_first_iters", "mpc_lr", "mpc_tau"))
         non_negative("distill", d, ("rounds", "mpc_iters", "weight_decay", "state_head"))
         if d.state_head > 0 and d.labels:
-            raise RecipeError(f"distill.state_head={d.state_head} needs the states of the rounds; "
-                              f"distill.labels={d.labels!r} holds none")
+            raise RecipeError(f"distill.state_head={d.state_head} needs the states of the rounds; distill.labels holds none")
         check_init("distill.teacher", "" if d.teacher == "mpc" else d.teacher)   # a policy file or a shipped name
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
@@ -425,8 +421,7 @@ class TrainConfig:
     checkpoint_every: int = 40000       # frames
     run_dir: str = "runs"
     resume: str = ""
-    # the training stages, run in this order, each handing its policy to the next (STAGE_SECTIONS)
-    stages: List[str] = field(default_factory=lambda: ["ddpg"])
+    stages: List[str] = field(default_factory=lambda: ["ddpg"])  # run in order, each handing its policy on
     # what the run was built from, set by load_config (run folders and `ks-torchrl report` read them)
     recipe: str = ""
     overrides: list = field(default_factory=list)

@@ -105,7 +105,7 @@ def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
 
 
 @pytest.mark.parametrize("override, message", [
-    ("stages=[distill,apg]", "is not supported with it"),
+    ("stages=[distill,apg]", r"stages=\['distill', 'apg'\] is not supported"),
     ("buffer.reflect=0.5", "buffer.reflect=0.5 is not supported"),
     ("network.memory=lstm", "network.memory='lstm' is not valid"),
     ("network.memory_size=0", "network.memory_size=0 must be positive"),

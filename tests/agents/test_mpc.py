@@ -19,7 +19,7 @@ def _final_distance(policy, cfg):
 
 @pytest.mark.parametrize("broken", [False, True])
 def test_mpc_steers_to_the_target_only_with_the_gradient_through_the_loop(broken, monkeypatch):
-    cfg = load_config("E2")
+    cfg = load_config("E2", ["env.compile_gradient=false"])   # eager: the compilation is tested in solver/
     plant = make_env(cfg, batch=1, train=False).base_env.plant
     if broken:   # the prediction's distances carry no gradient to the plan: Adam cannot move it
         from ks_torchrl.agents import mpc as mpc_module
