@@ -142,10 +142,16 @@ class DAgger:
                 "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
 
     def loss(self, batch) -> torch.Tensor:
-        loss = (self.policy(batch["observation"]) - batch["action"]).pow(2).sum(-1).mean()
-        if self.state_head is not None and self.state_weight > 0:
+        head = self.state_head if self.state_head is not None and self.state_weight > 0 else None
+        if head is not None and getattr(head, "actor_net", [None])[0] is self.policy:
+            action, state = head.with_action(batch["observation"])   # the shared layers run once
+        else:
+            action = self.policy(batch["observation"])
+            state = None if head is None else head(batch["observation"])
+        loss = (action - batch["action"]).pow(2).sum(-1).mean()
+        if head is not None:
             deviation = batch["state"] - self.state_center.to(batch["state"])
-            loss = loss + self.state_weight * (self.state_head(batch["observation"]) - deviation).pow(2).mean()
+            loss = loss + self.state_weight * (state - deviation).pow(2).mean()
         return loss
 
     def fit(self, updates: int) -> dict:

@@ -107,11 +107,24 @@ class StateHead(nn.Module):
             raise ValueError("StateHead: the actor network has no hidden layer to read")
         last = max(i for i, m in enumerate(body) if isinstance(m, nn.Linear))
         # the actor's layers (shared, not copied): the head reads them, so its loss trains them
-        self.trunk = [body[:last]]
+        self.trunk, self.rest, self.actor_net = [body[:last]], [body[last:]], [actor_net]
         self.linear = nn.Linear(linears[-1].in_features, int(n_state))
 
     def forward(self, o):
         return self.linear(self.trunk[0](o))
+
+    def with_action(self, o):
+        """``(actor_net(o), self(o))`` from one pass of the shared layers (the regression's cost
+        once, not twice); the action is the actor network's own, to the last bit."""
+        net = self.actor_net[0]
+        if not isinstance(net, CenteredAtTarget):
+            hidden = self.trunk[0](o)
+            return self.rest[0](hidden), self.linear(hidden)
+        flat = o.reshape(-1, o.shape[-1])   # as CenteredAtTarget.forward: the target's row appended
+        hidden = self.trunk[0](torch.cat([flat, net.center.to(flat.dtype).expand(1, -1)]))
+        y = self.rest[0](hidden)
+        shape = o.shape[:-1]
+        return net.out(y[:-1] - y[-1:]).reshape(*shape, -1), self.linear(hidden[:-1]).reshape(*shape, -1)
 
 
 def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bound=0.5,

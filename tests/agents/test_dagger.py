@@ -134,3 +134,24 @@ def test_the_state_head_learns_the_visited_states_only_from_its_loss(plant, weig
         assert dagger.state_r2() < 0.1, dagger.state_r2()   # measured: -1.5
     with pytest.raises(ValueError, match="state_head needs store_state=True"):
         DAgger(plant, student, LinearTeacher(plant), state_head=head, store_state=False)
+
+
+@pytest.mark.parametrize("centred", [True, False])
+def test_the_state_head_shares_one_pass_with_the_action(plant, centred):
+    """The regression runs the shared layers once for the action and the state: the action is the
+    actor network's own to the last bit, the prediction the head's, and the loss the two-pass loss."""
+    from ks_torchrl.agents.networks import StateHead, make_actor_net
+    torch.manual_seed(0)
+    center = plant.observe(plant.target).float().repeat(FRAMES) if centred else None
+    student = make_actor_net(4 * FRAMES, 4, hidden=(32, 32), activations=("swish", "tanh"), center=center)
+    head = StateHead(student, plant.grid_size)
+    o = torch.randn(5, 3, 4 * FRAMES)
+    action, state = head.with_action(o)
+    assert torch.equal(action, student(o)) and torch.equal(state, head(o))
+    assert action.shape == (5, 3, 4) and state.shape == (5, 3, plant.grid_size)
+    dagger = DAgger(plant, student, LinearTeacher(plant), frames=FRAMES, state_head=head, state_weight=0.5,
+                    state_center=plant.target)
+    batch = {"observation": o[0], "action": torch.randn(3, 4), "state": torch.randn(3, plant.grid_size)}
+    two_pass = ((student(o[0]) - batch["action"]).pow(2).sum(-1).mean()
+                + 0.5 * (head(o[0]) - (batch["state"] - plant.target.float())).pow(2).mean())
+    torch.testing.assert_close(dagger.loss(batch), two_pass)
