@@ -71,11 +71,19 @@ class CenteredAtTarget(nn.Module):
         self.register_buffer("center", torch.as_tensor(center, dtype=torch.float32))
 
     def forward(self, o):
+        return self.with_hidden(o)[0]
+
+    def with_hidden(self, o, at: int | None = None):
+        """The action and, with ``at``, the activations entering the body's layer ``at`` at ``o``
+        (``None`` without), from the one pass of the body."""
         # one pass of the body over the batch and the target's observation together (one
         # matrix product per layer instead of two)
         flat = o.reshape(-1, o.shape[-1])
-        y = self.body(torch.cat([flat, self.center.to(flat.dtype).expand(1, -1)]))
-        return self.out(y[:-1] - y[-1:]).reshape(*o.shape[:-1], -1)
+        x = torch.cat([flat, self.center.to(flat.dtype).expand(1, -1)])
+        hidden = None if at is None else self.body[:at](x)
+        y = self.body(x) if at is None else self.body[at:](hidden)
+        action = self.out(y[:-1] - y[-1:]).reshape(*o.shape[:-1], -1)
+        return action, None if at is None else hidden[:-1].reshape(*o.shape[:-1], -1)
 
 
 def make_actor_net(n_obs: int, n_act: int, hidden=(128, 64), activations=("swish", "tanh"),
@@ -107,7 +115,7 @@ class StateHead(nn.Module):
             raise ValueError("StateHead: the actor network has no hidden layer to read")
         last = max(i for i, m in enumerate(body) if isinstance(m, nn.Linear))
         # the actor's layers (shared, not copied): the head reads them, so its loss trains them
-        self.trunk, self.rest, self.actor_net = [body[:last]], [body[last:]], [actor_net]
+        self.trunk, self.rest, self.actor_net, self.last = [body[:last]], [body[last:]], [actor_net], last
         self.linear = nn.Linear(linears[-1].in_features, int(n_state))
 
     def forward(self, o):
@@ -117,14 +125,12 @@ class StateHead(nn.Module):
         """``(actor_net(o), self(o))`` from one pass of the shared layers (the regression's cost
         once, not twice); the action is the actor network's own, to the last bit."""
         net = self.actor_net[0]
-        if not isinstance(net, CenteredAtTarget):
+        if isinstance(net, CenteredAtTarget):
+            action, hidden = net.with_hidden(o, self.last)
+        else:
             hidden = self.trunk[0](o)
-            return self.rest[0](hidden), self.linear(hidden)
-        flat = o.reshape(-1, o.shape[-1])   # as CenteredAtTarget.forward: the target's row appended
-        hidden = self.trunk[0](torch.cat([flat, net.center.to(flat.dtype).expand(1, -1)]))
-        y = self.rest[0](hidden)
-        shape = o.shape[:-1]
-        return net.out(y[:-1] - y[-1:]).reshape(*shape, -1), self.linear(hidden[:-1]).reshape(*shape, -1)
+            action = self.rest[0](hidden)
+        return action, self.linear(hidden)
 
 
 def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bound=0.5,
