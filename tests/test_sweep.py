@@ -98,7 +98,10 @@ def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_a
                    "name=s"])
     sweep, trials = tmp_path / "s", tmp_path / "s" / "trials"
     victim = name(1200, 1)
-    os.kill(_wait(lambda: _in_loop(trials, victim), 200, "the trial's first checkpoint", proc), signal.SIGKILL)
+    pid = _wait(lambda: _in_loop(trials, victim), 200, "the trial's first checkpoint", proc)
+    # the trainings at the sweep's priority, not Ray's default nice 15 for its workers
+    assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0)
+    os.kill(pid, signal.SIGKILL)
     running = _wait(lambda: (trials / victim / "eval.json").is_file() and any(
         _in_loop(trials, name(4000, s)) for s in (0, 1)), 200, "the killed trial's end with a long one running", proc)
     assert running

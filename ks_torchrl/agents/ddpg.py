@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import multiprocessing
+import os
 
 import torch
 from omegaconf import DictConfig
@@ -105,6 +106,11 @@ def make_collector(cfg: DictConfig, env, policy, total_frames: int | None = None
             multiprocessing.set_forkserver_preload(["torch", "torchrl", "ks_torchrl.agents.ddpg"])
     make = [functools.partial(make_worker_env, cfg, batch=cfg.env.num_envs // workers, seed=cfg.seed + 1 + i)
             for i in range(workers)]
+    if col.backend == "ray" and "address" not in col.ray_init:
+        # the collector starts a Ray of its own: its workers at the learner's priority, not Ray's nice 15
+        # (behind every other process of a busy machine: measured on 2 busy cores, 170 s for one
+        # worker to start and 120 s more for the weight-sync rendezvous, against 20 s and 6 s at 0)
+        os.environ.setdefault("RAY_worker_niceness", "0")
     options = ({"ray_init_config": dict(col.ray_init) or None, "remote_configs": {"num_cpus": col.ray_cpus_per_worker}}
                if col.backend == "ray" else {"cat_results": "stack"})
     return Collector(make, policy, backend=col.backend, num_collectors=workers, sync=True, backend_options=options,

@@ -315,6 +315,9 @@ def _ray_init(address: str, log) -> None:
         # gets its SIGTERM (faults.die_with_parent) and checkpoints
         os.environ.setdefault("RAY_kill_child_processes_on_worker_exit", "0")
         os.environ.setdefault("RAY_process_group_cleanup_enabled", "0")
+        # Ray runs its workers at nice 15 unless told; the trials are the work here, and at 15 they wait
+        # behind every other process of the machine (on 2 busy cores, minutes for a trial to start)
+        os.environ.setdefault("RAY_worker_niceness", "0")
         ray.init(address="local", num_cpus=len(os.sched_getaffinity(0)), **kwargs)
     log(f"Ray: {int(ray.cluster_resources().get('CPU', 0))} CPUs on {len(ray.nodes())} node(s)")
 

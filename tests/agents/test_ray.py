@@ -51,6 +51,8 @@ def test_ray_workers_collect_follow_weight_updates_and_a_killed_one_ends_the_col
         assert len(dog._pids) == 1   # the actor's process, found on this node
         (name, pid), = dog._pids.items()
         assert any(p == pid and cmd.startswith("ray::") for p, _, cmd in survivors())
+        # at the learner's priority, not Ray's default nice 15 (behind every other process)
+        assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0)
         os.kill(pid, signal.SIGKILL)
         t0 = time.monotonic()
         with pytest.raises(WorkerLost, match=f"ray collector actor 0 \\(process {pid}\\) died"):
