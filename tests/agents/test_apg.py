@@ -108,6 +108,10 @@ def test_finetune_needs_what_apg_models():
     with pytest.raises(RecipeError, match="the apg stage uses the model, which has no sensor noise"):
         load_config("E1_sensors", ["env.sensor_noise=0.05"])
     # the full-state diagnostic (E1's teacher): DDPG and its APG fine-tuning on a state actor
-    assert load_config("E1_state").network.actor_key == "state" and list(load_config("E1_state").stages) == ["ddpg", "apg"]
+    for teacher in ("E1_state", "E2_state", "E3_state"):
+        cfg, sensors = load_config(teacher), load_config(teacher.replace("_state", "_sensors" if teacher != "E2_state" else ""))
+        assert cfg.network.actor_key == "state" and cfg.env.target == teacher[:2]
+        assert list(cfg.stages) == list(sensors.stages) == (["ddpg"] if teacher == "E2_state" else ["ddpg", "apg"])
+        assert cfg.apg == sensors.apg and cfg.env.action_cost == sensors.env.action_cost   # only what the actor reads differs
     with pytest.raises(RecipeError, match="the distill stage trains the sensor actor"):
         load_config("E1", ["stages=[distill]", "network.actor_key=state", "distill.labels=E1"])
