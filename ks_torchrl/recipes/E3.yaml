@@ -20,3 +20,4 @@ distill:
   fit_updates: 4000
   batch: 512
   max_pairs: 614400
+  state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1

@@ -1,0 +1,22 @@
+# E2 from the sensors, distilled from a full-state teacher as E1 and E3 are (uses the model: the
+# teacher reads the simulated state, the apg stage differentiates the solver). The teacher is the
+# shipped full-state DDPG actor of the same seed (recipe E2_state, seeds/E2_state_<seed>); DAgger
+# rounds on the student's own closed loops, the auxiliary state head, then the apg stage (the
+# base's: 500 iterations). The model-free result beside it is E2's ddpg stage.
+# Figures: (docs/results.md, "Distillation of a full-state actor").
+base: E2
+name: E2_distill
+stages: [distill, apg]
+network:
+  actor_hidden: [512, 512]
+  actor_activations: [swish, tanh]
+distill:
+  teacher: seeds/E2_state_${seed}
+  rounds: 10
+  starts: 512
+  steps: 120
+  beta: 0.5
+  fit_updates: 4000
+  batch: 512
+  max_pairs: 614400
+  state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1
