@@ -10,11 +10,12 @@ def test_target_recipes_share_the_base():
         cfg = load_config(target)
         assert cfg.env.target == target and cfg.optim.batch_size == 200 and cfg.loss.gamma == 0.99
         assert list(cfg.network.critic_hidden) == [256, 128]
-        assert list(cfg.network.actor_hidden) == ([128, 64] if target == "E2" else [512, 512])   # E1, E3: the distilled student
+        assert list(cfg.network.actor_hidden) == [512, 512]   # the distilled student
+        assert list(load_config(f"{target}_sensors").network.actor_hidden) == [128, 64]   # the paper's actor
 
 
 def test_overrides_apply():
-    cfg = load_config("E2", ["optim.actor_lr=0.0001", "env.num_envs=8", "network.critic_keys=[observation,state]"])
+    cfg = load_config("E2_sensors", ["optim.actor_lr=0.0001", "env.num_envs=8", "network.critic_keys=[observation,state]"])
     assert cfg.optim.actor_lr == 1e-4 and cfg.env.num_envs == 8 and list(cfg.network.critic_keys) == ["observation", "state"]
 
 
@@ -32,7 +33,7 @@ def test_overrides_apply():
 ])
 def test_bad_overrides_fail_naming_the_key(override, match):
     with pytest.raises(RecipeError, match=match):
-        load_config("E2", [override])
+        load_config("E2_sensors", [override])
 
 
 @pytest.mark.parametrize("target", ["E1", "E2", "E3"])
@@ -44,20 +45,20 @@ def test_default_plant_is_the_variance_reading_and_std_recipes_keep_the_first(ta
 
 
 def test_unknown_recipe_lists_recipes():
-    with pytest.raises(RecipeError, match="valid recipes: E1, E1_memory, E1_peak, E1_sensors, E1_state, E1_std, E1_teacher, E2, E2_distill, "
+    with pytest.raises(RecipeError, match="valid recipes: E1, E1_memory, E1_peak, E1_sensors, E1_state, E1_std, E1_teacher, E2, E2_sensors, "
                                           "E2_state, E2_std, E2_teacher, E3, E3_sensors, E3_state, E3_std, E3_teacher, base"):
         load_config("E7")
 
 
 def test_old_normalisation_name_in_an_override_or_recipe_says_it_was_renamed(tmp_path):
     with pytest.raises(RecipeError, match="^env.actuator_normalisation=seed was renamed to std") as err:
-        load_config("E2", ["env.actuator_normalisation=seed"])
+        load_config("E2_sensors", ["env.actuator_normalisation=seed"])
     assert "\n" not in str(err.value)
     old = tmp_path / "old.yaml"
     old.write_text("base: E2\nname: old\nenv:\n  actuator_normalisation: seed\n")
     with pytest.raises(RecipeError, match="renamed to std"):
         load_config(str(old))
-    assert load_config("E2", ["env.actuator_normalisation=std"]).env.actuator_normalisation == "std"
+    assert load_config("E2_sensors", ["env.actuator_normalisation=std"]).env.actuator_normalisation == "std"
 
 
 def test_saved_config_maps_the_old_normalisation_name():

@@ -278,7 +278,7 @@ def test_non_finite_optimiser_iterates_are_skipped(monkeypatch):
         return traj
 
     monkeypatch.setattr(optimal, "closed_loop", sometimes_nan)
-    r = optimal.open_loop_optimal(load_config("E2", ["env.compile_gradient=false"]), n=2, horizon=1.0, iters=4)
+    r = optimal.open_loop_optimal(load_config("E2_sensors", ["env.compile_gradient=false"]), n=2, horizon=1.0, iters=4)
     assert r["skipped"] == 1 and len(r["objective"]) == 3
     assert all(d == d for d in r["final_distance"])   # no NaN reaches the result
 

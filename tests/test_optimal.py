@@ -10,7 +10,7 @@ from ks_torchrl.analysis.optimal import open_loop_optimal
 
 
 def test_optimised_actuation_returns_to_E2_where_none_leaves():
-    cfg = load_config("E2", ["env.compile_gradient=false"])   # eager: the compilation is tested in solver/
+    cfg = load_config("E2_sensors", ["env.compile_gradient=false"])   # eager: the compilation is tested in solver/
     near = PerturbedState(get_system("ks").target_state("E2"), amplitude=0.3, max_mode=8)
     free = open_loop_optimal(cfg, n=3, horizon=10.0, iters=1, lr=0.0, initial=near)   # a = 0 throughout
     assert free["reached"] == 0   # never below 0.1 without actuation
@@ -38,7 +38,7 @@ def test_cli_reports_json(capsys):
 def test_bad_arguments_are_named(bad):
     key = next(iter(bad))
     with pytest.raises(ValueError, match=f"{key}="):
-        open_loop_optimal(load_config("E2"), **bad)
+        open_loop_optimal(load_config("E2_sensors"), **bad)
 
 
 def test_warm_start_from_a_policy_is_never_worse_than_the_policy():
@@ -66,7 +66,7 @@ def test_per_start_ratios_by_hand():
 
 
 def test_bad_warm_start_and_objective_are_named():
-    cfg = load_config("E2")
+    cfg = load_config("E2_sensors")
     with pytest.raises(ValueError, match="unknown objective 'fastest'"):
         open_loop_optimal(cfg, n=2, objective="fastest")
     with pytest.raises(ValueError, match=r"warm_start must have shape \(2, K, 4\)"):

@@ -61,7 +61,7 @@ def test_a_memory_policy_is_read_from_its_memory_too(tmp_path):
     from ks_torchrl.pipeline.checkpoint import save_policy_file
     from ks_torchrl.pipeline.config import load_config
     torch.manual_seed(0)
-    cfg = load_config("E2", ["network.memory=gru", "network.memory_size=8", "env.frame_stack=1", "logger.backend=none"])
+    cfg = load_config("E2_sensors", ["network.memory=gru", "network.memory_size=8", "env.frame_stack=1", "logger.backend=none"])
     actor, critic = make_actor_critic(cfg, make_env(cfg, batch=1))
     save_policy_file(tmp_path / "memory.pt", cfg, actor, critic, "test", 0, 0)
     out = readout(str(tmp_path / "memory.pt"), frames=(1,), fit_n=8, n=4, t_end=3.0, mhe_n=0, times=(2.5,), log=lambda *a: None)

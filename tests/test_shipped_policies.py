@@ -31,17 +31,19 @@ def test_uncontrolled_plant_leaves_the_target():
     assert float(res["distance"][:, -1].min()) > 0.1
 
 
-SEEDS = [(t, s) for t in ("E1", "E2", "E3") for s in (0, 1, 2)]
+SEEDS = [(t, kind, s) for t in ("E1", "E2", "E3") for kind in ("", "_sensors", "_state") for s in (0, 1, 2)]
 
 
-@pytest.mark.parametrize("target, seed", SEEDS)
-def test_every_seed_of_the_default_recipes_is_shipped_and_holds_its_target(target, seed):
+@pytest.mark.parametrize("target, kind, seed", SEEDS)
+def test_every_seed_of_the_default_recipes_is_shipped_and_holds_its_target(target, kind, seed):
     """``seeds/<T>_<seed>``: the final policy of each seed of each default recipe (the spread behind
-    the README's mean, min and max)."""
-    name = f"seeds/{target}_{seed}"
+    the README's mean, min and max), and of the recipes beside it: ``seeds/<T>_sensors_<seed>``
+    (without a teacher) and ``seeds/<T>_state_<seed>`` (the full-state teachers)."""
+    name = f"seeds/{target}{kind}_{seed}"
     assert shipped_policy(name) is not None, name
     cfg, actor, _ = load_policy(name)
     assert (cfg.env.target, cfg.seed) == (target, seed)
+    assert (cfg.network.actor_key == "state") == (kind == "_state")
     start = PerturbedState(solutions.load()[target][0], amplitude=0.02, max_mode=8)
     res = run_policy(cfg, actor, 2, 10.0, initial=start)
     assert float(res["distance"][:, -1].max()) < 0.1

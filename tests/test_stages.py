@@ -23,7 +23,11 @@ def test_recipes_list_their_stages():
     assert list(load_config("E1").stages) == ["distill", "apg"] and load_config("E1").distill.teacher == "seeds/E1_state_0"
     assert list(load_config("E3").stages) == ["distill", "apg"] and load_config("E3", ["seed=2"]).distill.teacher == "seeds/E3_state_2"
     assert load_config("E3").buffer.reflect == load_config("E3_sensors").buffer.reflect == 0.5   # the recipes E3 builds on
-    assert list(load_config("E2").stages) == ["ddpg"] and list(load_config("E1_teacher").stages) == ["distill"]
+    assert list(load_config("E2").stages) == ["distill", "apg"] and load_config("E2", ["seed=1"]).distill.teacher == "seeds/E2_state_1"
+    assert list(load_config("E2_sensors").stages) == ["ddpg"] and list(load_config("E1_teacher").stages) == ["distill"]
+    for target in ("E1", "E2", "E3"):   # the distilled recipe and its teacher's: the same plant and costs
+        student, teacher = load_config(target), load_config(f"{target}_state")
+        assert student.env == teacher.env and student.distill.state_head == 1.0
     assert set(STAGES) == set(STAGE_SECTIONS)   # the runner has a class for every name the schema allows
 
 

@@ -132,7 +132,7 @@ def plain_ddpg_updates_per_s(cfg=None, buffer_size: int = 20000) -> float:
     (``nn.Module`` bodies of the TorchRL modules the trainer builds, target centring included),
     its batch and input sizes, uniform replay from preallocated tensors, one Adam, foreach soft
     update. No TensorDict, no loss module, no prioritized sampling."""
-    cfg = cfg if cfg is not None else load_config("E2")
+    cfg = cfg if cfg is not None else load_config("E2_sensors")
     torch.manual_seed(0)
     env = make_env(cfg, batch=1)
     actor_module, critic_module = make_actor_critic(cfg, env)
@@ -173,7 +173,7 @@ def plain_ddpg_updates_per_s(cfg=None, buffer_size: int = 20000) -> float:
     return _best_rate(update, 1, min_time=1.5)
 
 
-def train_throughput(recipes=("E2", "paper", "E1_memory"), compile_modes=(False, True)) -> list[dict]:
+def train_throughput(recipes=("E2_sensors", "paper", "E1_memory"), compile_modes=(False, True)) -> list[dict]:
     """Gradient updates/s of the trainer's update (prioritized sample, DDPGLoss, backward, clip,
     Adam, priority update, soft update) for each recipe's networks and batch, eager and compiled,
     against the plain-torch loop of the same networks (:func:`plain_ddpg_updates_per_s`), and env
@@ -214,13 +214,13 @@ def train_throughput(recipes=("E2", "paper", "E1_memory"), compile_modes=(False,
 
 
 def collector_scaling(workers=(0, 1, 2), num_envs: int = 16, n_batches: int = 20) -> list[dict]:
-    """Collection frames/s of the training pipeline's collector (actor + OU noise, recipe E2) against
+    """Collection frames/s of the training pipeline's collector (actor + OU noise, recipe E2_sensors) against
     the number of env processes: 0 is TorchRL's ``Collector`` in this process, W > 0 its
     ``MultiSyncCollector`` with W workers of ``num_envs / W`` plants each."""
 
     rows = []
     for w in workers:
-        cfg = load_config("E2", [f"collector.num_workers={w}", "exploration.param_noise=false",
+        cfg = load_config("E2_sensors", [f"collector.num_workers={w}", "exploration.param_noise=false",
                                  f"env.num_envs={num_envs}", f"collector.frames_per_batch={num_envs * 10}"])
         env = make_env(cfg, batch=num_envs // w if w else None)
         actor, _ = make_actor_critic(cfg, env)

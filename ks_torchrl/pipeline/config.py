@@ -9,7 +9,7 @@ or an override, with the new spelling; in a stored recipe (a run folder, a polic
 read as the stages they meant (:func:`saved_config`).
 
 Examples:
-    >>> list(load_config("E1").stages), list(load_config("E1_sensors").stages), list(load_config("E2").stages)
+    >>> list(load_config("E1").stages), list(load_config("E1_sensors").stages), list(load_config("E2_sensors").stages)
     (['distill', 'apg'], ['ddpg', 'apg'], ['ddpg'])
     >>> load_config("E2", ["apg.finetune=true"])
     Traceback (most recent call last):

@@ -1,4 +1,23 @@
-base: base
+# E2 from the sensors, distilled from a full-state teacher as E1 and E3 are (uses the model: the
+# teacher reads the simulated state, the apg stage differentiates the solver). The teacher is the
+# shipped full-state DDPG actor of the same seed (recipe E2_state, shipped as seeds/E2_state_<seed>);
+# DAgger rounds on the student's own closed loops label every visited state with the teacher's
+# action, with the auxiliary state head; then the apg stage (the base's: 500 iterations over 20 time
+# units) fine-tunes the student through the closed loop. The model-free result beside it is
+# E2_sensors (DDPG). Figures: (docs/results.md, "Distillation of a full-state actor").
+base: E2_sensors
 name: E2
-env:
-  target: E2
+stages: [distill, apg]
+network:
+  actor_hidden: [512, 512]
+  actor_activations: [swish, tanh]
+distill:
+  teacher: seeds/E2_state_${seed}
+  rounds: 10
+  starts: 512
+  steps: 120
+  beta: 0.5
+  fit_updates: 4000
+  batch: 512
+  max_pairs: 614400
+  state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1

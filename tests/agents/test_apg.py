@@ -109,7 +109,7 @@ def test_finetune_needs_what_apg_models():
         load_config("E1_sensors", ["env.sensor_noise=0.05"])
     # the full-state diagnostic (E1's teacher): DDPG and its APG fine-tuning on a state actor
     for teacher in ("E1_state", "E2_state", "E3_state"):
-        cfg, sensors = load_config(teacher), load_config(teacher.replace("_state", "_sensors" if teacher != "E2_state" else ""))
+        cfg, sensors = load_config(teacher), load_config(teacher.replace("_state", "_sensors"))
         assert cfg.network.actor_key == "state" and cfg.env.target == teacher[:2]
         assert list(cfg.stages) == list(sensors.stages) == (["ddpg"] if teacher == "E2_state" else ["ddpg", "apg"])
         assert cfg.apg == sensors.apg and cfg.env.action_cost == sensors.env.action_cost   # only what the actor reads differs

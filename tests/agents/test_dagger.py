@@ -13,7 +13,7 @@ FRAMES = 2
 
 @pytest.fixture(scope="module")
 def plant():
-    return make_env(load_config("E2"), batch=1, train=False).base_env.plant
+    return make_env(load_config("E2_sensors"), batch=1, train=False).base_env.plant
 
 
 def _starts(plant, n=4, amplitude=0.5, seed=0):

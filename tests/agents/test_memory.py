@@ -14,7 +14,7 @@ MEMORY = ["network.memory=gru", "network.memory_size=16", "env.frame_stack=1", "
 
 
 def _cfg(*extra):
-    return load_config("E2", [*MEMORY, *extra])
+    return load_config("E2_sensors", [*MEMORY, *extra])
 
 
 def _shake(actor):
@@ -333,6 +333,6 @@ def test_a_sequence_replay_that_cannot_work_is_refused_in_one_line(override, mes
     with pytest.raises(RecipeError, match=message):
         _cfg(*SEQ, override)
     with pytest.raises(RecipeError, match="buffer.burn_in=2 must be below buffer.slice_len=0"):
-        load_config("E2", ["buffer.burn_in=2"])
+        load_config("E2_sensors", ["buffer.burn_in=2"])
     with pytest.raises(RecipeError, match="does not go with network.memory=none"):
-        load_config("E2", ["buffer.slice_len=4", "buffer.prioritized=false", "loss.n_steps=1", "optim.batch_size=200"])
+        load_config("E2_sensors", ["buffer.slice_len=4", "buffer.prioritized=false", "loss.n_steps=1", "optim.batch_size=200"])

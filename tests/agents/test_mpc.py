@@ -19,7 +19,7 @@ def _final_distance(policy, cfg):
 
 @pytest.mark.parametrize("broken", [False, True])
 def test_mpc_steers_to_the_target_only_with_the_gradient_through_the_loop(broken, monkeypatch):
-    cfg = load_config("E2", ["env.compile_gradient=false"])   # eager: the compilation is tested in solver/
+    cfg = load_config("E2_sensors", ["env.compile_gradient=false"])   # eager: the compilation is tested in solver/
     plant = make_env(cfg, batch=1, train=False).base_env.plant
     if broken:   # the prediction's distances carry no gradient to the plan: Adam cannot move it
         from ks_torchrl.agents import mpc as mpc_module
@@ -42,7 +42,7 @@ def test_mpc_steers_to_the_target_only_with_the_gradient_through_the_loop(broken
 
 
 def test_mpc_bad_settings_are_named():
-    plant = make_env(load_config("E2"), batch=1, train=False).base_env.plant
+    plant = make_env(load_config("E2_sensors"), batch=1, train=False).base_env.plant
     with pytest.raises(ValueError, match="horizon=0"):
         MPC(plant, horizon=0)
     with pytest.raises(ValueError, match="unknown objective 'fast'"):
@@ -88,7 +88,7 @@ def test_a_blown_up_row_does_not_freeze_the_other_plans(monkeypatch):
         traj.distances = torch.cat([traj.distances[:1] * float("nan"), traj.distances[1:]])
         return traj
     monkeypatch.setattr(mpc_module, "closed_loop", first_row_blows_up)
-    plant = make_env(load_config("E2"), batch=1, train=False).base_env.plant
+    plant = make_env(load_config("E2_sensors"), batch=1, train=False).base_env.plant
     controller = MPC(plant, horizon=1.0, iters=2, first_iters=4)
     starts = NEAR.sample(3, torch.Generator().manual_seed(0)).to(plant.dtype)
     controller.act(starts)

@@ -9,7 +9,7 @@ from ks_torchrl.pipeline.config import load_config
 
 
 def _setup():
-    cfg = load_config("E2", ["loss.algorithm=td3", "env.num_envs=4"])   # critic_keys: observation, state
+    cfg = load_config("E2_sensors", ["loss.algorithm=td3", "env.num_envs=4"])   # critic_keys: observation, state
     env = make_env(cfg, seed=0)
     actor, critic = make_actor_critic(cfg, env)
     loss, _ = make_loss(cfg, actor, critic, env)
@@ -30,7 +30,7 @@ def test_critic_gets_the_state_in_both_losses():
     assert not torch.allclose(base["loss_actor"], moved["loss_actor"])
     assert not torch.allclose(base["target_value"], moved["target_value"])
     # TorchRL's own TD3Loss drops the state before the critic's pass: the reason for the subclass
-    plain = TD3Loss(actor, critic, action_spec=make_env(load_config("E2", ["env.num_envs=4"])).action_spec_unbatched)
+    plain = TD3Loss(actor, critic, action_spec=make_env(load_config("E2_sensors", ["env.num_envs=4"])).action_spec_unbatched)
     try:
         plain.actor_loss(td.clone())
         dropped = False

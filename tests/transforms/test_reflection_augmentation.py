@@ -11,7 +11,7 @@ from ks_torchrl.transforms import ReflectionAugmentation
 
 
 def _transitions(n_envs=4, steps=3):
-    cfg = load_config("E2", [f"env.num_envs={n_envs}"])          # 8-frame history, full state for the critic
+    cfg = load_config("E2_sensors", [f"env.num_envs={n_envs}"])          # 8-frame history, full state for the critic
     env = make_env(cfg, seed=0)
     gen = torch.Generator().manual_seed(1)
     td = env.reset()
@@ -83,7 +83,7 @@ def test_recipe_key_wires_the_buffer_and_bad_values_fail():
     assert isinstance(transform, ReflectionAugmentation) and transform.p == 0.5
     from ks_torchrl.pipeline.config import RecipeError
     with pytest.raises(RecipeError, match="buffer.reflect=1.5"):
-        load_config("E2", ["buffer.reflect=1.5"])
+        load_config("E2_sensors", ["buffer.reflect=1.5"])
     with pytest.raises(RecipeError, match="env.system=ks"):
         load_config("burgers", ["buffer.reflect=0.5"])
     with pytest.raises(ValueError, match="p must be a probability"):
