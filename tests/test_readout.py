@@ -42,7 +42,7 @@ def test_a_longer_window_knows_no_less_of_the_state_on_the_loops_it_was_fitted_o
 
 
 def test_the_command_reports_each_window_and_refuses_bad_input(tmp_path):
-    cli = [sys.executable, "-m", "ks_torchrl.cli", "readout", "policy=E2"]
+    cli = [sys.executable, "-m", "ks_torchrl.cli", "readout", "policy=E2_sensors"]
     proc = forkserver.run(cli + ["frames=2,8", "fit_n=16", "n=8", "mhe_n=0", "--json"], capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -23,11 +23,15 @@ class _OnARecipe(Command):
     recipe: str | None = option(None, "the recipe of the plant (default: the target's, else E2)", metavar="name")
 
     def config(self, overrides: list):
-        """The recipe: ``recipe`` (default: the target's), its target set to ``target``, then the overrides."""
+        """The recipe: ``recipe`` (default: the target's), its target set to ``target``, then the overrides.
+        A reference trains nothing, so the recipe's stages are set aside (``stages=[ddpg]``): the
+        checks of a model-based training stage (no sensor noise or delay in the distill and apg
+        stages) do not stand before the reference's own."""
         from ..pipeline.config import load_config
 
         name = self.recipe if self.recipe is not None else self.target if self.target is not None else "E2"
-        return load_config(name, ([f"env.target={self.target}"] if self.target is not None else []) + overrides)
+        target = [f"env.target={self.target}"] if self.target is not None else []
+        return load_config(name, ["stages=[ddpg]", *target, *overrides])
 
 
 @dataclass
