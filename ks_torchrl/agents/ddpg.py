@@ -130,7 +130,7 @@ class ResidentTensorStorage(LazyTensorStorage):
 
     ``LazyTensorStorage`` allocates with ``torch.empty``, so the process's resident memory grows
     with the rows written (measured: +200 MB, +16 %, between the second and the last checkpoint
-    of a default E2 run) and a run that lacks the memory fails hours in. Zeroing the storage once
+    of an E2_sensors run) and a run that lacks the memory fails hours in. Zeroing the storage once
     (0.1 s for 258 MB) makes the whole buffer resident at the start: memory stays flat, and a
     run without room fails at once.
     """

@@ -42,7 +42,7 @@ optim:
   batch_size: 200
   updates_per_batch: 25
 apg:
-  # the apg stage's settings (stages: [ddpg, apg] in E1 and E3): the
+  # the apg stage's settings (stages: [ddpg, apg] in E1_sensors and E3_sensors, [distill, apg] in E1, E2, E3): the
   # minimum-time surrogate over the horizon, from 64 training-bank starts per iteration
   objective: soft_time
   iterations: 500
