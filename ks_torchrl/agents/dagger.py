@@ -77,6 +77,8 @@ class DAgger:
             raise ValueError(f"DAgger: frames={frames!r} must be a positive integer")
         if state_head is not None and not store_state:
             raise ValueError("DAgger: a state_head needs store_state=True (the stored states are its labels)")
+        if state_head is not None and state_head.actor_net[0] is not policy:
+            raise ValueError("DAgger: the state_head must be a StateHead on the student policy (its shared layers)")
         self.plant, self.policy, self.teacher, self.frames = plant, policy, teacher, max(1, int(frames))
         self.state_head, self.state_weight = state_head, float(state_weight)
         self.state_center = (torch.zeros(plant.grid_size) if state_center is None else
@@ -142,17 +144,12 @@ class DAgger:
                 "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
 
     def loss(self, batch) -> torch.Tensor:
-        head = self.state_head if self.state_head is not None and self.state_weight > 0 else None
-        if head is not None and getattr(head, "actor_net", [None])[0] is self.policy:
-            action, state = head.with_action(batch["observation"])   # the shared layers run once
-        else:
-            action = self.policy(batch["observation"])
-            state = None if head is None else head(batch["observation"])
-        loss = (action - batch["action"]).pow(2).sum(-1).mean()
-        if head is not None:
-            deviation = batch["state"] - self.state_center.to(batch["state"])
-            loss = loss + self.state_weight * (state - deviation).pow(2).mean()
-        return loss
+        if self.state_head is None or self.state_weight <= 0:
+            return (self.policy(batch["observation"]) - batch["action"]).pow(2).sum(-1).mean()
+        action, state = self.state_head.with_action(batch["observation"])   # the shared layers run once
+        deviation = batch["state"] - self.state_center.to(batch["state"])
+        return ((action - batch["action"]).pow(2).sum(-1).mean()
+                + self.state_weight * (state - deviation).pow(2).mean())
 
     def fit(self, updates: int) -> dict:
         """``updates`` AdamW steps of the student on batches sampled from the buffer; a non-finite

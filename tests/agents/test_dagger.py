@@ -1,5 +1,7 @@
 """DAgger: the rollouts follow the teacher/student mixture, the labels are the teacher's, the
 regression learns them, and nothing non-finite is stored."""
+import copy
+
 import pytest
 import torch
 
@@ -134,6 +136,8 @@ def test_the_state_head_learns_the_visited_states_only_from_its_loss(plant, weig
         assert dagger.state_r2() < 0.1, dagger.state_r2()   # measured: -1.5
     with pytest.raises(ValueError, match="state_head needs store_state=True"):
         DAgger(plant, student, LinearTeacher(plant), state_head=head, store_state=False)
+    with pytest.raises(ValueError, match="a StateHead on the student policy"):
+        DAgger(plant, copy.deepcopy(student), LinearTeacher(plant), state_head=head)
 
 
 @pytest.mark.parametrize("centred", [True, False])
