@@ -178,6 +178,15 @@ class DAgger:
         would apply its sampling transforms, e.g. a reflection)."""
         return self.buffer.storage[: len(self.buffer)]
 
+    def label_pairs(self) -> TensorDict:
+        """The labelled pairs (the labels file's rows): :meth:`pairs`."""
+        return self.pairs()
+
+    @property
+    def labelled(self) -> int:
+        """How many labelled pairs the buffer holds."""
+        return len(self.buffer)
+
     @torch.no_grad()
     def r2(self, data=None) -> float:
         """The student's :func:`r2_score` on ``data`` (all the pairs gathered by default)."""
@@ -191,6 +200,165 @@ class DAgger:
             return float("nan")
         data = self.pairs() if data is None else data
         return r2_score(self.state_head(data["observation"]), data["state"] - self.state_center.to(data["state"]))
+
+
+class SequenceDAgger(DAgger):
+    r"""DAgger with a recurrent student: a :class:`~ks_torchrl.agents.networks.MemoryActor`
+    carries its memory along each round's closed loops (from zero at the start, through the
+    teacher's steps too), and the buffer stores whole trajectories, not pairs: a row is one start's
+    ``steps`` windows, labels and states (``(steps, ...)``) with ``"mask"`` ``(steps,)`` marking
+    the labelled steps (after a divergence: zeros, unlabelled). The regression runs the memory over
+    each sampled trajectory from zero, as in the env (backpropagation through the whole episode,
+    so no burn-in and no stored memory), and averages the error over the labelled steps. A
+    mirrored row (``ReflectionAugmentation`` as the buffer's transform) is a whole trajectory mirrored.
+
+    ``batch_size``: trajectories per update; ``pairs_per_update``: of their labelled steps, how many
+    the regression draws (the memory runs over every trajectory, the head over the steps drawn:
+    many trajectories a batch for the memory at about a feed-forward student's cost). ``state_head``: a
+    :class:`~ks_torchrl.agents.networks.StateHead` on the actor's head (:attr:`MemoryActor.head`),
+    so that the memory learns to carry the state. Written here because TorchRL has no imitation
+    trainer, and its ``SliceSampler`` slices of one buffer of steps would start from a stored or zero
+    memory mid-episode; a row per trajectory starts every sequence where the env does.
+
+    Examples:
+        >>> import torch
+        >>> from ks_torchrl.envs import KuramotoSivashinskyEnv
+        >>> from ks_torchrl.agents.networks import MemoryActor
+        >>> plant = KuramotoSivashinskyEnv(target="E2").plant
+        >>> o_T = plant.observe(plant.target).float().repeat(2)
+        >>> student = MemoryActor(8, 4, memory_size=4, hidden=(8, 8), center=o_T)
+        >>> teacher = lambda v: torch.zeros(v.shape[0], 4, dtype=v.dtype)
+        >>> dagger = SequenceDAgger(plant, student, teacher, frames=2, batch_size=2)
+        >>> stats = dagger.collect(plant.target.expand(3, -1) + 0.1, steps=4, beta=0.5)
+        >>> len(dagger.buffer), dagger.pairs()["observation"].shape, stats["pairs"]
+        (3, torch.Size([3, 4, 8]), 12)
+        >>> dagger.fit(2)["updates"]
+        2
+    """
+
+    def __init__(self, plant: Plant, policy: torch.nn.Module, teacher, frames: int = 1, buffer=None,
+                 max_size: int = 5_000, batch_size: int = 32, pairs_per_update: int | None = 512,
+                 state_head: torch.nn.Module | None = None, **kw):
+        if not all(hasattr(policy, m) for m in ("step", "head", "initial_memory")):
+            raise ValueError(f"SequenceDAgger: the student must be a MemoryActor, not {type(policy).__name__}")
+        if state_head is not None and state_head.actor_net[0] is not policy.head:
+            raise ValueError("SequenceDAgger: the state_head must be a StateHead on the student's head")
+        super().__init__(plant, policy, teacher, frames, buffer, max_size, batch_size, state_head=None, **kw)
+        if pairs_per_update is not None and not (isinstance(pairs_per_update, int) and pairs_per_update > 0):
+            raise ValueError(f"SequenceDAgger: pairs_per_update={pairs_per_update!r} must be a positive integer or None")
+        self.pairs_per_update = pairs_per_update
+        self.state_head = state_head   # set after DAgger's check, which is for a feed-forward student
+        if state_head is not None:   # its own weights (the layers it reads are the student's)
+            self.optimizer.add_param_group({"params": list(state_head.parameters())})
+
+    @torch.no_grad()
+    def collect(self, starts: torch.Tensor, steps: int, beta: float) -> dict:
+        if not 0 <= beta <= 1:
+            raise ValueError(f"DAgger: beta={beta!r} must be in [0, 1]")
+        if not (isinstance(steps, int) and steps >= 1):
+            raise ValueError(f"DAgger: steps={steps!r} must be a positive integer")
+        plant = self.plant
+        if hasattr(self.teacher, "reset"):
+            self.teacher.reset()
+        act = getattr(self.teacher, "act", self.teacher)
+        v = starts.to(plant.device, plant.dtype)
+        history = [plant.observe(v).float()] * self.frames
+        memory = self.policy.initial_memory(v.shape[0], v.device)
+        obs, states, labels, students, dist, alive, applied_teacher = [], [], [], [], [], [], 0
+        ok = torch.ones(v.shape[0], dtype=torch.bool, device=v.device)
+        for _ in range(steps):
+            o = torch.cat(history[-self.frames:], dim=-1)
+            d = plant.distance(v)[..., 0]
+            ok = ok & torch.isfinite(v).all(-1) & (d <= self.divergence_threshold) & torch.isfinite(o).all(-1)
+            label = act(v).float().clamp(-plant.action_bound, plant.action_bound)
+            ok = ok & torch.isfinite(label).all(-1)   # a row once unlabelled stays so: its memory is past use
+            student, memory = self.policy.step(torch.where(ok[:, None], o, 0.0), memory)
+            student = student.float().clamp(-plant.action_bound, plant.action_bound)
+            use_teacher = (torch.rand(v.shape[0], 1, generator=self.generator) < beta).to(v.device)
+            applied_teacher += int(use_teacher.sum())
+            obs.append(o)
+            labels.append(label)
+            students.append(student)
+            dist.append(d.float())
+            alive.append(ok)
+            if self.store_state:
+                states.append(v.float())
+            v = plant.step(v, torch.where(use_teacher, label, student))
+            history.append(plant.observe(v).float())
+        keep = torch.stack(alive, 1)
+        label, student = torch.stack(labels, 1), torch.stack(students, 1)
+        clean = lambda x: torch.where(keep.reshape(*keep.shape, *[1] * (x.ndim - 2)), x, 0.0)   # no NaN stored
+        td = TensorDict(observation=clean(torch.stack(obs, 1)), action=clean(label), mask=keep,
+                        distance=clean(torch.stack(dist, 1)), batch_size=[v.shape[0]])
+        if self.store_state:
+            td["state"] = clean(torch.stack(states, 1))
+        self.buffer.extend(td[keep[:, 0]])   # a start unlabelled from its first step is left out
+        self.rounds += 1
+        final = plant.distance(v)[..., 0]
+        return {"pairs": int(keep[keep[:, 0]].sum()), "buffer": self.labelled, "diverged": int((~ok).sum()),
+                "teacher_share": applied_teacher / (steps * v.shape[0]),
+                "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
+
+    def features(self, observation: torch.Tensor) -> torch.Tensor:
+        """The head's input along whole trajectories ``(B, T, n_obs)``, the memory from zero at ``T = 0``
+        (the GRU over the sequence: the same function as the step by step closed loop)."""
+        x = self.policy.module[0].module(observation)
+        h0 = observation.new_zeros(1, observation.shape[0], self.policy.memory_size)
+        out, _ = self.policy.gru.gru(x, h0)
+        return torch.cat([out, observation], dim=-1)
+
+    def outputs(self, features: torch.Tensor):
+        """``(action, state deviation or None)`` from the head's input, one pass of the shared layers."""
+        if self.state_head is None:
+            return self.policy.head(features), None
+        return self.state_head.with_action(features)
+
+    def loss(self, batch) -> torch.Tensor:
+        """The regression over ``pairs`` labelled steps drawn from the batch's trajectories (all of
+        them with ``pairs=None``): the memory runs over every trajectory, the head (the cost of a
+        wide head) over the steps drawn."""
+        mask = batch["mask"]
+        rows = self.features(batch["observation"])[mask]
+        picked = {k: batch[k][mask] for k in ("action", "state") if k in batch.keys()}
+        if self.pairs_per_update is not None and rows.shape[0] > self.pairs_per_update:
+            pick = torch.randint(0, rows.shape[0], (self.pairs_per_update,), generator=self.generator)
+            rows, picked = rows[pick], {k: v[pick] for k, v in picked.items()}
+        action, state = self.outputs(rows)
+        loss = (action - picked["action"]).pow(2).sum(-1).mean()
+        if state is not None and self.state_weight > 0:
+            loss = loss + self.state_weight * (state - (picked["state"] - self.state_center.to(state))).pow(2).mean()
+        return loss
+
+    @property
+    def labelled(self) -> int:
+        return int(self.pairs()["mask"].sum()) if len(self.buffer) else 0
+
+    @staticmethod
+    def steps(data) -> TensorDict:
+        """Trajectories ``[S]`` as their steps ``[S, T]``."""
+        keys = [k for k in data.keys() if data[k].ndim >= 2]   # not the buffer's "index" of each row
+        return TensorDict({k: data[k] for k in keys}, batch_size=data["mask"].shape)
+
+    def label_pairs(self) -> TensorDict:
+        """The labelled steps of every stored trajectory as pairs (the labels file's rows)."""
+        data = self.steps(self.pairs())
+        return data.exclude("mask")[data["mask"]]
+
+    @torch.no_grad()
+    def _over_pairs(self, which: int, data=None, chunk: int = 256):
+        data = self.pairs() if data is None else data
+        out = [self.outputs(self.features(data["observation"][i:i + chunk]))[which] for i in range(0, len(data), chunk)]
+        return torch.cat(out)[data["mask"]], self.steps(data)[data["mask"]]
+
+    def r2(self, data=None) -> float:
+        prediction, rows = self._over_pairs(0, data)
+        return r2_score(prediction, rows["action"])
+
+    def state_r2(self, data=None) -> float:
+        if self.state_head is None:
+            return float("nan")
+        prediction, rows = self._over_pairs(1, data)
+        return r2_score(prediction, rows["state"] - self.state_center.to(rows["state"]))
 
 
 class PolicyTeacher:
@@ -234,4 +402,4 @@ def r2_score(prediction: torch.Tensor, label: torch.Tensor) -> float:
     return float(1 - residual / total) if total > 0 else float("nan")
 
 
-__all__ = ["DAgger", "PolicyTeacher", "r2_score"]
+__all__ = ["DAgger", "PolicyTeacher", "SequenceDAgger", "r2_score"]

@@ -148,10 +148,12 @@ class NetworkConfig:
         choice("network.actor_key", network.actor_key, ("observation", "state"))
         choice("network.memory", network.memory, ("none", "gru"))
         positive("network", network, ("memory_size",))
-        other = [s for s in cfg.stages if s not in ("ddpg", "apg", "shac")]
-        if network.memory != "none" and (other or cfg.buffer.reflect > 0):
+        other = [s for s in cfg.stages if s not in ("ddpg", "apg", "shac", "distill")]
+        reflected = "ddpg" in cfg.stages and cfg.buffer.reflect > 0   # the ddpg stage's replay of steps
+        if network.memory != "none" and (other or reflected):
             what = f"stages={list(cfg.stages)}" if other else f"buffer.reflect={cfg.buffer.reflect}"
-            raise RecipeError(f"network.memory={network.memory} is for ddpg, apg and shac, unreflected; {what} is not supported")
+            raise RecipeError(f"network.memory={network.memory} is for ddpg (unreflected), apg, shac and distill; "
+                              f"{what} is not supported")
         for key in network.critic_keys:
             choice("network.critic_keys", key, ("observation", "state", "fourier"))
 
@@ -247,7 +249,9 @@ class DistillConfig:
     steps: int = 80                     # control steps per round's rollouts
     beta: float = 0.5                   # teacher share of round r: beta ** r, 1 in round 0; with labels given beta ** (r + 1)
     fit_updates: int = 4000             # regression steps after each round (and on the given labels)
-    batch: int = 256
+    batch: int = 256                    # pairs per regression step
+    trajectories: int = 32              # a recurrent student's (network.memory) batch: whole trajectories, their memory
+                                        # run from the start, `batch` of their steps regressed
     lr: float = 1e-3
     weight_decay: float = 0.0
     reflect: float = 0.5                # share of each regression batch mirrored by v(x) -> -v(-x) (ks only)
@@ -265,9 +269,12 @@ class DistillConfig:
         if cfg.network.actor_key != "observation":
             raise RecipeError(f"the distill stage trains the sensor actor; network.actor_key="
                               f"{cfg.network.actor_key!r} is not supported")
-        positive("distill", d, ("starts", "steps", "batch", "lr", "max_pairs", "fit_updates", "mpc_horizon",
+        positive("distill", d, ("starts", "steps", "batch", "trajectories", "lr", "max_pairs", "fit_updates", "mpc_horizon",
                                 "mpc_first_iters", "mpc_lr", "mpc_tau"))
         non_negative("distill", d, ("rounds", "mpc_iters", "weight_decay", "state_head"))
+        if cfg.network.memory != "none" and d.labels:
+            raise RecipeError(f"distill.labels={d.labels!r} holds pairs, not the trajectories a recurrent student "
+                              f"(network.memory={cfg.network.memory}) is fitted on")
         if d.state_head > 0 and d.labels:
             raise RecipeError(f"distill.state_head={d.state_head} needs the states of the rounds; distill.labels holds none")
         check_init("distill.teacher", "" if d.teacher == "mpc" else d.teacher)   # a policy file or a shipped name

@@ -22,9 +22,9 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from ...agents.dagger import DAgger, PolicyTeacher
+from ...agents.dagger import DAgger, PolicyTeacher, SequenceDAgger
 from ...agents.ddpg import make_actor_critic
-from ...agents.networks import StateHead
+from ...agents.networks import MemoryActor, StateHead
 from ...agents.mpc import MPC
 from ...envs.make import TRAIN_BANK_SEED, make_env
 from ...envs.systems import get_system
@@ -69,17 +69,25 @@ class DistillStage(StageBase):
         self.start_from(policy)
         self.plant = self.env.base_env.plant
         self.teacher = self.make_teacher()
+        # a recurrent student (network.memory) is fitted along whole trajectories (SequenceDAgger)
+        recurrent = isinstance(self.actor, MemoryActor)
+        net = self.actor.head if recurrent else self.actor.module
         # an auxiliary state head (distill.state_head) learns from the visited states, which are then stored
-        self.state_head = StateHead(self.actor.module, self.plant.grid_size).to(cfg.env.device) if d.state_head > 0 else None
+        self.state_head = StateHead(net, self.plant.grid_size).to(cfg.env.device) if d.state_head > 0 else None
         stored = ("state",) if self.state_head is not None else ()
         self.reflection = ReflectionAugmentation(d.reflect, state_keys=stored, seed=cfg.seed) if d.reflect > 0 else None
-        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(d.max_pairs, device=cfg.env.device), batch_size=d.batch,
+        # a row: a labelled pair, or for a recurrent student a trajectory of distill.steps pairs (a batch:
+        # distill.trajectories of them, the memory run over each, distill.batch of their steps regressed)
+        rows, batch = (-(-d.max_pairs // d.steps), d.trajectories) if recurrent else (d.max_pairs, d.batch)
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(rows, device=cfg.env.device), batch_size=batch,
                                         transform=self.reflection)
-        self.dagger = DAgger(self.plant, self.actor.module, self.teacher, frames=cfg.env.frame_stack, buffer=buffer,
-                             batch_size=d.batch, lr=d.lr, weight_decay=d.weight_decay, seed=cfg.seed,
-                             store_state=bool(stored),   # labels files hold the student's inputs, not the states
-                             divergence_threshold=cfg.env.divergence_threshold, state_head=self.state_head,
-                             state_weight=d.state_head, state_center=self.plant.target)
+        learner, more = (SequenceDAgger, {"pairs_per_update": d.batch}) if recurrent else (DAgger, {})
+        self.dagger = learner(self.plant, self.actor if recurrent else self.actor.module, self.teacher,
+                              frames=cfg.env.frame_stack, buffer=buffer, batch_size=batch, lr=d.lr, **more,
+                              weight_decay=d.weight_decay, seed=cfg.seed,
+                              store_state=bool(stored),   # labels files hold the student's inputs, not the states
+                              divergence_threshold=cfg.env.divergence_threshold, state_head=self.state_head,
+                              state_weight=d.state_head, state_center=self.plant.target)
         n_obs, n_act = self.env.observation_spec["observation"].shape[-1], self.env.action_spec.shape[-1]
         if d.labels and not self.checkpoint.is_file():   # a resumed run takes its pairs from the checkpoint
             given = load_labels(d.labels, n_obs, n_act, cfg.env.target)
@@ -113,7 +121,7 @@ class DistillStage(StageBase):
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict:
         data = self.dagger.pairs()
-        keys = LABEL_KEYS + (("state",) if self.state_head is not None else ())
+        keys = LABEL_KEYS + (("state",) if self.state_head is not None else ()) + (("mask",) if "mask" in data.keys() else ())
         return {"format": TRAINING_FORMAT, "version": VERSION, "stage": "distill", "commit": self.run.commit,
                 "config": OmegaConf.to_container(self.cfg), "round": self.round, "validations": self.validations,
                 "updates": self.dagger.updates, "history": self.history, "actor": self.actor.state_dict(),
@@ -174,7 +182,7 @@ class DistillStage(StageBase):
                 entry["state_r2"] = _finite(self.dagger.state_r2())
             entry.update(self.validate())
             self.history.append(entry)
-            save_labels(self.run.path / "labels.pt", self.dagger.pairs(), self.cfg, self.run.commit)
+            save_labels(self.run.path / "labels.pt", self.dagger.label_pairs(), self.cfg, self.run.commit)
             self.save_checkpoint()
             self.log("distill round " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                                                   for k, v in entry.items()))
@@ -193,7 +201,7 @@ class DistillStage(StageBase):
 
     def summary(self, wall_s: float = 0.0) -> dict:
         """What the distillation did so far, in the trainers' statistics keys."""
-        return {"rounds": self.round, "pairs": len(self.dagger.buffer), "updates": self.dagger.updates, "frames": 0,
+        return {"rounds": self.round, "pairs": self.dagger.labelled, "updates": self.dagger.updates, "frames": 0,
                 "validations": self.validations, "wall_s": wall_s, "history": self.history}
 
 
