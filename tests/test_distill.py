@@ -59,7 +59,9 @@ def test_labels_written_by_a_run_are_fitted_by_the_next(tmp_path):
         load_labels(str(tmp_path / "missing.pt"), n_obs, 4)
 
 
-@pytest.mark.parametrize("head", [[], ["distill.state_head=0.5"]], ids=["actor", "with_state_head"])
+@pytest.mark.parametrize("head", [[], ["distill.state_head=0.5"],
+                                  ["distill.state_head=0.5", "network.memory=gru", "network.memory_size=8"]],
+                         ids=["actor", "with_state_head", "recurrent_with_state_head"])
 def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path, head):
     whole_cfg = _cfg(tmp_path / "whole", "distill.rounds=2", *head)
     whole = DistillStage(whole_cfg, RunFolder.new(whole_cfg), log=lambda *a: None)
@@ -76,16 +78,18 @@ def test_stop_after_a_round_and_resume_equals_an_uninterrupted_run(tmp_path, hea
     resumed = DistillStage(cfg, run, log=lambda *a: None)
     resumed.load_state_dict(ckpt)
     stats = resumed.train()
-    assert stats["rounds"] == 2 and stats["pairs"] == whole.dagger.buffer.__len__()
+    assert stats["rounds"] == 2 and stats["pairs"] == whole.dagger.labelled == 2 * 2 * 3
     for key, value in whole.actor.state_dict().items():
         torch.testing.assert_close(resumed.actor.state_dict()[key], value, msg=key)
     if head:   # the head, its stored states and what it knows came back too
         for key, value in whole.state_head.state_dict().items():
             torch.testing.assert_close(resumed.state_head.state_dict()[key], value, msg=key)
-        assert resumed.dagger.pairs()["state"].shape == (stats["pairs"], whole.plant.grid_size)
+        assert resumed.dagger.label_pairs()["state"].shape == (stats["pairs"], whole.plant.grid_size)
         assert resumed.history[-1]["state_r2"] == whole.history[-1]["state_r2"] is not None
-    with pytest.raises(RecipeError, match="distill.state_head=0.5 needs the states of the rounds"):
+    with pytest.raises(RecipeError, match="distill.state_head=0.5 needs the states of the rounds. trajectories"):
         _cfg(tmp_path, "distill.state_head=0.5", "distill.labels=E1")
+    with pytest.raises(RecipeError, match="network.memory=gru needs the states of the rounds. trajectories"):
+        _cfg(tmp_path, "network.memory=gru", "distill.labels=E1")
 
 
 def test_distill_then_apg_through_the_command_keeps_both_policies(tmp_path):

@@ -148,12 +148,9 @@ class NetworkConfig:
         choice("network.actor_key", network.actor_key, ("observation", "state"))
         choice("network.memory", network.memory, ("none", "gru"))
         positive("network", network, ("memory_size",))
-        other = [s for s in cfg.stages if s not in ("ddpg", "apg", "shac", "distill")]
-        reflected = "ddpg" in cfg.stages and cfg.buffer.reflect > 0   # the ddpg stage's replay of steps
-        if network.memory != "none" and (other or reflected):
-            what = f"stages={list(cfg.stages)}" if other else f"buffer.reflect={cfg.buffer.reflect}"
-            raise RecipeError(f"network.memory={network.memory} is for ddpg (unreflected), apg, shac and distill; "
-                              f"{what} is not supported")
+        if network.memory != "none" and "ddpg" in cfg.stages and cfg.buffer.reflect > 0:   # of single steps
+            raise RecipeError(f"network.memory={network.memory}: the ddpg stage replays unreflected sequences; "
+                              f"buffer.reflect={cfg.buffer.reflect} is not supported")
         for key in network.critic_keys:
             choice("network.critic_keys", key, ("observation", "state", "fourier"))
 
@@ -250,8 +247,7 @@ class DistillConfig:
     beta: float = 0.5                   # teacher share of round r: beta ** r, 1 in round 0; with labels given beta ** (r + 1)
     fit_updates: int = 4000             # regression steps after each round (and on the given labels)
     batch: int = 256                    # pairs per regression step
-    trajectories: int = 32              # a recurrent student's (network.memory) batch: whole trajectories, their memory
-                                        # run from the start, `batch` of their steps regressed
+    trajectories: int = 32              # a recurrent student's batch: whole trajectories, `batch` of their steps regressed
     lr: float = 1e-3
     weight_decay: float = 0.0
     reflect: float = 0.5                # share of each regression batch mirrored by v(x) -> -v(-x) (ks only)
@@ -269,14 +265,12 @@ class DistillConfig:
         if cfg.network.actor_key != "observation":
             raise RecipeError(f"the distill stage trains the sensor actor; network.actor_key="
                               f"{cfg.network.actor_key!r} is not supported")
-        positive("distill", d, ("starts", "steps", "batch", "trajectories", "lr", "max_pairs", "fit_updates", "mpc_horizon",
-                                "mpc_first_iters", "mpc_lr", "mpc_tau"))
+        positive("distill", d, ("starts", "steps", "batch", "trajectories", "lr", "max_pairs", "fit_updates",
+                                "mpc_horizon", "mpc_first_iters", "mpc_lr", "mpc_tau"))
         non_negative("distill", d, ("rounds", "mpc_iters", "weight_decay", "state_head"))
-        if cfg.network.memory != "none" and d.labels:
-            raise RecipeError(f"distill.labels={d.labels!r} holds pairs, not the trajectories a recurrent student "
-                              f"(network.memory={cfg.network.memory}) is fitted on")
-        if d.state_head > 0 and d.labels:
-            raise RecipeError(f"distill.state_head={d.state_head} needs the states of the rounds; distill.labels holds none")
+        if d.labels and (d.state_head > 0 or cfg.network.memory != "none"):   # a labels file holds pairs only
+            what = f"network.memory={cfg.network.memory}" if cfg.network.memory != "none" else f"distill.state_head={d.state_head}"
+            raise RecipeError(f"{what} needs the states of the rounds' trajectories; distill.labels holds pairs only")
         check_init("distill.teacher", "" if d.teacher == "mpc" else d.teacher)   # a policy file or a shipped name
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
@@ -429,8 +423,7 @@ class TrainConfig:
     run_dir: str = "runs"
     resume: str = ""
     stages: List[str] = field(default_factory=lambda: ["ddpg"])  # run in order, each handing its policy on
-    # what the run was built from, set by load_config (run folders and `ks-torchrl report` read them)
-    recipe: str = ""
+    recipe: str = ""                    # what the run was built from, with overrides: set by load_config
     overrides: list = field(default_factory=list)
     env: EnvConfig = field(default_factory=EnvConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
@@ -451,7 +444,6 @@ class TrainConfig:
 ALWAYS_CHECKED = {"env": EnvConfig, "network": NetworkConfig, "loss": LossConfig, "optim": OptimConfig,
                   "buffer": BufferConfig, "collector": CollectorConfig, "logger": LoggerConfig, "eval": EvalConfig}
 STAGE_SCHEMAS = {"apg": ApgConfig, "shac": ShacConfig, "distill": DistillConfig}
-
 
 __all__ = ["ALWAYS_CHECKED", "FIRST_STAGES", "MODEL_STAGES", "RecipeError", "STAGE_SCHEMAS", "STAGE_SECTIONS",
            "TrainConfig", "require_labels"]

@@ -105,7 +105,6 @@ def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
 
 
 @pytest.mark.parametrize("override, message", [
-    ("stages=[distill,apg]", r"stages=\['distill', 'apg'\] is not supported"),
     ("buffer.reflect=0.5", "buffer.reflect=0.5 is not supported"),
     ("network.memory=lstm", "network.memory='lstm' is not valid"),
     ("network.memory_size=0", "network.memory_size=0 must be positive"),
@@ -113,6 +112,7 @@ def test_a_memory_policy_file_rebuilds_the_actor_and_acts_alike(tmp_path):
 def test_what_the_memory_actor_does_not_train_with_is_refused_in_one_line(override, message):
     with pytest.raises(RecipeError, match=message):
         _cfg(override)
+    assert list(_cfg("stages=[distill,apg]").stages) == ["distill", "apg"]   # a recurrent student: distilled
 
 
 def test_the_plain_tensor_step_is_the_tensordict_call_and_the_closed_loop_backpropagates_through_the_memory():
