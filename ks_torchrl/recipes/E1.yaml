@@ -2,8 +2,11 @@
 # simulated state, the apg stage differentiates the solver). The teacher is the shipped
 # full-state DDPG + APG actor of the same seed (recipe E1_state, shipped as seeds/E1_state_<seed>);
 # DAgger rounds on the student's own closed loops label every visited state with the teacher's
-# action; then the apg stage fine-tunes the student through the closed loop. The model-free result
-# beside it is E1_sensors' ddpg stage. Figures: (docs/results.md, "Distillation of a full-state actor").
+# action; then the apg stage fine-tunes the student through the closed loop. The student reads the
+# 8-frame window; network.memory=gru makes it recurrent (a GRU memory beside the window, fitted along
+# whole trajectories: more validation successes, twice the training time). The model-free result
+# beside it is E1_sensors' ddpg stage.
+# Figures: (docs/results.md, "Distillation of a full-state actor").
 base: E1_sensors
 name: E1
 stages: [distill, apg]

@@ -165,7 +165,7 @@ def test_shac_recipe_checks():
             load_config("smoke", ["stages=[shac]", *overrides])
     with pytest.raises(RecipeError, match=r"shac.finetune is now a stage: write stages=\[ddpg,shac\]"):
         load_config("E1", ["shac.finetune=true"])
-    load_config("E1", ["stages=[ddpg,shac]", "network.actor_key=state"])
+    load_config("E1_sensors", ["stages=[ddpg,shac]", "network.actor_key=state"])
     load_config("E1", ["stages=[shac]", "shac.init=seeds/E1_1"])   # a shipped policy by its name
 
 
