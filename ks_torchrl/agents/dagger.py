@@ -92,53 +92,65 @@ class DAgger:
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = self.rounds = 0
 
-    @torch.no_grad()
-    def collect(self, starts: torch.Tensor, steps: int, beta: float) -> dict:
-        """One round from ``starts`` ``(B, N)``: ``steps`` control steps under the mixture with
-        teacher share ``beta``; the labelled pairs join the buffer. Returns the round's figures:
-        pairs added, the share of teacher actions applied, the student's error on the new labels
-        before any fit on them (``r2_before``: the DAgger test error), and the final distances."""
+    def start_round(self, starts: torch.Tensor, steps: int, beta: float):
+        """A round's checks and start: ``(the teacher's act, the states, the frame history)``, the
+        teacher reset and the history padded with the first reading (as ``CatFrames`` pads it)."""
         if not 0 <= beta <= 1:
             raise ValueError(f"DAgger: beta={beta!r} must be in [0, 1]")
         if not (isinstance(steps, int) and steps >= 1):
             raise ValueError(f"DAgger: steps={steps!r} must be a positive integer")
-        plant = self.plant
         if hasattr(self.teacher, "reset"):
             self.teacher.reset()
-        act = getattr(self.teacher, "act", self.teacher)
-        v = starts.to(plant.device, plant.dtype)
-        history = [plant.observe(v).float()] * self.frames
-        obs, states, labels, students, dist, alive, applied_teacher = [], [], [], [], [], [], 0
-        ok = torch.ones(v.shape[0], dtype=torch.bool, device=v.device)
+        v = starts.to(self.plant.device, self.plant.dtype)
+        return getattr(self.teacher, "act", self.teacher), v, [self.plant.observe(v).float()] * self.frames
+
+    #: a recurrent student carries its memory along the round (:class:`SequenceDAgger`)
+    recurrent = False
+
+    @torch.no_grad()
+    def rollout(self, starts: torch.Tensor, steps: int, beta: float):
+        """A round's closed loops under the mixture: ``(rows, final states, teacher steps applied,
+        still labelled)``, ``rows`` the per-step ``"observation"`` (the student's input),
+        ``"action"`` (the teacher's label), ``"student"``, ``"distance"``, ``"alive"`` (not diverged;
+        for a recurrent student also every input and label finite so far) and ``"state"``, stacked
+        ``(B, steps, ...)``."""
+        plant = self.plant
+        act, v, history = self.start_round(starts, steps, beta)
+        memory = self.policy.initial_memory(v.shape[0], v.device) if self.recurrent else None
+        rows = {k: [] for k in ("observation", "action", "student", "distance", "alive", "state")}
+        ok, applied_teacher = torch.ones(v.shape[0], dtype=torch.bool, device=v.device), 0
         for _ in range(steps):
             o = torch.cat(history[-self.frames:], dim=-1)
             d = plant.distance(v)[..., 0]
             ok = ok & torch.isfinite(v).all(-1) & (d <= self.divergence_threshold)   # once diverged, never labelled
             label = act(v).float().clamp(-plant.action_bound, plant.action_bound)
-            student = self.policy(o).float().clamp(-plant.action_bound, plant.action_bound)
+            if self.recurrent:   # a row once unlabelled stays so: its memory is past use
+                ok = ok & torch.isfinite(o).all(-1) & torch.isfinite(label).all(-1)
+                student, memory = self.policy.step(torch.where(ok[:, None], o, 0.0), memory)
+            else:
+                student = self.policy(o)
+            student = student.float().clamp(-plant.action_bound, plant.action_bound)
             use_teacher = (torch.rand(v.shape[0], 1, generator=self.generator) < beta).to(v.device)
-            a = torch.where(use_teacher, label, student)
             applied_teacher += int(use_teacher.sum())
-            obs.append(o)
-            labels.append(label)
-            students.append(student)
-            dist.append(d.float())
-            alive.append(ok)
-            if self.store_state:
-                states.append(v.float())
-            v = plant.step(v, a)
+            for key, value in zip(rows, (o, label, student, d.float(), ok, v.float() if self.store_state else None)):
+                if value is not None:
+                    rows[key].append(value)
+            v = plant.step(v, torch.where(use_teacher, label, student))
             history.append(plant.observe(v).float())
-        label, student = torch.stack(labels, 1), torch.stack(students, 1)
-        keep = (torch.stack(alive, 1) & torch.isfinite(label).all(-1)
-                & torch.stack([torch.isfinite(o).all(-1) for o in obs], 1))
-        td = TensorDict(observation=torch.stack(obs, 1), action=label, distance=torch.stack(dist, 1),
-                        batch_size=[v.shape[0], steps])
-        if self.store_state:
-            td["state"] = torch.stack(states, 1)
-        td = td[keep]
+        return {k: torch.stack(x, 1) for k, x in rows.items() if x}, v, applied_teacher, ok
+
+    def collect(self, starts: torch.Tensor, steps: int, beta: float) -> dict:
+        """One round from ``starts`` ``(B, N)``: ``steps`` control steps under the mixture with
+        teacher share ``beta``; the labelled pairs join the buffer. Returns the round's figures:
+        pairs added, the share of teacher actions applied, the student's error on the new labels
+        before any fit on them (``r2_before``: the DAgger test error), and the final distances."""
+        rows, v, applied_teacher, ok = self.rollout(starts, steps, beta)
+        label, student = rows["action"], rows.pop("student")
+        keep = rows.pop("alive") & torch.isfinite(label).all(-1) & torch.isfinite(rows["observation"]).all(-1)
+        td = TensorDict(rows, batch_size=[v.shape[0], steps])[keep]
         self.buffer.extend(td)   # only finite rows: a blown-up state never enters the buffer
         self.rounds += 1
-        final = plant.distance(v)[..., 0]
+        final = self.plant.distance(v)[..., 0]
         return {"pairs": int(keep.sum()), "buffer": len(self.buffer), "diverged": int((~ok).sum()),
                 "teacher_share": applied_teacher / (steps * v.shape[0]),
                 "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
@@ -251,50 +263,17 @@ class SequenceDAgger(DAgger):
         if state_head is not None:   # its own weights (the layers it reads are the student's)
             self.optimizer.add_param_group({"params": list(state_head.parameters())})
 
-    @torch.no_grad()
+    recurrent = True
+
     def collect(self, starts: torch.Tensor, steps: int, beta: float) -> dict:
-        if not 0 <= beta <= 1:
-            raise ValueError(f"DAgger: beta={beta!r} must be in [0, 1]")
-        if not (isinstance(steps, int) and steps >= 1):
-            raise ValueError(f"DAgger: steps={steps!r} must be a positive integer")
-        plant = self.plant
-        if hasattr(self.teacher, "reset"):
-            self.teacher.reset()
-        act = getattr(self.teacher, "act", self.teacher)
-        v = starts.to(plant.device, plant.dtype)
-        history = [plant.observe(v).float()] * self.frames
-        memory = self.policy.initial_memory(v.shape[0], v.device)
-        obs, states, labels, students, dist, alive, applied_teacher = [], [], [], [], [], [], 0
-        ok = torch.ones(v.shape[0], dtype=torch.bool, device=v.device)
-        for _ in range(steps):
-            o = torch.cat(history[-self.frames:], dim=-1)
-            d = plant.distance(v)[..., 0]
-            ok = ok & torch.isfinite(v).all(-1) & (d <= self.divergence_threshold) & torch.isfinite(o).all(-1)
-            label = act(v).float().clamp(-plant.action_bound, plant.action_bound)
-            ok = ok & torch.isfinite(label).all(-1)   # a row once unlabelled stays so: its memory is past use
-            student, memory = self.policy.step(torch.where(ok[:, None], o, 0.0), memory)
-            student = student.float().clamp(-plant.action_bound, plant.action_bound)
-            use_teacher = (torch.rand(v.shape[0], 1, generator=self.generator) < beta).to(v.device)
-            applied_teacher += int(use_teacher.sum())
-            obs.append(o)
-            labels.append(label)
-            students.append(student)
-            dist.append(d.float())
-            alive.append(ok)
-            if self.store_state:
-                states.append(v.float())
-            v = plant.step(v, torch.where(use_teacher, label, student))
-            history.append(plant.observe(v).float())
-        keep = torch.stack(alive, 1)
-        label, student = torch.stack(labels, 1), torch.stack(students, 1)
+        rows, v, applied_teacher, ok = self.rollout(starts, steps, beta)
+        label, student, keep = rows["action"], rows.pop("student"), rows.pop("alive")
         clean = lambda x: torch.where(keep.reshape(*keep.shape, *[1] * (x.ndim - 2)), x, 0.0)   # no NaN stored
-        td = TensorDict(observation=clean(torch.stack(obs, 1)), action=clean(label), mask=keep,
-                        distance=clean(torch.stack(dist, 1)), batch_size=[v.shape[0]])
-        if self.store_state:
-            td["state"] = clean(torch.stack(states, 1))
+        td = TensorDict({k: clean(x) for k, x in rows.items()}, batch_size=[v.shape[0]])
+        td["mask"] = keep
         self.buffer.extend(td[keep[:, 0]])   # a start unlabelled from its first step is left out
         self.rounds += 1
-        final = plant.distance(v)[..., 0]
+        final = self.plant.distance(v)[..., 0]
         return {"pairs": int(keep[keep[:, 0]].sum()), "buffer": self.labelled, "diverged": int((~ok).sum()),
                 "teacher_share": applied_teacher / (steps * v.shape[0]),
                 "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}

@@ -6,21 +6,10 @@ import torch
 
 from ks_torchrl.agents.dagger import SequenceDAgger
 from ks_torchrl.agents.networks import MemoryActor, RecurrentPolicy, StateHead
-from ks_torchrl.envs import make_env
-from ks_torchrl.pipeline.config import load_config
 from ks_torchrl.plant import closed_loop
+from test_dagger import _starts, plant  # noqa: F401  (the plant fixture and the starts of the feed-forward tests)
 
 FRAMES = 2
-
-
-@pytest.fixture(scope="module")
-def plant():
-    return make_env(load_config("E2_sensors"), batch=1, train=False).base_env.plant
-
-
-def _starts(plant, n=4, amplitude=0.5, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return plant.target.expand(n, -1) + amplitude * torch.randn(n, plant.grid_size, generator=g, dtype=plant.dtype)
 
 
 def _student(plant, seed=0):
