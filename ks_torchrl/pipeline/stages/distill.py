@@ -6,6 +6,8 @@ env (its plant; starts of the training bank) -> actor -> teacher (MPC) -> labels
 (``distill.labels``: a labels file or a shipped target's labels, fitted first) -> rounds (collect
 under the teacher/student mixture, label, aggregate, fit, validate, write the labels and the
 checkpoint) -> the final policy. ``stages: [distill, apg]`` then fine-tunes the distilled actor.
+A recurrent actor (``network.memory``) is fitted along whole trajectories
+(:class:`~ks_torchrl.agents.dagger.SequenceDAgger`), a feed-forward one on pairs (:class:`~ks_torchrl.agents.dagger.DAgger`).
 
 The labelling is the cost (one MPC step per visited state); ``ks-torchrl train recipe=<T>_teacher``
 runs the rounds and writes ``labels.pt`` into its run folder, and with the shipped
