@@ -149,11 +149,15 @@ class DAgger:
         keep = rows.pop("alive") & torch.isfinite(label).all(-1) & torch.isfinite(rows["observation"]).all(-1)
         td = TensorDict(rows, batch_size=[v.shape[0], steps])[keep]
         self.buffer.extend(td)   # only finite rows: a blown-up state never enters the buffer
+        return self.end_round(int(keep.sum()), steps, v, applied_teacher, ok, r2_score(student[keep], label[keep]))
+
+    def end_round(self, pairs: int, steps: int, v: torch.Tensor, applied_teacher: int, ok: torch.Tensor,
+                  r2_before: float) -> dict:
+        """A round's figures (``v`` its final states, ``ok`` its starts still labelled), the round counted."""
         self.rounds += 1
-        final = self.plant.distance(v)[..., 0]
-        return {"pairs": int(keep.sum()), "buffer": len(self.buffer), "diverged": int((~ok).sum()),
+        return {"pairs": pairs, "buffer": self.labelled, "diverged": int((~ok).sum()),
                 "teacher_share": applied_teacher / (steps * v.shape[0]),
-                "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
+                "r2_before": r2_before, "final_distance": self.plant.distance(v)[..., 0].float().tolist()}
 
     def loss(self, batch) -> torch.Tensor:
         if self.state_head is None or self.state_weight <= 0:
@@ -272,19 +276,12 @@ class SequenceDAgger(DAgger):
         td = TensorDict({k: clean(x) for k, x in rows.items()}, batch_size=[v.shape[0]])
         td["mask"] = keep
         self.buffer.extend(td[keep[:, 0]])   # a start unlabelled from its first step is left out
-        self.rounds += 1
-        final = self.plant.distance(v)[..., 0]
-        return {"pairs": int(keep[keep[:, 0]].sum()), "buffer": self.labelled, "diverged": int((~ok).sum()),
-                "teacher_share": applied_teacher / (steps * v.shape[0]),
-                "r2_before": r2_score(student[keep], label[keep]), "final_distance": final.float().tolist()}
+        r2_before = r2_score(student[keep], label[keep])
+        return self.end_round(int(keep[keep[:, 0]].sum()), steps, v, applied_teacher, ok, r2_before)
 
     def features(self, observation: torch.Tensor) -> torch.Tensor:
-        """The head's input along whole trajectories ``(B, T, n_obs)``, the memory from zero at ``T = 0``
-        (the GRU over the sequence: the same function as the step by step closed loop)."""
-        x = self.policy.module[0].module(observation)
-        h0 = observation.new_zeros(1, observation.shape[0], self.policy.memory_size)
-        out, _ = self.policy.gru.gru(x, h0)
-        return torch.cat([out, observation], dim=-1)
+        """The head's input along whole trajectories ``(B, T, n_obs)`` (:meth:`MemoryActor.sequence_features`)."""
+        return self.policy.sequence_features(observation)
 
     def outputs(self, features: torch.Tensor):
         """``(action, state deviation or None)`` from the head's input, one pass of the shared layers."""
@@ -293,8 +290,8 @@ class SequenceDAgger(DAgger):
         return self.state_head.with_action(features)
 
     def loss(self, batch) -> torch.Tensor:
-        """The regression over ``pairs`` labelled steps drawn from the batch's trajectories (all of
-        them with ``pairs=None``): the memory runs over every trajectory, the head (the cost of a
+        """The regression over ``pairs_per_update`` labelled steps drawn from the batch's trajectories
+        (all of them with ``None``): the memory runs over every trajectory, the head (the cost of a
         wide head) over the steps drawn."""
         mask = batch["mask"]
         rows = self.features(batch["observation"])[mask]

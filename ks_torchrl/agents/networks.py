@@ -233,6 +233,12 @@ class MemoryActor(TensorDictSequential):
         out, h = self.gru.gru(x.unsqueeze(1), memory.transpose(0, 1).contiguous())
         return self.head(torch.cat([out[:, 0], o], dim=-1)), h.transpose(0, 1)
 
+    def sequence_features(self, o: torch.Tensor) -> torch.Tensor:
+        """The head's input along whole sequences ``o`` ``(B, T, n_obs)``, the memory from zero at
+        ``T = 0``: the GRU over the sequence, the same function as :meth:`step` step by step."""
+        out, _ = self.gru.gru(self.module[0].module(o), o.new_zeros(1, o.shape[0], self.memory_size))
+        return torch.cat([out, o], dim=-1)
+
     def initial_memory(self, batch: int, device=None) -> torch.Tensor:
         return torch.zeros(batch, 1, self.memory_size, device=device)
 
