@@ -81,8 +81,11 @@ def exploration_parts(explorer) -> tuple:
 def make_worker_env(cfg: DictConfig, batch: int, seed: int):
     """The env of one collector worker (:func:`~ks_torchrl.envs.make.make_env`), built in the
     worker's process, which from then on ends with its parent
-    (:func:`~ks_torchrl.agents.workers.watch_parent`)."""
+    (:func:`~ks_torchrl.agents.workers.watch_parent`). The worker's global torch generator, which
+    its copy of the policy's OU noise draws from, is seeded ``seed`` too (a spawned process starts
+    it from the clock: two runs of one seed explored differently)."""
     watch_parent()
+    torch.manual_seed(seed)
     return make_env(cfg, batch=batch, seed=seed)
 
 
@@ -140,6 +143,9 @@ class ResidentTensorStorage(LazyTensorStorage):
         self._storage.apply_(lambda t: t.zero_())
 
 
+#: The replay sampler's generator is seeded ``seed + BUFFER_SEED_OFFSET`` (its own stream).
+BUFFER_SEED_OFFSET = 9173
+
 #: The collector's id of the episode a row belongs to: what sequence replay slices by.
 TRAJECTORY_KEY = ("collector", "traj_ids")
 
@@ -154,13 +160,19 @@ def make_buffer(cfg: DictConfig):
     storage = ResidentTensorStorage(buffer_capacity(cfg), device=cfg.env.device)
     # buffer.reflect: a share of every sample mirrored by the plant's symmetry (drawn from its own generator)
     transform = ReflectionAugmentation(p=buf.reflect, seed=cfg.seed + 4321) if buf.reflect > 0 else None
+    # the sampler's own generator: without one TorchRL's prioritized sampler draws from numpy's global
+    # generator, which nothing seeds (two runs of one seed sampled different rows)
+    generator = torch.Generator().manual_seed(cfg.seed + BUFFER_SEED_OFFSET)
     if buf.slice_len:   # sequences of one plant's episode: the collector's trajectory ids tell them apart
         sampler = SliceSampler(slice_len=buf.slice_len, traj_key=TRAJECTORY_KEY, strict_length=True)
-        return TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=cfg.optim.batch_size)
+        return TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=cfg.optim.batch_size,
+                                      generator=generator)
     if buf.prioritized:
         return TensorDictPrioritizedReplayBuffer(alpha=buf.alpha, beta=buf.beta, storage=storage, transform=transform,
-                                                 batch_size=cfg.optim.batch_size, priority_key="td_error")
-    return TensorDictReplayBuffer(storage=storage, batch_size=cfg.optim.batch_size, transform=transform)
+                                                 batch_size=cfg.optim.batch_size, priority_key="td_error",
+                                                 generator=generator)
+    return TensorDictReplayBuffer(storage=storage, batch_size=cfg.optim.batch_size, transform=transform,
+                                  generator=generator)
 
 
 def make_optimizer(cfg: DictConfig, loss) -> torch.optim.Optimizer:
