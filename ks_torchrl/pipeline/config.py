@@ -26,8 +26,8 @@ from omegaconf import DictConfig, OmegaConf, read_write
 from omegaconf.errors import OmegaConfBaseException
 
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
-from .schema import (ALWAYS_CHECKED, FIRST_STAGES, MODEL_STAGES, STAGE_SCHEMAS, STAGE_SECTIONS, RecipeError,
-                     TrainConfig, require_labels)
+from .schema import (ALWAYS_CHECKED, FIRST_STAGES, MODEL_STAGES, STAGE_SCHEMAS, STAGE_SECTIONS, TEACHER_FROM_STAGE,
+                     RecipeError, TrainConfig, require_labels)
 from .shipped import labels_file, policy_file, shipped_labels, shipped_policy  # noqa: F401  (their old home)
 
 #: The recipes, package data (``ks_torchrl/recipes``; ``recipes/`` of the repository links to it),
@@ -130,9 +130,68 @@ def load_config(recipe: str = "E2", overrides=(), recipe_dir: Path = RECIPE_DIR)
         _old_spelling(over, "override")
         cfg = _merge(cfg, [over], "override")
     cfg.recipe, cfg.overrides = str(recipe), dotlist
+    drop_named_teacher(cfg)
     validate(cfg)
     OmegaConf.set_readonly(cfg, True)
     return cfg
+
+
+def drop_named_teacher(cfg: DictConfig) -> None:
+    """A distillation that names its teacher (``distill.teacher=<policy file or shipped name>`` or
+    ``mpc``) has no teacher stage to run: the stage is dropped from ``stages`` (the fast path of
+    ``distill.teacher=seeds/E1_state_0``; ``ks-torchrl recipe`` shows the list that runs)."""
+    if "teacher" in cfg.stages and cfg.distill.teacher != TEACHER_FROM_STAGE:
+        cfg.stages = [s for s in cfg.stages if s != "teacher"]
+
+
+#: What the teacher's recipe takes from the run's: the plant and its costs, the evaluation, the logger,
+#: the seed and how the run computes (threads, compilation, checkpoints).
+TEACHER_TAKES = ("seed", "threads", "compile", "cudagraphs", "checkpoint_every", "env", "eval", "logger")
+
+
+def teacher_config(cfg: DictConfig) -> DictConfig:
+    """The recipe of the run's teacher stage, checked as any recipe is: ``teacher.recipe`` (or, where
+    it is empty, the run's base recipe read with ``network.actor_key=state``), with the run's
+    :data:`TEACHER_TAKES` settings, then ``teacher.overrides``. It trains a full-state actor of the
+    run's plant and target and has no teacher stage of its own.
+
+    Examples:
+        >>> t = teacher_config(load_config("E1", ["seed=5", "env.horizon=100"]))
+        >>> t.name, t.seed, t.env.horizon, t.network.actor_key, list(t.stages)
+        ('E1_state', 5, 100, 'state', ['ddpg', 'apg'])
+    """
+    t = cfg.teacher
+    recipe = t.recipe or cfg.base
+    if not recipe:
+        raise RecipeError("teacher.recipe is empty and the recipe has no base recipe to read with "
+                          "network.actor_key=state: name the teacher's recipe (teacher.recipe=<name>)")
+    taken = {key: OmegaConf.to_container(cfg[key]) if isinstance(cfg[key], DictConfig) else cfg[key]
+             for key in TEACHER_TAKES}
+    if not t.recipe:
+        taken["network"] = {"actor_key": "state"}
+    parts = [*_load_chain(recipe, RECIPE_DIR), OmegaConf.create(taken)]
+    if t.overrides:
+        try:
+            parts.append(OmegaConf.from_dotlist([str(o) for o in t.overrides]))
+        except OmegaConfBaseException as err:
+            raise RecipeError(f"cannot parse teacher.overrides {list(t.overrides)}: {err}") from None
+    tcfg = _merge(OmegaConf.structured(TrainConfig), parts, f"teacher.recipe={recipe!r}")
+    tcfg.recipe, tcfg.overrides = recipe, [str(o) for o in t.overrides]
+    drop_named_teacher(tcfg)
+    if "teacher" in tcfg.stages:
+        raise RecipeError(f"teacher.recipe={recipe!r} has a teacher stage of its own (stages={list(tcfg.stages)})")
+    try:
+        validate(tcfg)
+    except RecipeError as err:
+        raise RecipeError(f"teacher.recipe={recipe!r}: {err}") from None
+    for what, theirs, ours in (("network.actor_key", tcfg.network.actor_key, "state"),
+                               ("env.system", tcfg.env.system, cfg.env.system),
+                               ("env.target", tcfg.env.target, cfg.env.target)):
+        if theirs != ours:
+            raise RecipeError(f"teacher.recipe={recipe!r} has {what}={theirs!r}; the distill stage's teacher "
+                              f"needs {ours!r}")
+    OmegaConf.set_readonly(tcfg, True)
+    return tcfg
 
 
 def saved_config(container: dict) -> DictConfig:
@@ -159,7 +218,10 @@ def check_stages(stages) -> None:
             raise RecipeError(f"{text}: {name!r} is not a stage; stages: {', '.join(STAGE_SECTIONS)}")
     if len(set(stages)) < len(stages):
         raise RecipeError(f"{text}: a stage is listed twice")
-    later = [s for s in stages[1:] if s in FIRST_STAGES]
+    if "teacher" in stages[1:]:
+        raise RecipeError(f"{text}: the teacher stage comes first")
+    trained = stages[1:] if stages[0] != "teacher" else stages[2:]   # after the teacher: the distill stage
+    later = [s for s in trained if s in FIRST_STAGES]
     if later:
         raise RecipeError(f"{text}: the {later[0]} stage trains from scratch, so it comes first")
 
@@ -173,12 +235,15 @@ def validate(cfg: DictConfig) -> None:
     for name in cfg.stages:
         if name in STAGE_SCHEMAS:
             STAGE_SCHEMAS[name].check(cfg[name], cfg)
+    if "teacher" in cfg.stages:
+        teacher_config(cfg)   # the teacher's recipe fails here too, before a run folder exists
     model = [s for s in cfg.stages if s in MODEL_STAGES]
     if model and (cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0):
         raise RecipeError(f"the {model[0]} stage uses the model, which has no sensor noise or delay (env.sensor_noise="
                           f"{cfg.env.sensor_noise}, env.observation_delay={cfg.env.observation_delay})")
 
 
-__all__ = ["RECIPE_DIR", "RecipeError", "available_recipes", "check_stages", "labels_file", "load_config",
+__all__ = ["RECIPE_DIR", "RecipeError", "TEACHER_TAKES", "available_recipes", "check_stages", "drop_named_teacher",
+           "labels_file", "load_config", "teacher_config",
            "policy_file", "require_labels", "saved_config", "shipped_labels", "shipped_policy", "stages_of",
            "translate_old", "validate"]

@@ -2,7 +2,8 @@
 
 ``runs/<name>/`` holds ``config.yaml`` (the resolved recipe), ``checkpoints/<stage>.pt`` (what a
 resume of each stage needs) and ``checkpoints/<stage>.json`` (a finished stage's figures),
-``policy.pt`` (the final actor and critic), ``policy_best.pt`` (the best on the validation bank
+``teacher/`` (the teacher stage's own run folder, where the recipe has one), ``policy.pt`` (the final
+actor and critic), ``policy_best.pt`` (the best on the validation bank
 so far), ``policy_<stage>.pt`` and ``policy_<stage>_best.pt`` (those of a stage followed by
 another), ``eval.json`` (the evaluation at the end) and the logger's files.
 
@@ -59,8 +60,10 @@ class RunFolder:
         (True, 'smoke')
     """
 
-    def __init__(self, path, cfg: DictConfig, best_score=None):
+    def __init__(self, path, cfg: DictConfig, best_score=None, resume_path=None):
         self.path, self.cfg = Path(path), cfg
+        # the folder a stopped run resumes from: its own, or the run it is part of (a teacher's folder)
+        self.resume_path = Path(resume_path) if resume_path is not None else self.path
         self.best_score = best_score   # (successes, -mean final distance) of the best validation so far
         self.commit = git_commit()     # of the code that writes the files
         self.lock = RunLock(self.path)
@@ -112,7 +115,12 @@ class RunFolder:
         return path
 
     def resume_command(self) -> str:
-        return f"ks-torchrl train resume={self.path}"
+        return f"ks-torchrl train resume={self.resume_path}"
+
+    @property
+    def teacher_path(self) -> Path:
+        """``<run>/teacher``: the run folder of the teacher stage (its recipe, checkpoints, policies, figures)."""
+        return self.path / "teacher"
 
     def validate(self, actor, critic, frames: int, updates: int) -> dict:
         """The deterministic ``actor`` on the validation bank; a new best is saved as ``policy_best.pt``."""

@@ -38,11 +38,14 @@ class RecipeError(ValueError):
 #: The stages a recipe can list (``stages: [ddpg, apg]``), the sections each reads, and whether it
 #: uses the model (the plant's solver and its gradient, or the true state): those stages refuse
 #: what the model does not describe (sensor noise, delay).
-STAGE_SECTIONS = {"ddpg": ("loss", "optim", "exploration", "buffer", "collector"), "apg": ("apg",),
-                  "shac": ("shac",), "distill": ("distill",)}
-MODEL_STAGES = ("apg", "shac", "distill")
-#: Stages that train from scratch (the first of a list); the others start from the policy handed on.
+STAGE_SECTIONS = {"teacher": ("teacher",), "ddpg": ("loss", "optim", "exploration", "buffer", "collector"),
+                  "apg": ("apg",), "shac": ("shac",), "distill": ("distill",)}
+MODEL_STAGES = ("teacher", "apg", "shac", "distill")
+#: Stages that train from scratch (the first of a list, after the teacher stage); the others start
+#: from the policy handed on.
 FIRST_STAGES = ("ddpg", "distill")
+#: ``distill.teacher``'s value for the actor of the run's own teacher stage (``stages: [teacher, distill, ...]``).
+TEACHER_FROM_STAGE = "stage"
 
 
 def choice(key: str, value, valid) -> None:
@@ -237,9 +240,11 @@ class ShacConfig:
 @dataclass
 class DistillConfig:
     """The ``distill`` stage: the sensor actor distilled from a full-state teacher by DAgger
-    (agents/dagger.py, pipeline/stages/distill.py). Uses the model: the MPC teacher plans with the
-    solver; a policy teacher reads the simulated true state."""
-    teacher: str = "mpc"                # mpc, or a full-state policy (network.actor_key=state): a file or a shipped name
+    (agents/dagger.py, pipeline/stages/distill.py). Uses the model: a policy teacher reads the
+    simulated true state; the MPC teacher plans with the solver."""
+    # stage: the actor the run's teacher stage trains (stages: [teacher, distill, ...]); mpc; or a
+    # full-state policy (network.actor_key=state) of a file or a shipped name, which drops the teacher stage
+    teacher: str = "mpc"
     labels: str = ""                    # a labels file (a run's labels.pt) or a shipped target (E1, E3): fitted first
     rounds: int = 4                     # DAgger rounds, each labelling `starts` x `steps` visited states by the MPC
     starts: int = 64                    # training-bank starts per round
@@ -271,7 +276,11 @@ class DistillConfig:
         if d.labels and (d.state_head > 0 or cfg.network.memory != "none"):   # a labels file holds pairs only
             what = f"network.memory={cfg.network.memory}" if cfg.network.memory != "none" else f"distill.state_head={d.state_head}"
             raise RecipeError(f"{what} needs the states of the rounds' trajectories; distill.labels holds pairs only")
-        check_init("distill.teacher", "" if d.teacher == "mpc" else d.teacher)   # a policy file or a shipped name
+        if d.teacher == TEACHER_FROM_STAGE and "teacher" not in cfg.stages:
+            raise RecipeError(f"distill.teacher={d.teacher} is the teacher stage's actor, but stages="
+                              f"{list(cfg.stages)} has no teacher stage: write stages=[teacher,{','.join(cfg.stages)}] "
+                              f"or name a teacher (mpc, a full-state policy file or shipped name)")
+        check_init("distill.teacher", "" if d.teacher in ("mpc", TEACHER_FROM_STAGE) else d.teacher)
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
         if d.labels:
@@ -283,6 +292,29 @@ class DistillConfig:
         if d.reflect > 0 and cfg.env.system != "ks":
             raise RecipeError(f"distill.reflect={d.reflect} needs env.system=ks, not {cfg.env.system!r}")
         choice("distill.mpc_objective", d.mpc_objective, ("log_distance", "soft_time"))
+
+
+@dataclass
+class TeacherConfig:
+    """The ``teacher`` stage: a full-state teacher trained inside the run (``<run>/teacher/``) by its
+    own recipe's stages, handed to the distill stage that follows as its teacher (pipeline/stages/teacher.py).
+    The teacher's recipe is read with the run's ``seed``, ``env``, ``eval`` and ``logger`` settings,
+    threads and compilation, then ``overrides``. Uses the model: the teacher reads the simulated state."""
+    recipe: str = ""                    # the teacher's recipe; "": the run's base recipe with network.actor_key=state
+    overrides: list = field(default_factory=list)   # key=value on the teacher's recipe, after the run's settings
+
+    @staticmethod
+    def check(t, cfg) -> None:
+        stages = list(cfg.stages)
+        if stages[:2] != ["teacher", "distill"]:
+            raise RecipeError(f"stages={stages}: the teacher stage comes first and hands its actor to the distill "
+                              f"stage, which follows it")
+        if cfg.distill.teacher != TEACHER_FROM_STAGE:   # load_config drops the stage where a teacher is named
+            raise RecipeError(f"stages={stages} with distill.teacher={cfg.distill.teacher!r}: the teacher stage's "
+                              f"actor is distill.teacher={TEACHER_FROM_STAGE}")
+        for item in t.overrides:
+            if "=" not in str(item):
+                raise RecipeError(f"teacher.overrides: {item!r} is not of the form key=value")
 
 
 @dataclass
@@ -432,6 +464,7 @@ class TrainConfig:
     apg: ApgConfig = field(default_factory=ApgConfig)
     shac: ShacConfig = field(default_factory=ShacConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -443,7 +476,7 @@ class TrainConfig:
 #: (apg, shac, distill) is checked when the stage is listed.
 ALWAYS_CHECKED = {"env": EnvConfig, "network": NetworkConfig, "loss": LossConfig, "optim": OptimConfig,
                   "buffer": BufferConfig, "collector": CollectorConfig, "logger": LoggerConfig, "eval": EvalConfig}
-STAGE_SCHEMAS = {"apg": ApgConfig, "shac": ShacConfig, "distill": DistillConfig}
+STAGE_SCHEMAS = {"teacher": TeacherConfig, "apg": ApgConfig, "shac": ShacConfig, "distill": DistillConfig}
 
 __all__ = ["ALWAYS_CHECKED", "FIRST_STAGES", "MODEL_STAGES", "RecipeError", "STAGE_SCHEMAS", "STAGE_SECTIONS",
-           "TrainConfig", "require_labels"]
+           "TEACHER_FROM_STAGE", "TrainConfig", "require_labels"]

@@ -23,7 +23,8 @@ from .stages import STAGES, Policy
 
 #: What a stage's checkpoint holds at least, by stage.
 REQUIRED = {"ddpg": ("config", "loss", "buffer", "frames"), "apg": ("config", "actor", "loop_iteration"),
-            "shac": ("config", "actor", "loop_iteration"), "distill": ("config", "actor", "round")}
+            "shac": ("config", "actor", "loop_iteration"), "distill": ("config", "actor", "round"),
+            "teacher": ("config", "teacher")}
 
 
 def train(recipe: str = "E2", overrides=(), log=print) -> dict:
@@ -57,7 +58,21 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
         run.lock.release()
 
 
+def run_in(cfg: DictConfig, run: RunFolder, stop: StopRequest, log) -> dict:
+    """Train ``cfg`` in the folder ``run`` (a teacher stage's), from its checkpoints where it has any
+    (a resumed run goes on in its stage where it stopped), then evaluate: its ``eval.json``."""
+    checkpoints = {}
+    if run.stage_checkpoints(STAGES):
+        cfg, checkpoints = read_checkpoints(run)
+        run.cfg = cfg
+        name, ckpt = next(reversed(checkpoints.items()))
+        log(f"resuming {run.path} in the {name} stage (stages {list(cfg.stages)}) at {position(ckpt)}")
+    return run_stages(cfg, run, checkpoints, stop, log)
+
+
 def position(ckpt: dict) -> str:
+    if ckpt.get("stage") == "teacher":
+        return "the teacher's run (teacher/)"
     if "frames" in ckpt and "buffer" in ckpt:
         return f"{ckpt['frames']} frames, {ckpt['updates']} updates"
     if "round" in ckpt:
@@ -98,18 +113,19 @@ def run_stages(cfg: DictConfig, run: RunFolder, checkpoints: dict, stop: StopReq
             continue
         if record.is_file() and not last:   # it ended; the run stopped before the next stage's first checkpoint
             records[name] = json.loads(record.read_text())
-            handed_on = policy_of(run.path / f"policy_{name}.pt", f"the {name} stage")
+            handed_on = policy_of(STAGES[name].kept_policy(run), f"the {name} stage", STAGES[name].hands_on)
             continue
         if name not in checkpoints:
             run.best_score = None   # a stage's best validated policy is its own
-        stage = STAGES[name](cfg, run, log=log, stop=stop, policy=None if name in checkpoints else handed_on)
+        nested = {"runner": run_in} if getattr(STAGES[name], "nested", False) else {}   # the teacher stage's run
+        stage = STAGES[name](cfg, run, log=log, stop=stop, policy=None if name in checkpoints else handed_on, **nested)
         first_built = first_built or stage
         if name in checkpoints:
             stage.load_state_dict(checkpoints[name])
         else:
             stage.begin()
         stats = stage.train()
-        log(stage.describe(stats) + f"; policy in {run.path / 'policy.pt'}")
+        log(stage.describe(stats) + f"; policy in {run.path / 'policy.pt' if stage.hands_on == 'start' else stage.kept_policy(run)}")
         if last:
             return finish(cfg, run, stage, stats, records, first_built, log)
         records[name] = end_stage(cfg, run, stage, stats, names[i + 1], log)
@@ -121,8 +137,9 @@ def end_stage(cfg: DictConfig, run: RunFolder, stage, stats: dict, following: st
     """A stage followed by another: its policy's evaluation, its policies kept as
     ``policy_<stage>.pt`` and ``policy_<stage>_best.pt``, its figures in ``checkpoints/<stage>.json``."""
     name = stage.name
-    before = evaluate_policy(cfg, stage.actor)
-    before.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"], policy=f"policy_{name}.pt")
+    before = stage.evaluation() or evaluate_policy(cfg, stage.actor)
+    before.update(frames=stats["frames"], updates=stats["updates"], train_wall_s=stats["wall_s"],
+                  policy=str(stage.kept_policy(run).relative_to(run.path)))
     log(f"{name} policy: {before['successes']}/{before['n']} within {cfg.eval.success_within:g}; "
         f"then the {following} stage")
     for policy in ("policy", "policy_best"):
@@ -148,9 +165,10 @@ def ended_stage(cfg: DictConfig, run: RunFolder, name: str, log) -> dict:
     return {"stats": _plain(stats), "extra": stage.extra(stats), "evaluation": before}
 
 
-def policy_of(path, source: str) -> Policy:
+def policy_of(path, source: str, role: str = "start") -> Policy:
+    """The policy of a policy file as a stage hands it on (a teacher's: its ``source`` is the file)."""
     ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
-    return Policy(ckpt["actor"], ckpt["critic"], source)
+    return Policy(ckpt["actor"], ckpt["critic"], str(path) if role == "teacher" else source, role)
 
 
 def finish(cfg: DictConfig, run: RunFolder, stage, stats: dict, records: dict, first_built, log) -> dict:
@@ -188,4 +206,4 @@ def _plain(stats: dict) -> dict:
     return {k: v for k, v in stats.items() if not isinstance(v, list) or k == "memory_mb"}
 
 
-__all__ = ["REQUIRED", "read_checkpoints", "run_stages", "train"]
+__all__ = ["REQUIRED", "read_checkpoints", "run_in", "run_stages", "train"]

@@ -1,20 +1,22 @@
 # E1 from the sensors, distilled from a full-state teacher (uses the model: the teacher reads the
-# simulated state, the apg stage differentiates the solver). The teacher is the shipped
-# full-state DDPG + APG actor of the same seed (recipe E1_state, shipped as seeds/E1_state_<seed>);
-# DAgger rounds on the student's own closed loops label every visited state with the teacher's
-# action; then the apg stage fine-tunes the student through the closed loop. The student reads the
+# simulated state, the apg stage differentiates the solver). The teacher stage trains the
+# full-state DDPG + APG actor first, with the run's seed and plant (recipe E1_state, in <run>/teacher/;
+# shipped for seeds 0-4 as seeds/E1_state_<seed>: distill.teacher=seeds/E1_state_<seed> skips it);
+# DAgger rounds on the student's own closed loops label every visited state with the teacher's action; then the apg stage fine-tunes the student through the closed loop. The student reads the
 # 8-frame window; network.memory=gru makes it recurrent (a GRU memory beside the window, fitted along
 # whole trajectories: more validation successes, twice the training time). The model-free result
 # beside it is E1_sensors' ddpg stage.
 # Figures: (docs/results.md, "Distillation of a full-state actor").
 base: E1_sensors
 name: E1
-stages: [distill, apg]
+stages: [teacher, distill, apg]
+teacher:
+  recipe: E1_state                # its full-state teacher, trained first with the run's seed and plant
 network:
   actor_hidden: [512, 512]
   actor_activations: [swish, tanh]
 distill:
-  teacher: seeds/E1_state_${seed}
+  teacher: stage                  # the teacher stage's actor (distill.teacher=seeds/E1_state_<s>: the shipped one)
   rounds: 10
   starts: 512
   steps: 120

@@ -1,18 +1,21 @@
 # E2 from the sensors, distilled from a full-state teacher as E1 and E3 are (uses the model: the
-# teacher reads the simulated state, the apg stage differentiates the solver). The teacher is the
-# shipped full-state DDPG actor of the same seed (recipe E2_state, shipped as seeds/E2_state_<seed>);
+# teacher reads the simulated state, the apg stage differentiates the solver). The teacher stage trains
+# the full-state DDPG actor first, with the run's seed and plant (recipe E2_state, in <run>/teacher/;
+# shipped for seeds 0-4 as seeds/E2_state_<seed>: distill.teacher=seeds/E2_state_<seed> skips it);
 # DAgger rounds on the student's own closed loops label every visited state with the teacher's
 # action, with the auxiliary state head; then the apg stage (the base's: 500 iterations over 20 time
 # units) fine-tunes the student through the closed loop. The model-free result beside it is
 # E2_sensors (DDPG). Figures: (docs/results.md, "Distillation of a full-state actor").
 base: E2_sensors
 name: E2
-stages: [distill, apg]
+stages: [teacher, distill, apg]
+teacher:
+  recipe: E2_state                # its full-state teacher, trained first with the run's seed and plant
 network:
   actor_hidden: [512, 512]
   actor_activations: [swish, tanh]
 distill:
-  teacher: seeds/E2_state_${seed}
+  teacher: stage                  # the teacher stage's actor (distill.teacher=seeds/E2_state_<s>: the shipped one)
   rounds: 10
   starts: 512
   steps: 120

@@ -1,18 +1,20 @@
 # E3 from the sensors, distilled from a full-state teacher (uses the model: the teacher reads the
-# simulated state, the apg stage differentiates the solver). The teacher is the shipped
-# full-state DDPG + APG actor of the same seed (recipe E3_state, shipped as seeds/E3_state_<seed>);
-# DAgger rounds on the student's own closed loops label every visited state with the teacher's
-# action; then the apg stage (E3's: 25 time units, 1000 iterations) fine-tunes the student through
+# simulated state, the apg stage differentiates the solver). The teacher stage trains the
+# full-state DDPG + APG actor first, with the run's seed and plant (recipe E3_state, in <run>/teacher/;
+# shipped for seeds 0-4 as seeds/E3_state_<seed>: distill.teacher=seeds/E3_state_<seed> skips it);
+# DAgger rounds on the student's own closed loops label every visited state with the teacher's action; then the apg stage (E3's: 25 time units, 1000 iterations) fine-tunes the student through
 # the closed loop. The model-free result beside it is E3_sensors' ddpg stage.
 # Figures: (docs/results.md, "Distillation of a full-state actor").
 base: E3_sensors
 name: E3
-stages: [distill, apg]
+stages: [teacher, distill, apg]
+teacher:
+  recipe: E3_state                # its full-state teacher, trained first with the run's seed and plant
 network:
   actor_hidden: [512, 512]
   actor_activations: [swish, tanh]
 distill:
-  teacher: seeds/E3_state_${seed}
+  teacher: stage                  # the teacher stage's actor (distill.teacher=seeds/E3_state_<s>: the shipped one)
   rounds: 10
   starts: 512
   steps: 120

@@ -5,8 +5,9 @@ from .base import Policy, Stage, StageBase
 from .ddpg import DDPGStage
 from .distill import DistillStage
 from .shac import SHACStage
+from .teacher import TeacherStage
 
 #: The stages by their name in ``stages:`` (the schema's ``STAGE_SECTIONS`` lists the same names).
-STAGES = {stage.name: stage for stage in (DDPGStage, APGStage, SHACStage, DistillStage)}
+STAGES = {stage.name: stage for stage in (TeacherStage, DDPGStage, APGStage, SHACStage, DistillStage)}
 
-__all__ = ["APGStage", "DDPGStage", "DistillStage", "Policy", "SHACStage", "STAGES", "Stage", "StageBase"]
+__all__ = ["APGStage", "DDPGStage", "DistillStage", "Policy", "SHACStage", "STAGES", "Stage", "StageBase", "TeacherStage"]

@@ -31,10 +31,13 @@ from ..run import RunFolder, setup
 
 
 class Policy(NamedTuple):
-    """A policy handed from one stage to the next: the actor's and the critic's weights, and where they come from."""
+    """A policy handed from one stage to the next: the actor's and the critic's weights, where they
+    come from, and its role: ``"start"`` (the next stage starts from these weights) or ``"teacher"``
+    (the teacher stage's full-state actor, which the distill stage imitates; ``source`` is its policy file)."""
     actor: dict
     critic: dict
     source: str
+    role: str = "start"
 
 
 class Stage(Protocol):
@@ -69,6 +72,8 @@ class StageBase:
     (frames, updates) for its policy files and validations."""
 
     name: ClassVar[str] = ""
+    #: The role of the policy it hands on (:class:`Policy`).
+    hands_on: ClassVar[str] = "start"
 
     def __init__(self, cfg: DictConfig, run, log=print, stop: StopRequest | None = None):
         self.cfg, self.log, self.stop = cfg, log, stop
@@ -95,7 +100,16 @@ class StageBase:
         return {}
 
     def hand_on(self) -> Policy:
-        return Policy(self.actor.state_dict(), self.critic.state_dict(), f"the {self.name} stage")
+        return Policy(self.actor.state_dict(), self.critic.state_dict(), f"the {self.name} stage", self.hands_on)
+
+    @classmethod
+    def kept_policy(cls, run: RunFolder) -> Path:
+        """Where the runner keeps the final policy of this stage when another follows it."""
+        return run.path / f"policy_{cls.name}.pt"
+
+    def evaluation(self) -> dict | None:
+        """The stage's own evaluation of the policy it hands on, where it has one (``None``: the runner evaluates)."""
+        return None
 
     def counters(self) -> tuple[int, int]:
         raise NotImplementedError

@@ -127,6 +127,7 @@ class DDPGStage(StageBase):
         self.logger = self.run.make_logger()
         self.frames = self.updates = self.batches = 0
         self.memory = []   # (frames, resident MB) at the start and at each checkpoint
+        self.collector, self.carried = None, None   # the in-process collector; a resumed run's carried state
 
     def counters(self) -> tuple[int, int]:
         return self.frames, self.updates
@@ -137,19 +138,62 @@ class DDPGStage(StageBase):
                 "explorer": self.explorer}
 
     def _generators(self) -> dict:
-        return {"param_noise": self.param_noise.generator if self.param_noise else None, "env": self.env.base_env.rng}
+        reflect = self.buffer._transform[0] if len(getattr(self.buffer, "_transform", None) or []) else None
+        return {"param_noise": self.param_noise.generator if self.param_noise else None, "env": self.env.base_env.rng,
+                "buffer": self.buffer._rng, "reflect": getattr(reflect, "generator", None)}
 
     def state_dict(self) -> dict:
         counters = {"frames": self.frames, "updates": self.updates, "batches": self.batches,
                     "validations": self.validations}
         return {"stage": self.name, **training_state(self.cfg, counters, self._parts(), self.buffer, self._generators(),
-                                                     self.run.best_score, self.run.commit)}
+                                                     self.run.best_score, self.run.commit),
+                "collection": self.collection_state()}
 
     def load_state_dict(self, ckpt: dict) -> None:
         self.load_parts(ckpt, {})   # the stage it was written by
         state = restore_training_state(ckpt, self._parts(), self.buffer, buffer_capacity(self.cfg), self._generators())
         self.frames, self.updates, self.batches = state["frames"], state["updates"], state["batches"]
         self.validations, self.run.best_score = state["validations"], state["best_score"]
+        if ckpt.get("collection") is not None:   # restored once the collector is built (restore_collection)
+            self.carried = {**ckpt["collection"], "stage_generators": {k: ckpt.get(f"{k}_rng") for k in self._generators()},
+                            "torch_rng": ckpt["torch_rng"], "explorer": ckpt["explorer"]}
+
+    def collection_state(self) -> dict | None:
+        """Where the in-process collection stands between two batches, as plain tensors: the
+        collector's carried TensorDict (observations, frame history, step counts, the OU noise's
+        state), the env's transforms' buffers (CatFrames' history) and generators, the plants'
+        states and step counts. A resume restores it (:meth:`restore_collection`), so it goes on
+        in the middle of the same episodes as the uninterrupted run, bit for bit. ``None`` with
+        collector workers (each worker's env lives in its process: a resumed run starts new episodes)."""
+        carrier = getattr(self.collector, "_carrier", None)
+        if carrier is None:
+            return None
+        base, transform = self.env.base_env, self.env.transform
+        return {"carrier": carrier.to_dict(), "transform": transform.state_dict(),
+                "generators": [t.generator.get_state() if isinstance(getattr(t, "generator", None), torch.Generator)
+                               else None for t in transform],
+                "plants": base._state.clone(), "steps": base._steps.clone()}
+
+    def restore_collection(self, collector) -> None:
+        """A resumed run's collection state (:meth:`collection_state`) into the new in-process
+        collector, after the reset it made when it was built; the env's and the global generators
+        are set back to the checkpoint's, which that reset drew from, and so is the exploration's
+        state (its noise and counters), which the collector's first call of the policy moved on."""
+        saved, self.carried = self.carried, None
+        if saved is None or getattr(collector, "_carrier", None) is None:
+            return
+        fresh, base, transform = collector._carrier, self.env.base_env, self.env.transform
+        collector._carrier = TensorDict(saved["carrier"], batch_size=fresh.batch_size, device=fresh.device)
+        transform.load_state_dict(saved["transform"])
+        self.explorer.load_state_dict(saved["explorer"])
+        for t, state in zip(transform, saved["generators"]):
+            if state is not None:
+                t.generator.set_state(state)
+        base._state, base._steps = saved["plants"].to(base._state), saved["steps"].to(base._steps)
+        for name, g in self._generators().items():
+            if g is not None and saved["stage_generators"].get(name) is not None:
+                g.set_state(saved["stage_generators"][name])
+        torch.set_rng_state(saved["torch_rng"])
 
     def save_checkpoint(self):
         path = super().save_checkpoint()
@@ -233,6 +277,9 @@ class DDPGStage(StageBase):
         cfg = self.cfg
         collector = make_collector(cfg, self.env, self.explorer,
                                    total_frames=max(cfg.collector.total_frames - self.frames, 1))
+        if cfg.collector.num_workers == 0:
+            self.collector = collector
+            self.restore_collection(collector)
         watchdog = None
         if cfg.collector.num_workers > 0:
             watchdog = CollectorWatchdog(collector, cfg.collector.backend, stop=self.stop,

@@ -1,15 +1,22 @@
-"""The ``distill`` stage: the recipe's sensor actor distilled from the full-state MPC by DAgger
-(:class:`~ks_torchrl.agents.dagger.DAgger`), read top to bottom. It uses the model: the MPC
-teacher plans with the solver, its gradients and the true state.
+"""The ``distill`` stage: the recipe's sensor actor distilled from a full-state teacher by DAgger
+(:class:`~ks_torchrl.agents.dagger.DAgger`), read top to bottom. It uses the model: the teacher
+reads the simulated true state.
 
-env (its plant; starts of the training bank) -> actor -> teacher (MPC) -> labels
+The teacher (``distill.teacher``) is a full-state policy (``network.actor_key=state``): by default
+(``stage``) the actor that the run's own teacher stage trained just before
+(``stages: [teacher, distill, apg]``, :mod:`ks_torchrl.pipeline.stages.teacher`); or a policy file
+or shipped name (``seeds/E1_state_0``), which drops the teacher stage; or, as an option, the
+full-state MPC (``mpc``: receding-horizon plans through the solver and its gradient, one plan per
+visited state).
+
+env (its plant; starts of the training bank) -> actor -> teacher -> labels
 (``distill.labels``: a labels file or a shipped target's labels, fitted first) -> rounds (collect
 under the teacher/student mixture, label, aggregate, fit, validate, write the labels and the
 checkpoint) -> the final policy. ``stages: [distill, apg]`` then fine-tunes the distilled actor.
 A recurrent actor (``network.memory``) is fitted along whole trajectories
 (:class:`~ks_torchrl.agents.dagger.SequenceDAgger`), a feed-forward one on pairs (:class:`~ks_torchrl.agents.dagger.DAgger`).
 
-The labelling is the cost (one MPC step per visited state); ``ks-torchrl train recipe=<T>_teacher``
+With the MPC the labelling is the cost (one MPC step per visited state); ``ks-torchrl train recipe=<T>_teacher``
 runs the rounds and writes ``labels.pt`` into its run folder, and with the shipped
 ``ks_torchrl/data/labels/<T>.pt`` (E1, E3) ``stages=[distill] distill.labels=<T> distill.rounds=0``
 fits them in seconds. The policy files of a distillation hold the recipe's critic untrained (only
@@ -18,6 +25,7 @@ the actor is distilled).
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -34,7 +42,7 @@ from ...transforms import ReflectionAugmentation
 from ..checkpoint import TRAINING_FORMAT, VERSION
 from ..evaluate import load_policy
 from ..labels import LABEL_KEYS, load_labels, save_labels
-from ..schema import RecipeError
+from ..schema import TEACHER_FROM_STAGE, RecipeError
 from .base import Policy, StageBase
 
 
@@ -68,9 +76,10 @@ class DistillStage(StageBase):
         bank = get_system(cfg.env.system).initial_bank(TRAIN_BANK_SEED, cfg.env.scheme)
         self.env = make_env(cfg, batch=d.starts, initial=bank)   # attractor starts of the training bank
         self.actor, self.critic = make_actor_critic(cfg, self.env)
-        self.start_from(policy)
+        taught = policy is not None and policy.role == "teacher"   # the teacher stage's actor: imitated, not a start
+        self.start_from(None if taught else policy)
         self.plant = self.env.base_env.plant
-        self.teacher = self.make_teacher()
+        self.teacher = self.make_teacher(policy.source if taught else None)
         # a recurrent student (network.memory) is fitted along whole trajectories (SequenceDAgger)
         recurrent = isinstance(self.actor, MemoryActor)
         net = self.actor.head if recurrent else self.actor.module
@@ -99,22 +108,30 @@ class DistillStage(StageBase):
             self.dagger.buffer.extend(given.to(cfg.env.device))
         self.round, self.history = 0, []
 
-    def make_teacher(self):
-        """The MPC on the plant, or the full-state actor of the policy file ``distill.teacher``
-        (trained on the same system and target, with ``network.actor_key=state``)."""
+    def make_teacher(self, source=None):
+        """The teacher: the full-state actor of the run's teacher stage (``distill.teacher=stage``:
+        the policy file ``source`` it handed on, or ``<run>/teacher/policy.pt`` on a resume), of the
+        policy file or shipped name ``distill.teacher`` (trained on the same system and target, with
+        ``network.actor_key=state``), or the MPC on the plant (``distill.teacher=mpc``)."""
         cfg, d = self.cfg, self.cfg.distill
         if d.teacher == "mpc":
             return MPC(self.plant, horizon=d.mpc_horizon, iters=d.mpc_iters, first_iters=d.mpc_first_iters,
                        lr=d.mpc_lr, objective=d.mpc_objective, success_distance=cfg.eval.success_distance,
                        tau=d.mpc_tau)
-        tcfg, actor, _ = load_policy(d.teacher)
+        if d.teacher == TEACHER_FROM_STAGE:
+            source = source or self.run.teacher_path / "policy.pt"
+            if not Path(source).is_file():
+                raise RecipeError(f"distill.teacher={d.teacher}: the teacher stage's policy {source} is missing; "
+                                  f"the teacher stage of this run has not ended")
+        source = source or d.teacher
+        tcfg, actor, _ = load_policy(source)
         for what, theirs, ours in (("network.actor_key", tcfg.network.actor_key, "state"),
                                    ("env.system", tcfg.env.system, cfg.env.system),
                                    ("env.target", tcfg.env.target, cfg.env.target),
                                    ("env.actuator_normalisation", tcfg.env.actuator_normalisation,
                                     cfg.env.actuator_normalisation)):
             if theirs != ours:
-                raise RecipeError(f"distill.teacher={d.teacher!r} has {what}={theirs!r}; this recipe needs {ours!r}")
+                raise RecipeError(f"distill.teacher={str(source)!r} has {what}={theirs!r}; this recipe needs {ours!r}")
         return PolicyTeacher(actor.module.to(cfg.env.device))
 
     def counters(self) -> tuple[int, int]:
