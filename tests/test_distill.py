@@ -9,7 +9,7 @@ import torch
 import forkserver
 
 from ks_torchrl.pipeline.checkpoint import TRAINING_FORMAT, load_checked
-from ks_torchrl.pipeline.config import RecipeError, load_config
+from ks_torchrl.pipeline.config import RecipeError, load_config, teacher_config
 from ks_torchrl.pipeline.labels import load_labels
 from ks_torchrl.pipeline.shipped import shipped_labels
 from ks_torchrl.pipeline.stages import DistillStage
@@ -171,13 +171,15 @@ def test_a_teacher_of_another_target_or_a_sensor_policy_is_refused_in_one_line(t
         DistillStage(cfg, RunFolder.new(cfg), log=lambda *a: None)
 
 
-def test_the_e1_recipe_distils_the_shipped_teacher_of_its_seed():
+def test_the_e1_recipe_trains_its_teacher_or_distils_the_shipped_teacher_of_its_seed():
     from ks_torchrl.pipeline.evaluate import load_policy
-    for seed in (0, 1, 2):
-        cfg = load_config("E1", [f"seed={seed}"])
-        assert cfg.distill.teacher == f"seeds/E1_state_{seed}"
+    cfg = load_config("E1", ["seed=5"])   # any seed: the teacher stage trains its teacher
+    assert list(cfg.stages) == ["teacher", "distill", "apg"] and teacher_config(cfg).seed == 5
+    for seed in (0, 1, 2):   # the fast path: a shipped teacher named drops the teacher stage
+        cfg = load_config("E1", [f"seed={seed}", f"distill.teacher=seeds/E1_state_{seed}"])
+        assert list(cfg.stages) == ["distill", "apg"]
         tcfg, actor, _ = load_policy(cfg.distill.teacher)
         assert (tcfg.network.actor_key, tcfg.env.target, tcfg.seed) == ("state", "E1", seed)
         assert actor.module.body[0].in_features == 64   # the full state, not the sensors
-    with pytest.raises(RecipeError, match="distill.teacher='seeds/E1_state_5': no such policy file"):
-        load_config("E1", ["seed=5"])
+    with pytest.raises(RecipeError, match="distill.teacher='seeds/E1_state_9': no such policy file"):
+        load_config("E1", ["distill.teacher=seeds/E1_state_9"])

@@ -9,7 +9,9 @@ import pytest
 import torch
 
 from ks_torchrl.pipeline.checkpoint import POLICY_FORMAT, TRAINING_FORMAT, load_checked
-from ks_torchrl.pipeline.config import RecipeError, load_config, saved_config, stages_of
+from omegaconf import OmegaConf
+
+from ks_torchrl.pipeline.config import RecipeError, load_config, saved_config, stages_of, teacher_config
 from ks_torchrl.pipeline.schema import STAGE_SECTIONS
 from ks_torchrl.pipeline.stages import STAGES
 from ks_torchrl.pipeline.train import train
@@ -20,14 +22,18 @@ QUIET = lambda *a: None   # noqa: E731
 
 def test_recipes_list_their_stages():
     assert list(load_config("E1_sensors").stages) == ["ddpg", "apg"] and list(load_config("E3_sensors").stages) == ["ddpg", "apg"]
-    assert list(load_config("E1").stages) == ["distill", "apg"] and load_config("E1").distill.teacher == "seeds/E1_state_0"
-    assert list(load_config("E3").stages) == ["distill", "apg"] and load_config("E3", ["seed=2"]).distill.teacher == "seeds/E3_state_2"
+    for target in ("E1", "E2", "E3"):   # the distilled recipes train their teacher first
+        assert list(load_config(target).stages) == ["teacher", "distill", "apg"]
+        assert load_config(target).distill.teacher == "stage" and load_config(target).teacher.recipe == f"{target}_state"
     assert load_config("E3").buffer.reflect == load_config("E3_sensors").buffer.reflect == 0.5   # the recipes E3 builds on
-    assert list(load_config("E2").stages) == ["distill", "apg"] and load_config("E2", ["seed=1"]).distill.teacher == "seeds/E2_state_1"
     assert list(load_config("E2_sensors").stages) == ["ddpg"] and list(load_config("E1_teacher").stages) == ["distill"]
     for target in ("E1", "E2", "E3"):   # the distilled recipe and its teacher's: the same plant and costs
         student, teacher = load_config(target), load_config(f"{target}_state")
         assert student.env == teacher.env and student.distill.state_head == 1.0
+        # the teacher stage trains exactly the <T>_state recipe (its seed the run's)
+        made, recipe = (OmegaConf.to_container(c) for c in (teacher_config(load_config(target, ["seed=4"])),
+                                                             load_config(f"{target}_state", ["seed=4"])))
+        assert made.pop("overrides") == [] and recipe.pop("overrides") == ["seed=4"] and made == recipe
     assert set(STAGES) == set(STAGE_SECTIONS)   # the runner has a class for every name the schema allows
 
 
@@ -37,7 +43,7 @@ def test_recipes_list_their_stages():
     ("apg.finetune=true", r"apg.finetune is now a stage: write stages=\[ddpg,apg\]"),
     ("shac.finetune=true", r"write stages=\[ddpg,shac\]"),
     ("shac.finetune=false", "shac.finetune is now a stage: remove it"),
-    ("stages=[ddpg,ppo]", "'ppo' is not a stage; stages: ddpg, apg, shac, distill"),
+    ("stages=[ddpg,ppo]", "'ppo' is not a stage; stages: teacher, ddpg, apg, shac, distill"),
     ("stages=[apg,ddpg]", "the ddpg stage trains from scratch, so it comes first"),
     ("stages=[ddpg,apg,apg]", "a stage is listed twice"),
     ("stages=[]", "at least one stage"),

@@ -189,17 +189,22 @@ class DistillStage(StageBase):
             base = self.env.base_env
             starts = base.initial.sample(d.starts, base.rng).to(base.device, self.plant.dtype)
             stats = self.dagger.collect(starts.reshape(-1, self.plant.grid_size), d.steps, self.beta(r))
+            t_fit = time.perf_counter()
             fit = self.dagger.fit(d.fit_updates)
+            t_fitted = time.perf_counter()
             self.round += 1
             final = torch.tensor(stats["final_distance"])
             entry = {"round": r, "beta": self.beta(r), "teacher_share": stats["teacher_share"], "pairs": stats["pairs"],
                      "buffer": stats["buffer"], "diverged": stats["diverged"], "r2_before": _finite(stats["r2_before"]),
                      "r2_after": _finite(self.dagger.r2()), "loss": fit["loss"], "teacher_skipped": self.teacher.stats["skipped"],
                      "reached": int((final < self.cfg.eval.success_distance).sum()),
-                     "teacher_s": self.teacher.stats["seconds"], "wall_s": time.perf_counter() - t_round}
+                     "teacher_s": self.teacher.stats["seconds"], "collect_s": t_fit - t_round,
+                     "fit_s": t_fitted - t_fit}
             if self.state_head is not None:   # what the head knows of the state, on all the pairs
                 entry["state_r2"] = _finite(self.dagger.state_r2())
+            t_validate = time.perf_counter()
             entry.update(self.validate())
+            entry.update(validate_s=time.perf_counter() - t_validate, wall_s=time.perf_counter() - t_round)
             self.history.append(entry)
             save_labels(self.run.path / "labels.pt", self.dagger.label_pairs(), self.cfg, self.run.commit)
             self.save_checkpoint()
