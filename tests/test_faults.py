@@ -75,7 +75,7 @@ def _counters(run: Path) -> dict:
     return {k: ckpt[k] for k in ("frames", "updates", "batches", "validations")}
 
 
-def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninterrupted_run(tmp_path):
+def test_sigterm_checkpoints_and_resume_completes_as_the_uninterrupted_run(tmp_path):
     args = SMOKE + ["collector.total_frames=1200", "logger.progress_every_s=0.01"]
     from ks_torchrl.pipeline.train import train
 
@@ -93,6 +93,9 @@ def test_sigterm_checkpoints_and_resume_completes_with_the_counters_of_an_uninte
     result = _resume(run)
     assert _counters(run) == _counters(tmp_path / "whole" / "smoke")
     assert result["frames"] == 1200 and result["validations"] == whole["validations"] == 3
+    # wherever the signal fell (mid-episode as a rule), the resumed run is the uninterrupted one bit for bit
+    from test_reproducible import assert_same_run
+    assert_same_run(whole, result, (tmp_path / "whole" / "smoke", run), ("policy.pt", "policy_best.pt"))
 
 
 def test_sigterm_in_the_apg_stage_and_resume(tmp_path):

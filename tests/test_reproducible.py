@@ -1,0 +1,106 @@
+"""The same recipe and seed twice on one machine give the same run: bit-identical policies and equal
+evaluation figures, for the ddpg stage (prioritized replay, parameter and OU noise, the in-process
+collector and collector workers), the teacher, distill and apg stages; and a run stopped and resumed
+equals the uninterrupted run.
+
+Each pair of runs is made in one process, one after the other: a generator that the run does not
+seed (numpy's global one, which TorchRL's prioritized sampler drew from before the buffer had a
+generator of its own; a worker's torch generator) goes on between the two and makes them differ."""
+import glob
+
+import pytest
+import torch
+
+from ks_torchrl.pipeline import train as runner
+from ks_torchrl.pipeline.checkpoint import POLICY_FORMAT, load_checked
+from ks_torchrl.pipeline.faults import Interrupted
+from ks_torchrl.pipeline.train import train
+
+pytestmark = pytest.mark.timeout(240)
+QUIET = lambda *a: None   # noqa: E731
+FIGURES = ("successes", "final_distance", "final_distance_mean", "time_to_target", "mean_action_norm")
+
+
+def _weights(path) -> dict:
+    ckpt = load_checked(path, POLICY_FORMAT, required=("actor", "critic"))
+    return {**{f"actor.{k}": v for k, v in ckpt["actor"].items()}, **{f"critic.{k}": v for k, v in ckpt["critic"].items()}}
+
+
+def assert_same_run(a: dict, b: dict, folders=(), policies=("policy.pt",)) -> None:
+    """Two runs' ``eval.json`` figures equal, and their policy files' weights bit for bit."""
+    assert {k: a[k] for k in FIGURES} == {k: b[k] for k in FIGURES}
+    for policy in policies:
+        wa, wb = (_weights(f"{folder}/{policy}") for folder in folders)
+        assert wa.keys() == wb.keys()
+        different = [k for k in wa if not torch.equal(wa[k], wb[k])]
+        assert not different, f"{policy}: {different[:3]} differ (largest {max((wa[k] - wb[k]).abs().max() for k in different):.3g})"
+
+
+def _run(tmp_path, name: str, recipe: str, *overrides, log=QUIET) -> tuple[dict, str]:
+    result = train(recipe, [f"run_dir={tmp_path / name}", "seed=3", *overrides], log=log)
+    return result, result["run_dir"]
+
+
+SMOKE = ("collector.total_frames=800", "logger.backend=none")
+
+
+def test_the_ddpg_stage_twice_gives_the_same_policy(tmp_path):
+    a, run_a = _run(tmp_path, "a", "smoke", *SMOKE)
+    b, run_b = _run(tmp_path, "b", "smoke", *SMOKE)
+    assert a["updates"] == b["updates"] > 0
+    assert_same_run(a, b, (run_a, run_b))
+
+
+def test_the_ddpg_stage_with_collector_workers_twice_gives_the_same_policy(tmp_path):
+    workers = ("collector.num_workers=2", "collector.backend=process", "collector.start_method=fork",
+               "exploration.param_noise=false")   # the OU noise of each worker's copy of the policy
+    a, run_a = _run(tmp_path, "a", "smoke", *SMOKE, *workers)
+    b, run_b = _run(tmp_path, "b", "smoke", *SMOKE, *workers)
+    assert_same_run(a, b, (run_a, run_b))
+
+
+def test_a_distillation_from_nothing_twice_gives_the_same_teacher_and_student(tmp_path):
+    a, run_a = _run(tmp_path, "a", "smoke_distill", "logger.backend=none")
+    b, run_b = _run(tmp_path, "b", "smoke_distill", "logger.backend=none")
+    assert list(a["stages"]) == ["teacher", "distill", "apg"]
+    assert_same_run(a, b, (run_a, run_b), ("teacher/policy.pt", "policy_distill.pt", "policy.pt"))
+    assert_same_run(a["teacher"], b["teacher"], policies=())   # the teacher's figures in eval.json
+
+
+class _StopAt:
+    """A stop request (as SIGTERM sets it) raised when the run logs a line holding ``needle``."""
+
+    def __init__(self, needle: str):
+        self.needle, self.requested, self.signum, self.name = needle, False, 15, "SIGTERM"
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def log(self, line, *rest) -> None:
+        if self.needle in str(line):
+            self.requested = True
+
+
+@pytest.mark.parametrize("recipe, overrides, needle, stage", [
+    # mid-episode (5 batches of 10 steps, episodes of 20): the collector's carried state is restored
+    ("smoke", SMOKE, "checkpoint at 200 frames", "ddpg"),
+    # inside the teacher's own ddpg stage, then between the student's distillation rounds
+    ("smoke_distill", ("logger.backend=none",), "checkpoint at 200 frames", "teacher"),
+    ("smoke_distill", ("logger.backend=none",), "distill round round 0", "distill"),
+])
+def test_a_run_stopped_and_resumed_equals_the_uninterrupted_run(tmp_path, monkeypatch, recipe, overrides, needle,
+                                                                stage):
+    whole, run_whole = _run(tmp_path, "whole", recipe, *overrides)
+    stop = _StopAt(needle)
+    monkeypatch.setattr(runner, "StopRequest", lambda: stop)
+    with pytest.raises(Interrupted, match="resume with"):
+        _run(tmp_path, "cut", recipe, *overrides, log=stop.log)
+    run_cut = glob.glob(str(tmp_path / "cut" / "*"))[0]
+    assert runner.read_checkpoints(runner.RunFolder(run_cut, None))[1].keys() == {stage}
+    stop.requested, stop.needle = False, "no such line"
+    resumed = train(recipe, [f"resume={run_cut}"], log=QUIET)
+    policies = ("teacher/policy.pt", "policy.pt") if recipe == "smoke_distill" else ("policy.pt",)
+    assert_same_run(whole, resumed, (run_whole, run_cut), policies)
