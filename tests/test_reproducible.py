@@ -7,10 +7,13 @@ Each pair of runs is made in one process, one after the other: a generator that 
 seed (numpy's global one, which TorchRL's prioritized sampler drew from before the buffer had a
 generator of its own; a worker's torch generator) goes on between the two and makes them differ."""
 import glob
+import json
+from pathlib import Path
 
 import pytest
 import torch
 
+from ks_torchrl.analysis.report import collect
 from ks_torchrl.pipeline import train as runner
 from ks_torchrl.pipeline.checkpoint import POLICY_FORMAT, load_checked
 from ks_torchrl.pipeline.faults import Interrupted
@@ -65,6 +68,13 @@ def test_a_distillation_from_nothing_twice_gives_the_same_teacher_and_student(tm
     assert list(a["stages"]) == ["teacher", "distill", "apg"]
     assert_same_run(a, b, (run_a, run_b), ("teacher/policy.pt", "policy_distill.pt", "policy.pt"))
     assert_same_run(a["teacher"], b["teacher"], policies=())   # the teacher's figures in eval.json
+    # report: one row per run (not one more per teacher folder), the teacher's figures and the times beside it
+    rows = collect([tmp_path])
+    assert sorted(r["run"] for r in rows) == sorted([run_a, run_b])
+    teacher = json.loads((Path(run_a) / "teacher" / "eval.json").read_text())
+    row = next(r for r in rows if r["run"] == run_a)
+    assert (row["teacher_within"], row["teacher_held"]) == (teacher["successes"], teacher["reached"])
+    assert row["wall_parts"].startswith("teacher ") and "(ddpg " in row["wall_parts"] and "regression " in row["wall_parts"]
 
 
 class _StopAt:

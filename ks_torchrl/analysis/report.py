@@ -4,7 +4,8 @@ One row per run (a *trial*): its recipe, its overrides, its seed, the successes 
 ``eval.success_within`` (20 time units) with their 95 % Wilson interval, the starts reached and
 held, the median time, the per-start time ratio against the full-knowledge reference
 ``<T>_best_n128.json`` (``docs/optimal/``, shipped as ``ks_torchrl/data/optimal/``) where the
-target has one and the evaluation ran on its starts, the training wall time and the commit.
+target has one and the evaluation ran on its starts, the same figures of its teacher where it has
+a teacher stage, the training wall time with where it went (:func:`wall_parts`) and the commit.
 Then one row per *configuration* (recipe and overrides, the seed left out): the mean and the
 minimum and maximum over its seeds, as the project reports every claim about a recipe.
 
@@ -51,9 +52,11 @@ NOT_CONFIGURATION = ("seed", "run_dir", "name", "resume", "threads", "logger.")
 #: Columns of a trial row, in the order of ``results.csv`` and of the Markdown table.
 TRIAL_FIELDS = ("row", "configuration", "recipe", "overrides", "seed", "target", "n", "within", "within_lo",
                 "within_hi", "held", "time_median", "ratio_median", "ratio_p90", "ratio_starts", "reference",
-                "train_wall_s", "commit", "run")
+                "teacher_within", "teacher_held", "teacher_ratio_median", "teacher_ratio_p90", "train_wall_s",
+                "wall_parts", "commit", "run")
 #: Columns of a configuration row: the figures of its trials, mean with minimum and maximum.
-SUMMARISED = ("within", "held", "time_median", "ratio_median", "ratio_p90", "train_wall_s")
+SUMMARISED = ("within", "held", "time_median", "ratio_median", "ratio_p90", "teacher_within", "teacher_ratio_median",
+              "train_wall_s")
 CONFIGURATION_FIELDS = ("row", "configuration", "recipe", "overrides", "target", "n", "seeds", "trials",
                         *(f"{k}_{s}" for k in SUMMARISED for s in ("mean", "min", "max")))
 
@@ -124,8 +127,38 @@ def configuration_name(recipe: str, overrides) -> str:
     return " ".join([recipe, *overrides])
 
 
+def wall_parts(result: dict) -> str:
+    """Where a run's training time went, in seconds, from its ``eval.json``: each stage, the
+    teacher's stages within the teacher stage, and a distillation's rounds split into collection
+    (the labels included), regression and validation, e.g. ``teacher 700 (ddpg 480, apg 203),
+    distill 742 (collect 40, regression 600, validation 100), apg 379``."""
+    parts = []
+    for name, stage in (result.get("stages") or {}).items():
+        text, inner = f"{name} {stage.get('wall_s', 0):.0f}", []
+        if name == "teacher":
+            inner = [f"{n} {s.get('wall_s', 0):.0f}" for n, s in (stage.get("stages") or {}).items()]
+        rounds = (result.get("distill_rounds") or []) if name == "distill" else []
+        if rounds and "fit_s" in rounds[0]:
+            inner = [f"{what} {sum(r.get(key, 0) for r in rounds):.0f}"
+                     for what, key in (("collect", "collect_s"), ("regression", "fit_s"), ("validation", "validate_s"))]
+        parts.append(text + (f" ({', '.join(inner)})" if inner else ""))
+    return ", ".join(parts)
+
+
+def _ratios(result: dict, target: str, cfg) -> dict | None:
+    """The per-start time ratio of an evaluation against the target's reference, where it ran on its starts."""
+    reference = _reference(target) if cfg.env.system == "ks" else None
+    if reference is None or not math.isclose(float(cfg.eval.success_distance), 0.1):
+        return None
+    try:   # the same starts (number, bank, target) as the reference, or no ratio
+        return against_reference({**result, "target": target}, reference)
+    except ValueError:
+        return None
+
+
 def trial_row(cfg, result: dict, run: str, commit: str = "") -> dict:
-    """One trial's row from its recipe ``cfg`` and its evaluation ``result`` (``eval.json``)."""
+    """One trial's row from its recipe ``cfg`` and its evaluation ``result`` (``eval.json``); a run
+    with a teacher stage has its teacher's figures beside its own (``teacher_*``)."""
     overrides = _configuration_overrides(cfg)
     recipe = _recipe_name(cfg)
     lo, hi = wilson_interval(result["successes"], result["n"])
@@ -134,15 +167,18 @@ def trial_row(cfg, result: dict, run: str, commit: str = "") -> dict:
            "n": result["n"], "within": result["successes"], "within_lo": lo, "within_hi": hi,
            "held": result["reached"], "time_median": result.get("time_median"),
            "ratio_median": None, "ratio_p90": None, "ratio_starts": None, "reference": "",
-           "train_wall_s": result.get("train_wall_s"), "commit": commit, "run": run}
-    reference = _reference(row["target"]) if cfg.env.system == "ks" else None
-    if reference is not None and math.isclose(float(cfg.eval.success_distance), 0.1):
-        try:   # the same starts (number, bank, target) as the reference, or no ratio
-            ratios = against_reference({**result, "target": row["target"]}, reference)
-        except ValueError:
-            return row
+           "teacher_within": None, "teacher_held": None, "teacher_ratio_median": None, "teacher_ratio_p90": None,
+           "train_wall_s": result.get("train_wall_s"), "wall_parts": wall_parts(result), "commit": commit, "run": run}
+    ratios = _ratios(result, row["target"], cfg)
+    if ratios is not None:
         row.update(ratio_median=ratios["ratio_median"], ratio_p90=ratios["ratio_p90"],
                    ratio_starts=ratios["both_reached"], reference=f"{row['target']}_best_n128.json")
+    teacher = result.get("teacher")
+    if isinstance(teacher, dict) and "successes" in teacher:   # the teacher stage's eval.json
+        row.update(teacher_within=teacher["successes"], teacher_held=teacher["reached"])
+        ratios = _ratios(teacher, row["target"], cfg)
+        if ratios is not None:
+            row.update(teacher_ratio_median=ratios["ratio_median"], teacher_ratio_p90=ratios["ratio_p90"])
     return row
 
 
@@ -179,7 +215,8 @@ def run_folders(path) -> list[Path]:
         return [path]
     below = sorted(p.parent for p in path.rglob("config.yaml") if (p.parent / "eval.json").is_file()
                    or (p.parent / "checkpoints").is_dir())
-    return below
+    # a teacher stage's folder (<run>/teacher) is part of its run's row, not a run of its own
+    return [p for p in below if not (p.name == "teacher" and (p.parent / "config.yaml").is_file())]
 
 
 def collect(paths, log=None) -> list[dict]:
@@ -272,13 +309,17 @@ def markdown(result: dict, command: str = "") -> str:
                      f"{mmm('held', '.1f')} | {mmm('time_median', '.2f')} | {mmm('ratio_median', '.2f')} | "
                      f"{mmm('ratio_p90', '.2f')} | {_cell(None if wall is None else wall / 60, '.1f')} |")
     lines += ["", "| configuration | seed | within 20 [95 % interval] | held | median time | time ratio: median, p90 "
-              "| training min | commit | run |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "| teacher: within 20, ratio median, p90 | training min | where the time went (s) | commit | run |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for t in result["trials"]:
         wall = t["train_wall_s"]
         ratio = "-" if t["ratio_median"] is None else f"{_cell(t['ratio_median'])}, {_cell(t['ratio_p90'])}"
+        teacher = ("-" if t.get("teacher_within") is None else
+                   f"{t['teacher_within']}/{t['n']}, {_cell(t['teacher_ratio_median'])}, {_cell(t['teacher_ratio_p90'])}")
         lines.append(f"| {t['configuration']} | {t['seed']} | {t['within']}/{t['n']} [{100 * t['within_lo']:.0f}, "
                      f"{100 * t['within_hi']:.0f} %] | {t['held']}/{t['n']} | {_cell(t['time_median'])} | {ratio} | "
-                     f"{_cell(None if wall is None else wall / 60, '.1f')} | {_cell(t['commit'])} | {t['run']} |")
+                     f"{teacher} | {_cell(None if wall is None else wall / 60, '.1f')} | {_cell(t.get('wall_parts'))} | "
+                     f"{_cell(t['commit'])} | {t['run']} |")
     return "\n".join(lines) + "\n"
 
 
