@@ -10,11 +10,13 @@ read as the stages they meant (:func:`saved_config`).
 
 Examples:
     >>> list(load_config("E1").stages), list(load_config("E1_sensors").stages), list(load_config("E2_sensors").stages)
-    (['distill', 'apg'], ['ddpg', 'apg'], ['ddpg'])
+    (['teacher', 'distill', 'apg'], ['ddpg', 'apg'], ['ddpg'])
+    >>> list(load_config("E1", ["distill.teacher=seeds/E1_state_0"]).stages)   # a teacher named: no teacher stage
+    ['distill', 'apg']
     >>> load_config("E2", ["apg.finetune=true"])
     Traceback (most recent call last):
     ...
-    ks_torchrl.pipeline.schema.RecipeError: override: apg.finetune is now a stage: write stages=[ddpg,apg]
+    ks_torchrl.pipeline.checks.RecipeError: override: apg.finetune is now a stage: write stages=[ddpg,apg]
 """
 from __future__ import annotations
 

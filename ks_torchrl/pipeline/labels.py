@@ -19,7 +19,7 @@ LABEL_KEYS = ("observation", "action", "distance")
 def load_labels(source: str, n_obs: int, n_act: int, target: str | None = None) -> TensorDict:
     """The labelled pairs of a labels file (or of a shipped target's, ``"E1"``), checked against
     the actor's input and output sizes, the recipe's target, and for finite values; every problem
-    is one :class:`~ks_torchrl.pipeline.schema.RecipeError` line naming the value."""
+    is one :class:`~ks_torchrl.pipeline.checks.RecipeError` line naming the value."""
     path = require_labels(source)
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)

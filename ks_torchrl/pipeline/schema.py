@@ -16,7 +16,7 @@ Examples:
     >>> ApgConfig.check(cfg.apg, cfg)
     Traceback (most recent call last):
     ...
-    ks_torchrl.pipeline.schema.RecipeError: apg.lr=0.0 must be positive
+    ks_torchrl.pipeline.checks.RecipeError: apg.lr=0.0 must be positive
 """
 from __future__ import annotations
 
@@ -28,11 +28,7 @@ from omegaconf import MISSING
 
 from ..envs.systems import SYSTEMS
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
-from .shipped import labels_file, policy_file, shipped_label_names
-
-
-class RecipeError(ValueError):
-    """A recipe or override that does not fit the schema."""
+from .checks import RecipeError, check_init, choice, non_negative, positive, require_labels, unit_interval
 
 
 #: The stages a recipe can list (``stages: [ddpg, apg]``), the sections each reads, and whether it
@@ -46,43 +42,6 @@ MODEL_STAGES = ("teacher", "apg", "shac", "distill")
 FIRST_STAGES = ("ddpg", "distill")
 #: ``distill.teacher``'s value for the actor of the run's own teacher stage (``stages: [teacher, distill, ...]``).
 TEACHER_FROM_STAGE = "stage"
-
-
-def choice(key: str, value, valid) -> None:
-    if value not in valid:
-        raise RecipeError(f"{key}={value!r} is not valid; valid values: {', '.join(map(str, valid))}")
-
-
-def positive(section: str, values, keys) -> None:
-    for key in keys:
-        if not values[key] > 0:
-            raise RecipeError(f"{section}.{key}={values[key]} must be positive")
-
-
-def non_negative(section: str, values, keys) -> None:
-    for key in keys:
-        if values[key] < 0:
-            raise RecipeError(f"{section}.{key}={values[key]} must be >= 0")
-
-
-def unit_interval(section: str, values, keys) -> None:
-    for key in keys:
-        if not 0 <= values[key] <= 1:
-            raise RecipeError(f"{section}.{key}={values[key]} must be in [0, 1]")
-
-
-def check_init(key: str, source: str) -> None:   # apg.init, shac.init: a policy file or a shipped name
-    if source and policy_file(source) is None:
-        raise RecipeError(f"{key}={source!r}: no such policy file or shipped policy")
-
-
-def require_labels(source: str):
-    """The labels file ``distill.labels`` names (:func:`~ks_torchrl.pipeline.shipped.labels_file`), or a RecipeError."""
-    path = labels_file(source)
-    if path is None:
-        raise RecipeError(f"distill.labels={source!r}: no such labels file or shipped target "
-                          f"(shipped: {', '.join(shipped_label_names()) or 'none'})")
-    return path
 
 
 @dataclass
