@@ -44,11 +44,23 @@ def _run(tmp_path, name: str, recipe: str, *overrides, log=QUIET) -> tuple[dict,
     return result, result["run_dir"]
 
 
-SMOKE = ("collector.total_frames=800", "logger.backend=none")
+SMOKE = ("logger.backend=none",)   # 400 frames: 10 batches of 10 steps a plant, episodes of 20 steps
 
 
-def test_the_ddpg_stage_twice_gives_the_same_policy(tmp_path):
-    a, run_a = _run(tmp_path, "a", "smoke", *SMOKE)
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """``smoke`` with seed 3, the run the others of the same recipe are compared with."""
+    return _run(tmp_path_factory.mktemp("smoke"), "whole", "smoke", *SMOKE)
+
+
+@pytest.fixture(scope="module")
+def distilled(tmp_path_factory):
+    """``smoke_distill`` from nothing with seed 3 (teacher, distill, apg)."""
+    return _run(tmp_path_factory.mktemp("distilled"), "whole", "smoke_distill", *SMOKE)
+
+
+def test_the_ddpg_stage_twice_gives_the_same_policy(tmp_path, smoke_run):
+    a, run_a = smoke_run
     b, run_b = _run(tmp_path, "b", "smoke", *SMOKE)
     assert a["updates"] == b["updates"] > 0
     assert_same_run(a, b, (run_a, run_b))
@@ -62,14 +74,14 @@ def test_the_ddpg_stage_with_collector_workers_twice_gives_the_same_policy(tmp_p
     assert_same_run(a, b, (run_a, run_b))
 
 
-def test_a_distillation_from_nothing_twice_gives_the_same_teacher_and_student(tmp_path):
-    a, run_a = _run(tmp_path, "a", "smoke_distill", "logger.backend=none")
-    b, run_b = _run(tmp_path, "b", "smoke_distill", "logger.backend=none")
+def test_a_distillation_from_nothing_twice_gives_the_same_teacher_and_student(tmp_path, distilled):
+    a, run_a = distilled
+    b, run_b = _run(tmp_path, "b", "smoke_distill", *SMOKE)
     assert list(a["stages"]) == ["teacher", "distill", "apg"]
     assert_same_run(a, b, (run_a, run_b), ("teacher/policy.pt", "policy_distill.pt", "policy.pt"))
     assert_same_run(a["teacher"], b["teacher"], policies=())   # the teacher's figures in eval.json
     # report: one row per run (not one more per teacher folder), the teacher's figures and the times beside it
-    rows = collect([tmp_path])
+    rows = collect([run_a, tmp_path])
     assert sorted(r["run"] for r in rows) == sorted([run_a, run_b])
     teacher = json.loads((Path(run_a) / "teacher" / "eval.json").read_text())
     row = next(r for r in rows if r["run"] == run_a)
@@ -94,21 +106,21 @@ class _StopAt:
             self.requested = True
 
 
-@pytest.mark.parametrize("recipe, overrides, needle, stage", [
+@pytest.mark.parametrize("recipe, needle, stage", [
     # mid-episode (5 batches of 10 steps, episodes of 20): the collector's carried state is restored
-    ("smoke", SMOKE, "checkpoint at 200 frames", "ddpg"),
+    ("smoke", "checkpoint at 200 frames", "ddpg"),
     # inside the teacher's own ddpg stage, then between the student's distillation rounds
-    ("smoke_distill", ("logger.backend=none",), "checkpoint at 200 frames", "teacher"),
-    ("smoke_distill", ("logger.backend=none",), "distill round round 0", "distill"),
+    ("smoke_distill", "checkpoint at 200 frames", "teacher"),
+    ("smoke_distill", "distill round round 0", "distill"),
 ])
-def test_a_run_stopped_and_resumed_equals_the_uninterrupted_run(tmp_path, monkeypatch, recipe, overrides, needle,
-                                                                stage):
-    whole, run_whole = _run(tmp_path, "whole", recipe, *overrides)
+def test_a_run_stopped_and_resumed_equals_the_uninterrupted_run(tmp_path, monkeypatch, request, recipe, needle, stage):
+    whole, run_whole = request.getfixturevalue("smoke_run" if recipe == "smoke" else "distilled")
     stop = _StopAt(needle)
     monkeypatch.setattr(runner, "StopRequest", lambda: stop)
-    with pytest.raises(Interrupted, match="resume with"):
-        _run(tmp_path, "cut", recipe, *overrides, log=stop.log)
+    with pytest.raises(Interrupted, match="resume with") as stopped:
+        _run(tmp_path, "cut", recipe, *SMOKE, log=stop.log)
     run_cut = glob.glob(str(tmp_path / "cut" / "*"))[0]
+    assert str(stopped.value).endswith(f"resume with: ks-torchrl train resume={run_cut}")   # the run's, not its teacher's
     assert runner.read_checkpoints(runner.RunFolder(run_cut, None))[1].keys() == {stage}
     stop.requested, stop.needle = False, "no such line"
     resumed = train(recipe, [f"resume={run_cut}"], log=QUIET)
