@@ -20,7 +20,7 @@ import time
 from omegaconf import DictConfig, OmegaConf
 
 from ..checkpoint import TRAINING_FORMAT, VERSION
-from ..config import teacher_config
+from ..config import saved_config, teacher_config
 from ..evaluate import load_policy
 from ..run import RunFolder
 from .base import Policy, StageBase
@@ -54,7 +54,10 @@ class TeacherStage(StageBase):
         if policy is not None:
             raise ValueError(f"the teacher stage comes first; it was handed {policy.source}")
         self.runner = runner
-        self.teacher = teacher_config(cfg)
+        # a resumed run's teacher keeps the recipe it was started with (the recipes may have changed since)
+        saved = self.run.teacher_path / "config.yaml"
+        self.teacher = (saved_config(OmegaConf.to_container(OmegaConf.load(saved))) if saved.is_file()
+                        else teacher_config(cfg))
         self.folder = RunFolder(self.run.teacher_path, self.teacher, resume_path=self.run.path)
         self.actor = self.critic = None
         self.result: dict | None = None
