@@ -31,7 +31,10 @@ def test_uncontrolled_plant_leaves_the_target():
     assert float(res["distance"][:, -1].min()) > 0.1
 
 
-SEEDS = [(t, kind, s) for t in ("E1", "E2", "E3") for kind in ("", "_sensors", "_state") for s in (0, 1, 2)]
+#: seeds 0-2 of every recipe; the seeds trained from nothing by the teacher stage (the student and its teacher)
+FROM_NOTHING = {"E2": (3,)}
+SEEDS = [(t, kind, s) for t in ("E1", "E2", "E3") for kind in ("", "_sensors", "_state") for s in (0, 1, 2)] + \
+        [(t, kind, s) for t, seeds in FROM_NOTHING.items() for kind in ("", "_state") for s in seeds]
 
 
 @pytest.mark.parametrize("target, kind, seed", SEEDS)
