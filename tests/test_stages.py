@@ -54,6 +54,32 @@ def test_old_flags_and_bad_stage_lists_are_refused_in_one_line(override, message
     assert "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize("overrides, message", [
+    (["stages=[distill,teacher,apg]"], r"the teacher stage comes first"),
+    (["stages=[teacher,apg]"], r"hands its actor to the distill stage"),
+    (["stages=[distill,apg]"], r"distill.teacher=stage is the teacher stage's actor, but stages=\['distill', 'apg'\]"),
+    (["teacher.overrides=[collector.total_framez=3]"], r"teacher.recipe='E1_state': invalid key .*total_framez"),
+    (["teacher.overrides=[network.actor_key=observation]"], r"network.actor_key='observation'; the distill stage's "
+                                                            r"teacher needs 'state'"),
+    (["teacher.recipe=E1"], r"teacher.recipe='E1' has a teacher stage of its own"),
+    (["teacher.overrides=[env.target=E2]"], r"env.target='E2'; the distill stage's teacher needs 'E1'"),
+    (["teacher.recipe=no_such"], r"unknown recipe 'no_such'"),
+])
+def test_a_teacher_stage_that_cannot_run_is_refused_before_training(overrides, message):
+    with pytest.raises(RecipeError, match=message) as err:
+        load_config("E1", overrides)
+    assert "\n" not in str(err.value)
+
+
+def test_the_teacher_takes_the_runs_seed_plant_and_evaluation_and_its_own_overrides():
+    cfg = load_config("E1", ["seed=7", "env.horizon=100", "eval.n=64", "teacher.overrides=[apg.iterations=5]"])
+    t = teacher_config(cfg)
+    assert (t.seed, t.env, t.eval.n, t.apg.iterations, list(t.stages)) == (7, cfg.env, 64, 5, ["ddpg", "apg"])
+    assert cfg.apg.iterations == 500   # the student's own apg stage keeps the recipe's
+    smoke = teacher_config(load_config("smoke_distill"))   # teacher.recipe empty: the base read on the state
+    assert (smoke.name, smoke.network.actor_key, list(smoke.stages)) == ("smoke", "state", ["ddpg"])
+
+
 def test_a_recipe_file_with_the_old_flags_is_refused(tmp_path):
     recipe = tmp_path / "mine.yaml"
     recipe.write_text("base: E2\nname: mine\napg:\n  finetune: true\n")

@@ -109,7 +109,8 @@ def _merge(schema, parts, what):
         return OmegaConf.merge(schema, *parts)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None) or ""
-        raise RecipeError(f"{what}: invalid key or value {key!r}: {err.msg if hasattr(err, 'msg') else err}") from None
+        text = str(err.msg if hasattr(err, "msg") else err).strip().splitlines()[0]   # OmegaConf adds lines of context
+        raise RecipeError(f"{what}: invalid key or value {key!r}: {text}") from None
 
 
 def load_config(recipe: str = "E2", overrides=(), recipe_dir: Path = RECIPE_DIR) -> DictConfig:
