@@ -2,7 +2,7 @@
 # stage trains burgers' full-state actor (the base recipe read with network.actor_key=state: DDPG),
 # the distill stage imitates it from the sensors (DAgger rounds with the state head), the apg stage
 # fine-tunes the student through the closed loop (uses the model). The model-free result beside it
-# is the recipe burgers. The teacher stage: (docs/training.md, "Recipes and stages").
+# is the recipe burgers. Figures: (docs/results.md, "A new system by the distilled recipe").
 base: burgers
 name: burgers_distill
 stages: [teacher, distill, apg]
