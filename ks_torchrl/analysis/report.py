@@ -272,7 +272,7 @@ def configuration_rows(trials: list[dict], by: str = "configuration") -> list[di
                "overrides": first["overrides"] if same else "(several)", "target": first["target"], "n": first["n"],
                "seeds": " ".join(str(r["seed"]) for r in sorted(rows, key=lambda r: r["seed"])), "trials": len(rows)}
         for key in SUMMARISED:
-            row[f"{key}_mean"], row[f"{key}_min"], row[f"{key}_max"] = _stats([r[key] for r in rows])
+            row[f"{key}_mean"], row[f"{key}_min"], row[f"{key}_max"] = _stats([r.get(key) for r in rows])
         out.append(row)
     return out
 
