@@ -44,25 +44,20 @@ def train(recipe: str = "E2", overrides=(), log=print) -> dict:
     else:
         run = RunFolder.new(cfg)
     try:
-        checkpoints = {}
-        if resume:
-            if run.lock.took_over:
-                log(f"took over the lock of {run.path} left by {run.lock.took_over} (that process is gone)")
-            cfg, checkpoints = read_checkpoints(run)
-            run.cfg = cfg
-            name, ckpt = next(reversed(checkpoints.items()))
-            log(f"resuming {run.path} in the {name} stage (stages {list(cfg.stages)}) at {position(ckpt)}")
+        if resume and run.lock.took_over:
+            log(f"took over the lock of {run.path} left by {run.lock.took_over} (that process is gone)")
         with StopRequest() as stop:
-            return run_stages(cfg, run, checkpoints, stop, log)
+            return run_in(cfg, run, stop, log, resume=bool(resume))
     finally:
         run.lock.release()
 
 
-def run_in(cfg: DictConfig, run: RunFolder, stop: StopRequest, log) -> dict:
-    """Train ``cfg`` in the folder ``run`` (a teacher stage's), from its checkpoints where it has any
-    (a resumed run goes on in its stage where it stopped), then evaluate: its ``eval.json``."""
+def run_in(cfg: DictConfig, run: RunFolder, stop: StopRequest, log, resume: bool | None = None) -> dict:
+    """Train ``cfg`` in the folder ``run``, then evaluate: its ``eval.json``. ``resume=True``: from
+    the folder's checkpoints (the recipe it was started with; none is a CheckpointError);
+    ``None`` (a teacher stage's folder): from its checkpoints where it has any, else fresh."""
     checkpoints = {}
-    if run.stage_checkpoints(STAGES):
+    if resume or (resume is None and run.stage_checkpoints(STAGES)):
         cfg, checkpoints = read_checkpoints(run)
         run.cfg = cfg
         name, ckpt = next(reversed(checkpoints.items()))
