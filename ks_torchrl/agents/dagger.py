@@ -203,18 +203,32 @@ class DAgger:
         """How many labelled pairs the buffer holds."""
         return len(self.buffer)
 
+    #: the pairs a round's scores read: every ``k``-th stored row, at most this many labelled pairs
+    #: (measured: both scores over all 614,400 pairs of E1's last round took a third as long as its fit)
+    score_pairs = 65536
+
+    def scored(self):
+        """The rows :meth:`r2` and :meth:`state_r2` read by default: every ``k``-th stored row, ``k``
+        the smallest stride that keeps at most :attr:`score_pairs` pairs (all of them while they fit)."""
+        data = self.pairs()
+        per_row = max(1, self.labelled // max(1, len(data)))
+        stride = max(1, -(-len(data) * per_row // self.score_pairs))
+        return data[::stride]
+
     @torch.no_grad()
     def r2(self, data=None) -> float:
-        """The student's :func:`r2_score` on ``data`` (all the pairs gathered by default)."""
-        data = self.pairs() if data is None else data
+        """The student's :func:`r2_score` on ``data`` (by default :meth:`scored`: the pairs gathered,
+        strided to at most :attr:`score_pairs`)."""
+        data = self.scored() if data is None else data
         return r2_score(self.policy(data["observation"]), data["action"])
 
     @torch.no_grad()
     def state_r2(self, data=None) -> float:
-        """The state head's :func:`r2_score` for the state's deviation from the target (NaN without a head)."""
+        """The state head's :func:`r2_score` for the state's deviation from the target (NaN without a
+        head), on ``data`` (by default :meth:`scored`)."""
         if self.state_head is None:
             return float("nan")
-        data = self.pairs() if data is None else data
+        data = self.scored() if data is None else data
         return r2_score(self.state_head(data["observation"]), data["state"] - self.state_center.to(data["state"]))
 
 
@@ -322,7 +336,7 @@ class SequenceDAgger(DAgger):
 
     @torch.no_grad()
     def _over_pairs(self, which: int, data=None, chunk: int = 256):
-        data = self.pairs() if data is None else data
+        data = self.scored() if data is None else data
         out = [self.outputs(self.features(data["observation"][i:i + chunk]))[which] for i in range(0, len(data), chunk)]
         return torch.cat(out)[data["mask"]], self.steps(data)[data["mask"]]
 

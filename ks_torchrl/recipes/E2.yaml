@@ -20,7 +20,9 @@ distill:
   starts: 512
   steps: 120
   beta: 0.5
-  fit_updates: 4000
+  fit_updates: 2000              # per round (4000 before: the same figures on seed 3, 0.4x the regression's time)
   batch: 512
   max_pairs: 614400
   state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1
+apg:
+  iterations: 250                 # the student's fine-tuning (500 before: the same figures on seed 3, half the time)

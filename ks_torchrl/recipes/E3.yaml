@@ -2,7 +2,7 @@
 # simulated state, the apg stage differentiates the solver). The teacher stage trains the
 # full-state DDPG + APG actor first, with the run's seed and plant (recipe E3_state, in <run>/teacher/;
 # shipped for seeds 0-4 as seeds/E3_state_<seed>: distill.teacher=seeds/E3_state_<seed> skips it);
-# DAgger rounds on the student's own closed loops label every visited state with the teacher's action; then the apg stage (E3's: 25 time units, 1000 iterations) fine-tunes the student through
+# DAgger rounds on the student's own closed loops label every visited state with the teacher's action; then the apg stage (E3's: 25 time units, 500 iterations) fine-tunes the student through
 # the closed loop. The model-free result beside it is E3_sensors' ddpg stage.
 # Figures: (docs/results.md, "Distillation of a full-state actor").
 base: E3_sensors
@@ -10,6 +10,7 @@ name: E3
 stages: [teacher, distill, apg]
 teacher:
   recipe: E3_state                # its full-state teacher, trained first with the run's seed and plant
+  overrides: [apg.iterations=500] # its apg stage halved (E3_state: 1000), for the run's time from nothing
 network:
   actor_hidden: [512, 512]
   actor_activations: [swish, tanh]
@@ -19,7 +20,9 @@ distill:
   starts: 512
   steps: 120
   beta: 0.5
-  fit_updates: 4000
+  fit_updates: 2000              # per round (4000 before: the same figures on seed 3, 0.4x the regression's time)
   batch: 512
   max_pairs: 614400
   state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1
+apg:
+  iterations: 500                 # the student's fine-tuning (1000 before: the same figures on seed 3, half the time)

@@ -159,3 +159,18 @@ def test_the_state_head_shares_one_pass_with_the_action(plant, centred):
     two_pass = ((student(o[0]) - batch["action"]).pow(2).sum(-1).mean()
                 + 0.5 * (head(o[0]) - (batch["state"] - plant.target.float())).pow(2).mean())
     torch.testing.assert_close(dagger.loss(batch), two_pass)
+
+
+def test_scores_read_every_kth_pair_up_to_the_cap_and_agree_with_all_pairs(plant):
+    """The default rows of r2: all pairs while they fit, then every k-th one, at most score_pairs."""
+    teacher = LinearTeacher(plant)
+    dagger = DAgger(plant, _student(), teacher, frames=FRAMES, batch_size=16)
+    dagger.collect(_starts(plant, n=8), steps=10, beta=0.5)
+    every = dagger.pairs()
+    assert len(dagger.scored()) == 80
+    assert dagger.r2() == dagger.r2(every)
+    dagger.score_pairs = 30
+    rows = dagger.scored()
+    assert len(rows) == 27   # stride 3: rows 0, 3, ..., 78
+    torch.testing.assert_close(rows["action"], every["action"][::3])
+    assert dagger.r2() == dagger.r2(rows) 
