@@ -32,7 +32,7 @@ def test_uncontrolled_plant_leaves_the_target():
 
 
 #: seeds 0-2 of every recipe; the seeds trained from nothing by the teacher stage (the student and its teacher)
-FROM_NOTHING = {"E1": (3,), "E2": (3,), "E3": (3,)}
+FROM_NOTHING = {"E1": (3,), "E2": (3,), "E3": (3, 4)}
 SEEDS = [(t, kind, s) for t in ("E1", "E2", "E3") for kind in ("", "_sensors", "_state") for s in (0, 1, 2)] + \
         [(t, kind, s) for t, seeds in FROM_NOTHING.items() for kind in ("", "_state") for s in seeds]
 
@@ -47,6 +47,8 @@ def test_every_seed_of_the_default_recipes_is_shipped_and_holds_its_target(targe
     cfg, actor, _ = load_policy(name)
     assert (cfg.env.target, cfg.seed) == (target, seed)
     assert (cfg.network.actor_key == "state") == (kind == "_state")
+    if kind == "" and seed in FROM_NOTHING[target]:   # its file records the stage that trained its teacher
+        assert list(cfg.stages) == ["teacher", "distill", "apg"] and cfg.distill.teacher == "stage", cfg.stages
     start = PerturbedState(solutions.load()[target][0], amplitude=0.02, max_mode=8)
     res = run_policy(cfg, actor, 2, 10.0, initial=start)
     assert float(res["distance"][:, -1].max()) < 0.1
