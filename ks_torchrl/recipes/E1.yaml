@@ -12,7 +12,6 @@ name: E1
 stages: [teacher, distill, apg]
 teacher:
   recipe: E1_state                # its full-state teacher, trained first with the run's seed and plant
-  overrides: [collector.total_frames=192000]   # E1_state: 320000 (the time from nothing)
 network:
   actor_hidden: [512, 512]
   actor_activations: [swish, tanh]
