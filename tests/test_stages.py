@@ -33,7 +33,12 @@ def test_recipes_list_their_stages():
         # the teacher stage trains exactly the <T>_state recipe (its seed the run's)
         made, recipe = (OmegaConf.to_container(c) for c in (teacher_config(load_config(target, ["seed=4"])),
                                                              load_config(f"{target}_state", ["seed=4"])))
-        assert made.pop("overrides") == [] and recipe.pop("overrides") == ["seed=4"] and made == recipe
+        # the teacher stage trains the <T>_state recipe changed by the run's teacher.overrides (E3's shortened)
+        shortened = list(load_config(target).teacher.overrides)
+        assert made.pop("overrides") == shortened and recipe.pop("overrides") == ["seed=4"]
+        changed = OmegaConf.to_container(load_config(f"{target}_state", ["seed=4", *shortened]))
+        assert changed.pop("overrides") == ["seed=4", *shortened] and made == changed
+        assert (made == recipe) == (not shortened) and (target == "E3") == bool(shortened)
     assert set(STAGES) == set(STAGE_SECTIONS)   # the runner has a class for every name the schema allows
 
 
@@ -75,7 +80,7 @@ def test_the_teacher_takes_the_runs_seed_plant_and_evaluation_and_its_own_overri
     cfg = load_config("E1", ["seed=7", "env.horizon=100", "eval.n=64", "teacher.overrides=[apg.iterations=5]"])
     t = teacher_config(cfg)
     assert (t.seed, t.env, t.eval.n, t.apg.iterations, list(t.stages)) == (7, cfg.env, 64, 5, ["ddpg", "apg"])
-    assert cfg.apg.iterations == 500   # the student's own apg stage keeps the recipe's
+    assert cfg.apg.iterations == 250   # the student's own apg stage keeps the recipe's
     smoke = teacher_config(load_config("smoke_distill"))   # teacher.recipe empty: the base read on the state
     assert (smoke.name, smoke.network.actor_key, list(smoke.stages)) == ("smoke", "state", ["ddpg"])
 
