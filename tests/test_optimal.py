@@ -22,10 +22,12 @@ def test_optimised_actuation_returns_to_E2_where_none_leaves():
 
 
 def test_cli_reports_json(capsys):
-    assert main(["optimal", "target=E3", "n=2", "horizon=1", "iters=2", "--json"]) == 0
+    # eager: the compilation is tested in solver/
+    assert main(["optimal", "target=E3", "n=2", "horizon=1", "iters=2", "env.compile_gradient=false", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["target"] == "E3" and out["n"] == 2 and len(out["objective"]) == 2
-    assert out["command"] == "ks-torchrl optimal target=E3 n=2 horizon=1 iters=2 --json" and out["commit"]
+    assert out["command"] == "ks-torchrl optimal target=E3 n=2 horizon=1 iters=2 env.compile_gradient=false --json"
+    assert out["commit"]
     assert main(["optimal", "target=E9", "n=1"]) == 2
     assert main(["optimal", "target=E2", "env.nonsense=1"]) == 2   # recipe overrides are checked
     assert main(["optimal", "target=E2", "iters=0"]) == 2

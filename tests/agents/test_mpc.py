@@ -88,7 +88,7 @@ def test_a_blown_up_row_does_not_freeze_the_other_plans(monkeypatch):
         traj.distances = torch.cat([traj.distances[:1] * float("nan"), traj.distances[1:]])
         return traj
     monkeypatch.setattr(mpc_module, "closed_loop", first_row_blows_up)
-    plant = make_env(load_config("E2_sensors"), batch=1, train=False).base_env.plant
+    plant = make_env(load_config("E2_sensors", ["env.compile_gradient=false"]), batch=1, train=False).base_env.plant
     controller = MPC(plant, horizon=1.0, iters=2, first_iters=4)
     starts = NEAR.sample(3, torch.Generator().manual_seed(0)).to(plant.dtype)
     controller.act(starts)
