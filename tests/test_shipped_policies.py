@@ -32,7 +32,7 @@ def test_uncontrolled_plant_leaves_the_target():
 
 
 #: seeds 0-2 of every recipe; the seeds trained from nothing by the teacher stage (the student and its teacher)
-FROM_NOTHING = {"E1": (3,), "E2": (3, 4), "E3": (3, 4)}
+FROM_NOTHING = {"E1": (3, 4), "E2": (3, 4), "E3": (3, 4)}
 SEEDS = [(t, kind, s) for t in ("E1", "E2", "E3") for kind in ("", "_sensors", "_state") for s in (0, 1, 2)] + \
         [(t, kind, s) for t, seeds in FROM_NOTHING.items() for kind in ("", "_state") for s in seeds]
 
