@@ -30,7 +30,6 @@ def test_recipes_list_their_stages():
     for target in ("E1", "E2", "E3"):   # the distilled recipe and its teacher's: the same plant and costs
         student, teacher = load_config(target), load_config(f"{target}_state")
         assert student.env == teacher.env and student.distill.state_head == 1.0
-        # the teacher stage trains exactly the <T>_state recipe (its seed the run's)
         made, recipe = (OmegaConf.to_container(c) for c in (teacher_config(load_config(target, ["seed=4"])),
                                                              load_config(f"{target}_state", ["seed=4"])))
         # the teacher stage trains the <T>_state recipe changed by the run's teacher.overrides (E3's shortened)
