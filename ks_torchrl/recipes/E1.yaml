@@ -12,6 +12,7 @@ name: E1
 stages: [teacher, distill, apg]
 teacher:
   recipe: E1_state                # its full-state teacher, trained first with the run's seed and plant
+  overrides: [collector.total_frames=192000]   # E1_state: 320000 (the time from nothing)
 network:
   actor_hidden: [512, 512]
   actor_activations: [swish, tanh]
@@ -21,7 +22,7 @@ distill:
   starts: 512
   steps: 120
   beta: 0.5
-  fit_updates: 1500              # per round (4000 before; 2000 kept seed 3's figures on E1, E2, E3)
+  fit_updates: 2000              # per round (4000 before; 1500 measured: a higher p90, docs/results.md)
   batch: 512
   max_pairs: 614400
   state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1

@@ -3,7 +3,7 @@
 # the full-state DDPG actor first, with the run's seed and plant (recipe E2_state, in <run>/teacher/;
 # shipped for seeds 0-4 as seeds/E2_state_<seed>: distill.teacher=seeds/E2_state_<seed> skips it);
 # DAgger rounds on the student's own closed loops label every visited state with the teacher's
-# action, with the auxiliary state head; then the apg stage (250 iterations over 20 time
+# action, with the auxiliary state head; then the apg stage (500 iterations over 20 time
 # units) fine-tunes the student through the closed loop. The model-free result beside it is
 # E2_sensors (DDPG). Figures: (docs/results.md, "Distillation of a full-state actor").
 base: E2_sensors
@@ -20,9 +20,9 @@ distill:
   starts: 512
   steps: 120
   beta: 0.5
-  fit_updates: 1500              # per round (4000 before; 2000 kept seed 3's figures on E1, E2, E3)
+  fit_updates: 2000              # per round (4000 before; 1500 measured: a higher p90, docs/results.md)
   batch: 512
   max_pairs: 614400
   state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1
 apg:
-  iterations: 250                 # the student's fine-tuning (500 before; half the time, a higher p90: docs/results.md)
+  iterations: 500                 # the student's fine-tuning (250 measured: a higher p90, docs/results.md)
