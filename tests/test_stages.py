@@ -32,12 +32,12 @@ def test_recipes_list_their_stages():
         assert student.env == teacher.env and student.distill.state_head == 1.0
         made, recipe = (OmegaConf.to_container(c) for c in (teacher_config(load_config(target, ["seed=4"])),
                                                              load_config(f"{target}_state", ["seed=4"])))
-        # the teacher stage trains the <T>_state recipe changed by the run's teacher.overrides (E3's shortened)
+        # the teacher stage trains the <T>_state recipe changed by the run's teacher.overrides (E1's, E3's shortened)
         shortened = list(load_config(target).teacher.overrides)
         assert made.pop("overrides") == shortened and recipe.pop("overrides") == ["seed=4"]
         changed = OmegaConf.to_container(load_config(f"{target}_state", ["seed=4", *shortened]))
         assert changed.pop("overrides") == ["seed=4", *shortened] and made == changed
-        assert (made == recipe) == (not shortened) and (target == "E3") == bool(shortened)
+        assert (made == recipe) == (not shortened) and (target in ("E1", "E3")) == bool(shortened)
     assert set(STAGES) == set(STAGE_SECTIONS)   # the runner has a class for every name the schema allows
 
 
