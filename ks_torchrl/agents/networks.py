@@ -139,6 +139,55 @@ def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bo
                             in_keys=list(in_keys), out_keys=["action"])
 
 
+class LocalActorNet(nn.Module):
+    r"""One small actor shared by every actuator: TorchRL's ``MultiAgentMLP`` (``share_params=True``,
+    ``centralized=False``) from each agent's window ``(*batch, n_agents, n_in)`` to its amplitude
+    ``(*batch, n_agents, 1)``, saturated by ``bound * tanh``. The weights do not depend on the agent
+    count: :meth:`at` rebuilds the net for another count (another plant size) with the same weights.
+
+    Examples:
+        >>> net = LocalActorNet(8, 4, hidden=[6], activations=["tanh"])
+        >>> net(torch.zeros(3, 8, 4)).shape, net.at(20)(torch.zeros(3, 20, 4)).shape
+        (torch.Size([3, 8, 1]), torch.Size([3, 20, 1]))
+    """
+
+    def __init__(self, n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5):
+        super().__init__()
+        from torchrl.modules import MultiAgentMLP
+        hidden, activations = [int(h) for h in hidden], list(activations)
+        if len(set(activations)) != 1 or len(activations) != len(hidden):
+            raise ValueError(f"a local actor takes one activation for its {len(hidden)} hidden layers, "
+                             f"got {activations}")
+        if activations[0] not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {activations[0]!r}; valid: {sorted(ACTIVATIONS)}")
+        self.shape = (int(n_in), hidden, activations, float(bound))
+        self.net = MultiAgentMLP(n_in, 1, int(n_agents), centralized=False, share_params=True,
+                                 num_cells=hidden, activation_class=ACTIVATIONS[activations[0]])
+        self.squash = ScaledTanh(bound)
+
+    @property
+    def n_agents(self) -> int:
+        return self.net.n_agents
+
+    def forward(self, o: torch.Tensor) -> torch.Tensor:
+        return self.squash(self.net(o))
+
+    def at(self, n_agents: int) -> "LocalActorNet":
+        """The same actor for ``n_agents`` agents (``MultiAgentMLP`` checks its count): the weights copied."""
+        n_in, hidden, activations, bound = self.shape
+        other = LocalActorNet(n_agents, n_in, hidden, activations, bound)
+        other.load_state_dict(self.state_dict())
+        return other
+
+
+def make_local_actor(n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5,
+                     group: str = "agents") -> TensorDictModule:
+    """The local actor (:class:`LocalActorNet`) reading ``(group, "observation")`` and writing
+    ``(group, "action")``, the keys of :class:`~ks_torchrl.transforms.ActuatorAgents`."""
+    return TensorDictModule(LocalActorNet(n_agents, n_in, hidden, activations, bound),
+                            in_keys=[(group, "observation")], out_keys=[(group, "action")])
+
+
 class Offset(nn.Module):
     """``o - o_T``: the readings as deviations from the target's."""
 

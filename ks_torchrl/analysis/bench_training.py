@@ -18,8 +18,7 @@ from ..agents.ddpg import make_actor_critic, make_collector, make_exploration
 from ..agents.mhe import MovingHorizonEstimator
 from ..agents.mpc import MPC
 from ..agents.shac import SHAC, make_value
-from ..envs.make import make_env
-from ..envs.systems import get_system
+from ..envs.make import initial_bank, make_env
 from ..pipeline.config import load_config
 from ..pipeline.stages import DDPGStage
 from ..plant import closed_loop
@@ -123,7 +122,7 @@ def _open_loop_stages() -> list:
 
 
 def _bank_starts(cfg, n: int) -> torch.Tensor:
-    return get_system(cfg.env.system).initial_bank(1, cfg.env.scheme).sample(
+    return initial_bank(cfg, 1).sample(
         n, torch.Generator().manual_seed(0))
 
 

@@ -14,7 +14,7 @@ from torchrl.envs import (CatFrames, Compose, DoubleToFloat, InitTracker, Reward
 from ..plant.initial import Mixture, PerturbedState
 from ..plant.rewards import REWARDS, WithActionCost, WithDistanceCost
 from ..transforms import ObservationDelay, SensorNoise
-from .systems import get_system
+from .systems import SIZE_KEYS, get_system
 
 #: Seeds of the attractor banks: training, evaluation and validation (model selection during
 #: training) draw from disjoint runs; the fresh bank is used by none of them (a check outside every bank).
@@ -51,10 +51,10 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
     if initial is None:
         if bank_seed is None:
             bank_seed = TRAIN_BANK_SEED if train else EVAL_BANK_SEED
-        bank = system.initial_bank(bank_seed, env_cfg.scheme)
+        bank = initial_bank(cfg, bank_seed)
         initial = bank
         if train and env_cfg.near_target_fraction > 0:
-            near = PerturbedState(system.target_state(env_cfg.target), amplitude=env_cfg.near_target_rms, max_mode=8)
+            near = PerturbedState(target_state(cfg), amplitude=env_cfg.near_target_rms, max_mode=8)
             initial = Mixture([bank, near], [1 - env_cfg.near_target_fraction, env_cfg.near_target_fraction])
     if include_state is None:
         include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
@@ -69,7 +69,7 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         initial=initial, reward=reward, actuator_normalisation=env_cfg.actuator_normalisation,
         action_bound=env_cfg.action_bound, include_state=include_state,
         divergence_threshold=env_cfg.divergence_threshold if divergence_threshold is None else divergence_threshold,
-        divergence_penalty=env_cfg.divergence_penalty, **solver_options)
+        divergence_penalty=env_cfg.divergence_penalty, **solver_options, **size_options(cfg))
     transforms = [InitTracker(), StepCounter(), RewardSum()]
     if include_state and env_cfg.dtype == "float64":
         transforms.append(DoubleToFloat(in_keys=["state"]))  # networks are float32
@@ -84,6 +84,39 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(cfg.seed if seed is None else seed)
     return env
+
+
+def size_options(cfg: DictConfig) -> dict:
+    """The recipe's size keys (:data:`~ks_torchrl.envs.systems.SIZE_KEYS`) that differ from the
+    paper's plant: what reaches a ``sized`` system's env class. An unsized system with any of them
+    set is a ``ValueError`` naming the first.
+
+    Examples:
+        >>> from ks_torchrl.pipeline.config import load_config
+        >>> size_options(load_config("smoke", ["env.L=88", "env.N=256", "env.target=E0"]))
+        {'L': 88.0, 'N': 256}
+    """
+    env_cfg = cfg.env
+    options = {k: env_cfg[k] for k, default in SIZE_KEYS.items() if env_cfg.get(k, default) != default}
+    if options and not get_system(env_cfg.system).sized:
+        key = next(iter(options))
+        raise ValueError(f"env.{key}={options[key]!r}: system {env_cfg.system!r} has no size keys "
+                         "(register it as System(..., sized=True))")
+    return options
+
+
+def _grid(cfg: DictConfig) -> dict:
+    return {k: v for k, v in size_options(cfg).items() if k in ("L", "N")}
+
+
+def target_state(cfg: DictConfig):
+    """The state ``(N,)`` of the recipe's target on its plant (``env.target`` at ``env.L``, ``env.N``)."""
+    return get_system(cfg.env.system).target_state(cfg.env.target, **_grid(cfg))
+
+
+def initial_bank(cfg: DictConfig, seed: int):
+    """The recipe's bank of starts of the split ``seed`` (0 training, 1 evaluation, 2 validation, 3 fresh)."""
+    return get_system(cfg.env.system).initial_bank(seed, cfg.env.scheme, **_grid(cfg))
 
 
 def memory_primer(size: int) -> TensorDictPrimer:
@@ -112,4 +145,4 @@ def bank_seed_of(name: str) -> int:
 
 
 __all__ = ["BANKS", "EVAL_BANK_SEED", "FRESH_BANK_SEED", "TRAIN_BANK_SEED", "VALIDATION_BANK_SEED", "bank_seed_of",
-           "make_env", "memory_primer"]
+           "initial_bank", "make_env", "memory_primer", "size_options", "target_state"]

@@ -78,7 +78,8 @@ class SpectralPDEEnv(EnvBase):
 
     def __init__(self, plant: Plant, initial: InitialCondition, reward=None, horizon: int = 400,
                  divergence_threshold: float = 10.0, divergence_penalty: float = -100.0, out_of_range: str = "clip",
-                 n_fourier: int = 3, include_state: bool = True, batch_size=(), device=None):
+                 n_fourier: int = 3, include_state: bool = True, batch_size=(), device=None,
+                 local_distance: bool = False):
         if not isinstance(plant, Plant):
             raise TypeError(f"plant must be a ks_torchrl.plant.Plant, got {type(plant).__name__}")
         device = torch.device(device) if device is not None else plant.device
@@ -97,7 +98,7 @@ class SpectralPDEEnv(EnvBase):
         self.divergence_penalty = float(divergence_penalty)
         self.out_of_range = out_of_range
         self.n_fourier = n_fourier
-        self.include_state = bool(include_state)
+        self.include_state, self.local_distance = bool(include_state), bool(local_distance)
         self.rng = torch.Generator()
         self._state = torch.zeros(*self.batch_size, plant.grid_size, dtype=plant.dtype, device=device)
         self._steps = torch.zeros(*self.batch_size, 1, dtype=torch.int64, device=device)
@@ -109,6 +110,8 @@ class SpectralPDEEnv(EnvBase):
         n = self.solver.grid.N
         keys = dict(observation=Unbounded((*b, self.sensors.n_sensors), dtype=torch.float32, device=dev),
                     distance=Unbounded((*b, 1), dtype=torch.float32, device=dev))
+        if self.local_distance:
+            keys.update(local_distance=Unbounded((*b, self.actuators.n_actuators), dtype=torch.float32, device=dev))
         if self.include_state:
             keys.update(state=Unbounded((*b, n), dtype=self.solver.dtype, device=dev),
                         fourier=Unbounded((*b, self.n_fourier), dtype=torch.float32, device=dev))
@@ -127,6 +130,8 @@ class SpectralPDEEnv(EnvBase):
         if distance is None:
             distance = self.plant.distance(state)
         out = {"observation": _to_float32(self.plant.observe(state)), "distance": _to_float32(distance)}
+        if self.local_distance:
+            out["local_distance"] = _to_float32(self.plant.local_distance(state))
         if self.include_state:
             out.update(state=state, fourier=_to_float32(fourier_moduli(state, self.n_fourier)))
         return out

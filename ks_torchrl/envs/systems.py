@@ -6,7 +6,9 @@ env class (a :class:`SpectralPDEEnv` subclass taking the keyword arguments ``tar
 ``reward``, ``actuator_normalisation``, ``action_bound``, ``include_state``,
 ``divergence_threshold`` and ``divergence_penalty``), its target names, the state of a target, and the initial-condition bank of
 a split (seed 0 training, 1 evaluation, 2 validation). :func:`register_system` adds a new one,
-so a recipe with ``env.system=<name>`` trains it with no other change.
+so a recipe with ``env.system=<name>`` trains it with no other change. A system marked ``sized``
+also takes the recipe's size keys (:data:`SIZE_KEYS`: ``env.L``, ``env.N``, the actuator and sensor
+layout) in its env class, and ``L=``, ``N=`` in its ``target_state`` and ``initial_bank``.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import torch
 
 from . import burgers
 from ..plant.initial import AttractorBank, InitialCondition
-from .ks import KuramotoSivashinskyEnv, resolve_target
+from .ks import TARGETS, KuramotoSivashinskyEnv, resolve_target
 
 @dataclass(frozen=True)
 class System:
@@ -30,22 +32,31 @@ class System:
         target_state: the state ``(N,)`` of a target, by name.
         initial_bank: the initial-condition sampler of a split, from its bank seed and the
             solver's scheme (``env.scheme``).
+        sized: whether the env class takes the :data:`SIZE_KEYS` and the two callables ``L=`` and ``N=``.
 
     Examples:
         >>> ks = get_system("ks")
-        >>> ks.env_class.__name__, ks.targets, ks.target_state("E2").shape
-        ('KuramotoSivashinskyEnv', ('E1', 'E2', 'E3'), torch.Size([64]))
+        >>> ks.env_class.__name__, ks.targets, ks.target_state("E2").shape, ks.target_state("E2", L=88.0, N=256).shape
+        ('KuramotoSivashinskyEnv', ('E0', 'E1', 'E2', 'E3'), torch.Size([64]), torch.Size([256]))
     """
 
     env_class: type
     targets: tuple
-    target_state: Callable[[str], torch.Tensor]
-    initial_bank: Callable[[int, str], InitialCondition]   # (seed, scheme) -> sampler
+    target_state: Callable[..., torch.Tensor]        # (name[, L=, N=]) -> state
+    initial_bank: Callable[..., InitialCondition]    # (seed, scheme[, L=, N=]) -> sampler
+    sized: bool = False
+
+
+#: The recipe's size keys (``env.<key>``) and their defaults, the paper's plant: what a ``sized``
+#: system's env class takes (only those a recipe changes reach it).
+SIZE_KEYS = {"L": 22.0, "N": 64, "n_actuators": 4, "actuator_sigma": 0.4, "actuator_gain": 1.0, "n_sensors": 4,
+             "sensor_placement": "staggered", "sensor_sigma": 0.0}
 
 
 SYSTEMS: dict[str, System] = {
-    "ks": System(KuramotoSivashinskyEnv, ("E1", "E2", "E3"), lambda name: resolve_target(name, 22.0, 64),
-                 lambda seed, scheme: AttractorBank(dt=0.05, scheme=scheme, seed=seed)),
+    "ks": System(KuramotoSivashinskyEnv, TARGETS, lambda name, L=22.0, N=64: resolve_target(name, L, N),
+                 lambda seed, scheme, L=22.0, N=64: AttractorBank(L=L, N=N, dt=0.05, scheme=scheme, seed=seed),
+                 sized=True),
     "burgers": System(burgers.BurgersEnv, burgers.TARGETS, lambda name: torch.zeros(64, dtype=torch.float64),
                       lambda seed, scheme: burgers.settled_states(seed, scheme)),
 }
@@ -82,4 +93,4 @@ def get_system(name: str) -> System:
     return SYSTEMS[name]
 
 
-__all__ = ["SYSTEMS", "System", "get_system", "register_system"]
+__all__ = ["SIZE_KEYS", "SYSTEMS", "System", "get_system", "register_system"]

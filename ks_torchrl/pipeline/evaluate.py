@@ -209,7 +209,7 @@ def load_policy(path, target: str | None = None):
         >>> load_policy("E2", target="E4")
         Traceback (most recent call last):
         ...
-        ValueError: unknown target 'E4' for system 'ks'; valid: E1, E2, E3
+        ValueError: unknown target 'E4' for system 'ks'; valid: E0, E1, E2, E3
     """
     path = policy_file(path) or path
     ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))

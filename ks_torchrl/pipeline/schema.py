@@ -29,6 +29,7 @@ from omegaconf import MISSING
 from ..envs.systems import SYSTEMS
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
 from .checks import RecipeError, check_init, choice, non_negative, positive, require_labels, unit_interval
+from .size import SizeConfig, check_size
 
 
 #: The stages a recipe can list (``stages: [ddpg, apg]``), the sections each reads, and whether it
@@ -45,7 +46,7 @@ TEACHER_FROM_STAGE = "stage"
 
 
 @dataclass
-class EnvConfig:
+class EnvConfig(SizeConfig):
     system: str = "ks"                  # a name in ks_torchrl.envs.SYSTEMS (ks, burgers, or registered)
     target: str = "E2"
     num_envs: int = 16                  # plants stepped together
@@ -91,6 +92,7 @@ class EnvConfig:
         positive("env", env, ("num_envs", "control_interval", "horizon"))
         non_negative("env", env, ("action_cost", "distance_cost"))
         unit_interval("env", env, ("near_target_fraction",))
+        check_size(env)
 
 
 @dataclass

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..envs.systems import get_system
+from ..envs.make import target_state
 from ..plant.initial import StateList
 
 
 def state_size(cfg) -> int:
     """Grid values of one state of ``cfg``'s system (the N of the ``(n, N)`` starts)."""
-    return int(get_system(cfg.env.system).target_state(cfg.env.target).shape[-1])
+    return int(target_state(cfg).shape[-1])
 
 
 def read_starts(path: str, size: int) -> StateList:

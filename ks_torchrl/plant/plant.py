@@ -111,6 +111,36 @@ class Plant:
         """RMS distance to the target, ``(*batch, 1)`` (:func:`~ks_torchrl.plant.rms_distance`)."""
         return rms_distance(state, self.target)
 
+    def local_distance(self, state: torch.Tensor) -> torch.Tensor:
+        """RMS distance to the target over each actuator's cell, ``(*batch, n_actuators)``: the grid
+        points nearer to that actuator than to any other (around the period; a point midway belongs
+        to the actuator on its left). The cells partition the grid, so the mean of the squares over
+        equal cells is the square of :meth:`distance`: the local reward of one agent per actuator.
+
+        Examples:
+            >>> import torch
+            >>> from ks_torchrl.solver import GaussianActuators, PointSensors, ks_solver
+            >>> solver = ks_solver()
+            >>> plant = Plant(solver, GaussianActuators(solver.grid), PointSensors(solver.grid), torch.zeros(64))
+            >>> v = torch.zeros(64, dtype=torch.float64); v[:9] = 1.0; v[-7:] = 1.0   # the cell of x = 0
+            >>> plant.local_distance(v)
+            tensor([1., 0., 0., 0.], dtype=torch.float64)
+        """
+        return ((state - self.target).pow(2) @ self.cell_average).sqrt()
+
+    @property
+    def cell_average(self) -> torch.Tensor:
+        """``(N, n_actuators)``: column ``i`` averages over the cell of actuator ``i`` (:meth:`local_distance`)."""
+        if getattr(self, "_cell_average", None) is None:
+            grid, positions = self.solver.grid, self.actuators.positions
+            L = grid.L
+            x = grid.x.to(torch.float64).cpu()
+            d = torch.remainder(x[:, None] - positions[None, :] + L / 2, L) - L / 2
+            nearest = (d.abs() - 1e-9 * L * (d > 0)).argmin(1)   # midway: the actuator on the left
+            member = torch.nn.functional.one_hot(nearest, positions.shape[0]).to(torch.float64)
+            self._cell_average = (member / member.sum(0).clamp(min=1)).to(self.device, self.dtype)
+        return self._cell_average
+
     def target_readings(self, frames: int = 1) -> torch.Tensor:
         """The sensors' readings at the target, repeated over a history of ``frames`` (float32)."""
         return self.sensors(self.target).float().repeat(max(1, frames))

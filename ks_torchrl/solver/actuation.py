@@ -40,8 +40,9 @@ class GaussianActuators:
     :math:`c = 1`, ``"area"`` the unit-area :math:`(2\pi\sigma^2)^{-1/2}`; ``"variance"`` reads
     :math:`\sigma` as the variance, as the paper's text does: the unit-area
     :math:`(2\pi\sigma)^{-1/2}\exp(-d^2/2\sigma)` (standard deviation :math:`\sqrt\sigma`,
-    1.58x the area of ``"std"`` at :math:`\sigma = 0.4`). Defaults: the paper's
-    4 actuators at :math:`0, L/4, L/2, 3L/4` with :math:`\sigma = 0.4`.
+    1.58x the area of ``"std"`` at :math:`\sigma = 0.4`). ``gain`` multiplies every shape (Peitz
+    et al. 2024 use ``"peak"`` shapes of gain 7.5). Defaults: the paper's 4 actuators at
+    :math:`0, L/4, L/2, 3L/4` with :math:`\sigma = 0.4`.
 
     Examples:
         >>> grid = SpectralGrid(22.0, 64)
@@ -53,24 +54,26 @@ class GaussianActuators:
     """
 
     def __init__(self, grid: SpectralGrid, positions=None, sigma: float = 0.4,
-                 normalisation: str = "std"):
+                 normalisation: str = "std", gain: float = 1.0):
         if normalisation in RENAMED:
             raise ValueError(f"normalisation {normalisation!r} was renamed to {RENAMED[normalisation]!r}")
         if normalisation not in NORMALISATIONS:
             raise ValueError(f"unknown normalisation {normalisation!r}; valid: {sorted(NORMALISATIONS)}")
         if not sigma > 0:
             raise ValueError(f"sigma must be positive, got {sigma!r}")
+        if not gain > 0:
+            raise ValueError(f"gain must be positive, got {gain!r}")
         L = grid.L
         if positions is None:
             positions = [0.0, L / 4, L / 2, 3 * L / 4]
         self.grid = grid
         self.positions = torch.as_tensor(positions, dtype=torch.float64).reshape(-1)
-        self.sigma = float(sigma)
+        self.sigma, self.gain = float(sigma), float(gain)
         self.normalisation = normalisation
         x = grid.x.to(torch.float64).cpu()
         d = torch.remainder(x[None, :] - self.positions[:, None] + L / 2, L) - L / 2
         variance = _VARIANCE.get(normalisation, lambda s: s**2)(sigma)
-        shapes = NORMALISATIONS[normalisation](sigma) * torch.exp(-(d**2) / (2 * variance))
+        shapes = self.gain * NORMALISATIONS[normalisation](sigma) * torch.exp(-(d**2) / (2 * variance))
         self.shapes = shapes.to(grid.device, grid.dtype)
 
     @property
@@ -83,6 +86,19 @@ class GaussianActuators:
             raise ValueError(
                 f"amplitudes must have last dimension {self.n_actuators}, got shape {tuple(amplitudes.shape)}")
         return amplitudes.to(self.shapes.dtype) @ self.shapes
+
+
+def evenly_spaced(L: float, n: int, offset: float = 0.0) -> list[float]:
+    """``n`` positions ``(i + offset) L / n`` around the period: the actuators (``offset=0``) and
+    the staggered sensors (``offset=0.5``) of the paper's layout at any ``L`` and count.
+
+    Examples:
+        >>> evenly_spaced(22.0, 4), evenly_spaced(22.0, 4, 0.5)
+        ([0.0, 5.5, 11.0, 16.5], [2.75, 8.25, 13.75, 19.25])
+    """
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"the count of positions must be a positive integer, got {n!r}")
+    return [(i + offset) * L / n for i in range(n)]
 
 
 class PointSensors:
@@ -110,3 +126,33 @@ class PointSensors:
 
     def __call__(self, v: torch.Tensor) -> torch.Tensor:
         return v.to(self.matrix.dtype) @ self.matrix
+
+
+class GaussianSensors(PointSensors):
+    r"""Local averages of ``v`` around each position, weighted by a Gaussian of standard deviation
+    ``sigma``: :math:`y_i = \sum_j w_{ij} v(x_j)` with :math:`w_{ij} \propto \exp(-d(x_j, x_i)^2 / 2\sigma^2)`
+    over the grid, the weights of a sensor summing to 1 (the sensors of Peitz et al. 2024, whose
+    agents read the field near their actuator). Written here because it is one weight matrix on
+    the grid; ``sigma`` must span at least a grid spacing (a narrower one is a point sensor).
+
+    Examples:
+        >>> grid = SpectralGrid(22.0, 64)
+        >>> sensors = GaussianSensors(grid, [0.0, 11.0], sigma=1.0)   # an average of a constant is the constant
+        >>> torch.allclose(sensors(torch.ones(3, 64, dtype=torch.float64)), torch.ones(3, 2, dtype=torch.float64))
+        True
+    """
+
+    def __init__(self, grid: SpectralGrid, positions=None, sigma: float = 1.0):
+        spacing = grid.L / grid.N
+        if not sigma >= spacing:
+            raise ValueError(f"sensor sigma={sigma!r} is narrower than the grid spacing {spacing:.3g}: "
+                             "use point sensors (sensor sigma 0) or a wider average")
+        L = grid.L
+        if positions is None:
+            positions = evenly_spaced(L, 4, 0.5)
+        self.grid, self.sigma = grid, float(sigma)
+        self.positions = torch.as_tensor(positions, dtype=torch.float64).reshape(-1)
+        x = grid.x.to(torch.float64).cpu()
+        d = torch.remainder(x[:, None] - self.positions[None, :] + L / 2, L) - L / 2
+        w = torch.exp(-(d**2) / (2 * self.sigma**2))
+        self.matrix = (w / w.sum(0, keepdim=True)).to(grid.device, grid.dtype)

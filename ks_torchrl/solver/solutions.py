@@ -1,4 +1,4 @@
-"""Invariant solutions of KS at L = 22: search, canonical phase, shipped data, report.
+"""Invariant solutions of KS at L = 22 (and tiled at L = 22 m): search, canonical phase, shipped data, report.
 
 The shipped file ``data/solutions_L22_N64.npz`` holds E1, E2, E3 (equilibria) and TW1, TW2
 (traveling waves). It is regenerated from scratch by ``ks-torchrl solutions --regenerate``
@@ -9,6 +9,7 @@ speeds (traveling waves, TW1 the faster).
 """
 from __future__ import annotations
 
+import functools
 from importlib import resources
 from pathlib import Path
 
@@ -125,14 +126,75 @@ def resample(v: np.ndarray, n: int) -> np.ndarray:
     return np.fft.irfft(out * n, n=n)
 
 
+#: The period of the shipped solutions; a domain of ``m`` such periods has them tiled ``m`` times.
+PERIOD = 22.0
+
+
+def tile(v: np.ndarray, copies: int, n: int) -> np.ndarray:
+    """``copies`` periods of the field ``v`` side by side on ``n`` points (spectral: mode ``k`` of
+    ``v`` is mode ``copies * k`` of the tiled field; modes that do not fit are cut, as
+    :func:`resample` cuts them).
+
+    Examples:
+        >>> x = np.arange(64) * 22.0 / 64
+        >>> tiled = tile(np.sin(2 * np.pi * x / 22.0), 4, 256)
+        >>> bool(np.allclose(tiled, np.sin(2 * np.pi * np.arange(256) * 88.0 / 256 / 22.0)))
+        True
+    """
+    if not (isinstance(copies, int) and copies >= 1):
+        raise ValueError(f"copies must be a positive integer, got {copies!r}")
+    m = v.shape[-1]
+    v_hat = np.fft.rfft(v) / m
+    out = np.zeros(n // 2 + 1, dtype=complex)
+    k = min(len(v_hat) - 1, (len(out) - 2) // copies + 1)   # the source's Nyquist mode left out
+    out[: copies * k : copies] = v_hat[:k]
+    return np.fft.irfft(out * n, n=n)
+
+
+def periods(L: float) -> int:
+    """How many periods of the shipped solutions ``L`` holds; a ``ValueError`` where it is no
+    whole multiple of 22 (only ``E0`` exists at every ``L``)."""
+    m = round(L / PERIOD)
+    if m < 1 or abs(L - m * PERIOD) > 1e-9 * max(1.0, L):
+        raise ValueError(f"L={L!r} is not a multiple of {PERIOD:g}: the shipped solutions E1-E3 tile only "
+                         f"L = 22 m (22, 44, 88, ...); E0 exists at every L")
+    return m
+
+
+@functools.lru_cache(maxsize=16)
+def _tiled(L: float, N: int) -> dict:
+    """The shipped solutions tiled to ``L = 22 m`` on ``N`` points and polished there by Newton's
+    method (residual below 1e-10 on this grid; a traveling wave keeps its speed as an unknown)."""
+    m = periods(L)
+    shipped = load(PERIOD, 64)
+    solver = ks_solver(L=float(L), N=int(N))
+    out = {"E0": (np.zeros(N), 0.0)}
+    for name, (v, c) in shipped.items():
+        if name == "E0":
+            continue
+        sol = newton_solve(solver, tile(v, m, N), c if name.startswith("TW") else None, tol=1e-11, max_iter=20)
+        if not sol.converged:
+            raise RuntimeError(f"{name} tiled to L={L:g}, N={N}: Newton's method ended at residual "
+                               f"{sol.residual:.1e}; N is too small for this L")
+        out[name] = (sol.v, sol.speed)
+    return out
+
+
 def load(L: float = 22.0, N: int = 64) -> dict:
     """Shipped solutions as ``{name: (v, speed)}`` on an ``N``-point grid, ``E0`` included.
 
-    Only ``L = 22`` is shipped; other ``N`` are obtained by spectral interpolation.
+    ``L = 22`` is shipped (other ``N`` by spectral interpolation); at ``L = 22 m`` the solutions are
+    tiled ``m`` times and polished by Newton's method on the ``N``-point grid (kept per process).
+    Any other ``L`` is a ``ValueError`` naming it.
+
+    Examples:
+        >>> sols = load(88.0, 256)
+        >>> round(energy(sols["E2"][0]), 4), residual_norm(ks_solver(L=88.0, N=256), sols["E2"][0]) < 1e-10
+        (0.4382, True)
     """
-    if abs(L - 22.0) > 1e-12:
-        raise ValueError(f"invariant solutions are shipped for L = 22 only, got L = {L!r}; "
-                         "compute others with ks_torchrl.solver.solutions.search(ks_solver(L=...))")
+    if abs(L - PERIOD) > 1e-12:
+        periods(L)
+        return {name: (v.copy(), c) for name, (v, c) in _tiled(float(L), int(N)).items()}
     with resources.files("ks_torchrl.data").joinpath(SHIPPED).open("rb") as fh:
         data = np.load(fh)
         out = {str(name): (resample(v, N), float(c))
@@ -173,5 +235,5 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["NAMES", "PUBLISHED_ENERGY", "canonical_phase", "energy", "load", "regenerate",
-           "report", "resample", "search", "shift", "format_table"]
+__all__ = ["NAMES", "PERIOD", "PUBLISHED_ENERGY", "canonical_phase", "energy", "load", "periods", "regenerate",
+           "report", "resample", "search", "shift", "tile", "format_table"]

@@ -36,8 +36,7 @@ from ...agents.dagger import DAgger, PolicyTeacher, SequenceDAgger
 from ...agents.ddpg import make_actor_critic
 from ...agents.networks import MemoryActor, StateHead
 from ...agents.mpc import MPC
-from ...envs.make import TRAIN_BANK_SEED, make_env
-from ...envs.systems import get_system
+from ...envs.make import TRAIN_BANK_SEED, initial_bank, make_env
 from ...transforms import ReflectionAugmentation
 from ..checkpoint import TRAINING_FORMAT, VERSION
 from ..evaluate import load_policy
@@ -73,7 +72,7 @@ class DistillStage(StageBase):
     def __init__(self, cfg: DictConfig, run, log=print, stop=None, policy: Policy | None = None):
         super().__init__(cfg, run, log, stop)
         d = cfg.distill
-        bank = get_system(cfg.env.system).initial_bank(TRAIN_BANK_SEED, cfg.env.scheme)
+        bank = initial_bank(cfg, TRAIN_BANK_SEED)
         self.env = make_env(cfg, batch=d.starts, initial=bank)   # attractor starts of the training bank
         self.actor, self.critic = make_actor_critic(cfg, self.env)
         taught = policy is not None and policy.role == "teacher"   # the teacher stage's actor: imitated, not a start

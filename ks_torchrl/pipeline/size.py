@@ -1,0 +1,68 @@
+"""The checks of a recipe's size keys (``env.L``, ``env.N``, the actuator and sensor layout): a grid
+that resolves the domain, layouts that fit it, targets that exist at ``L``.
+
+Examples:
+    >>> from ks_torchrl.pipeline.config import load_config
+    >>> load_config("smoke", ["env.L=200", "env.N=8", "env.target=E0"])
+    Traceback (most recent call last):
+    ...
+    ks_torchrl.pipeline.checks.RecipeError: env.N=8 is too small for env.L=200: at least one grid point per unit length (env.N >= 200; docs/training.md gives N per L)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..envs.ks import SENSOR_PLACEMENTS
+from ..envs.systems import SIZE_KEYS, SYSTEMS
+from ..solver.solutions import periods
+from .checks import RecipeError, choice, non_negative, positive
+
+
+@dataclass
+class SizeConfig:
+    """The ``env`` section's size keys (:class:`~ks_torchrl.pipeline.schema.EnvConfig` has them); the
+    defaults are the paper's plant."""
+
+    L: float = 22.0                     # domain length
+    N: int = 64                         # grid points (even; at least L; docs/training.md: N per L)
+    n_actuators: int = 4                # evenly spaced from x = 0
+    actuator_sigma: float = 0.4         # shape width, read as env.actuator_normalisation reads it
+    actuator_gain: float = 1.0          # times every shape (Peitz et al. 2024: peak shapes, gain 7.5)
+    n_sensors: int = 4
+    sensor_placement: str = "staggered"   # staggered (between the actuators) | actuators (at them)
+    sensor_sigma: float = 0.0           # 0: point sensors; > 0: Gaussian-weighted local averages
+
+
+def check_size(env) -> None:
+    """The ``env`` section's size keys, each failure one :class:`RecipeError` line naming the key."""
+    sized = {k: env[k] for k, default in SIZE_KEYS.items() if env[k] != default}
+    if sized and not SYSTEMS[env.system].sized:
+        key = next(iter(sized))
+        raise RecipeError(f"env.{key}={sized[key]!r}: system {env.system!r} has no size keys "
+                          "(it runs at its own size)")
+    positive("env", env, ("L", "N", "n_actuators", "n_sensors", "actuator_sigma", "actuator_gain"))
+    non_negative("env", env, ("sensor_sigma",))
+    choice("env.sensor_placement", env.sensor_placement, SENSOR_PLACEMENTS)
+    if env.N % 2 or env.N < 8:
+        raise RecipeError(f"env.N={env.N!r} must be even and at least 8")
+    if env.N < env.L:
+        raise RecipeError(f"env.N={env.N!r} is too small for env.L={env.L:g}: at least one grid point per unit "
+                          f"length (env.N >= {int(-(-env.L // 2) * 2)}; docs/training.md gives N per L)")
+    for key in ("n_actuators", "n_sensors"):
+        if env[key] > env.N:
+            raise RecipeError(f"env.{key}={env[key]!r}: more than the env.N={env.N} grid points")
+    if env.sensor_placement == "actuators" and env.n_sensors != env.n_actuators:
+        raise RecipeError(f"env.sensor_placement=actuators needs env.n_sensors ({env.n_sensors}) equal to "
+                          f"env.n_actuators ({env.n_actuators})")
+    if 0 < env.sensor_sigma < env.L / env.N:
+        raise RecipeError(f"env.sensor_sigma={env.sensor_sigma!r} is narrower than the grid spacing "
+                          f"{env.L / env.N:.3g}: 0 (point sensors) or a wider average")
+    if env.system == "ks" and env.target != "E0":
+        try:
+            periods(env.L)
+        except ValueError:
+            raise RecipeError(f"env.target={env.target} at env.L={env.L:g}: E1-E3 exist at multiples of 22 "
+                              "(tiled); E0 at every L") from None
+
+
+__all__ = ["SizeConfig", "check_size"]
