@@ -17,7 +17,8 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from ..envs.make import make_env
 from ..transforms import ReflectionAugmentation
-from .networks import MemoryActor, make_actor, make_critic
+from ..transforms.agents import GROUP
+from .networks import MemoryActor, make_actor, make_critic, make_local_actor, make_local_critic
 from .param_noise import ParameterNoiseActor
 from .workers import watch_parent
 
@@ -28,8 +29,15 @@ def observation_size(cfg: DictConfig, env) -> int:
 
 
 def make_actor_critic(cfg: DictConfig, env):
-    n_obs, n_act = observation_size(cfg, env), env.action_spec.shape[-1]
     net = cfg.network
+    if net.get("actor", "dense") == "local":   # one agent per actuator, one actor and one critic shared by all
+        spec = env.observation_spec[GROUP, "observation"]
+        n_agents, n_in = spec.shape[-2], spec.shape[-1]
+        n_state = env.observation_spec["state"].shape[-1] if net.local_critic == "state" else 0
+        actor = make_local_actor(n_agents, n_in, net.actor_hidden, net.actor_activations, cfg.env.action_bound)
+        critic = make_local_critic(n_agents, n_in, net.critic_hidden, net.critic_activations, n_state)
+        return actor.to(cfg.env.device), critic.to(cfg.env.device)
+    n_obs, n_act = observation_size(cfg, env), env.action_spec.shape[-1]
     center = None
     if net.center_actor:   # the actor's input at the target: its sensors over the frame history, or the state
         base = env.base_env
@@ -64,8 +72,10 @@ def make_exploration(cfg: DictConfig, actor, env):
     else:
         modules.append(actor)
     if noise.ou_sigma > 0:
+        local = cfg.network.get("actor", "dense") == "local"   # one noise process per actuator's agent
+        action_key = (GROUP, "action") if local else "action"
         modules.append(OrnsteinUhlenbeckProcessModule(
-            spec=env.action_spec.clone(), sigma=noise.ou_sigma, theta=noise.ou_theta, dt=1.0,
+            spec=env.full_action_spec[action_key].clone(), action_key=action_key, sigma=noise.ou_sigma, theta=noise.ou_theta, dt=1.0,
             eps_init=1.0, eps_end=noise.ou_sigma_end / noise.ou_sigma, annealing_num_steps=max(1, noise.ou_anneal_frames),
             is_init_key="is_init", safe=True))
     return TensorDictSequential(*modules)

@@ -71,7 +71,8 @@ def stored_keys(loss, n_steps: int = 1) -> list:
     by the prioritized sampler, so neither is stored; with ``n_steps > 1``, ``steps_to_next_obs``
     is kept for the n-step targets (the TD(0) estimator discounts by ``gamma ** steps_to_next_obs``).
     """
-    keys = [k for k in loss.in_keys if k not in (("next", "action"), "priority_weight")]
+    recomputed = (("next", "action"), ("next", "agents", "action"), "priority_weight")   # a local policy's too
+    keys = [k for k in loss.in_keys if k not in recomputed]
     return keys + (["steps_to_next_obs"] if n_steps > 1 else [])
 
 
@@ -112,10 +113,15 @@ class AsymmetricTD3Loss(TD3Loss):
 def make_loss(cfg: DictConfig, actor, critic, env):
     spec = cfg.loss
     if spec.algorithm == "td3":
-        loss = AsymmetricTD3Loss(actor, critic, action_spec=env.action_spec_unbatched, num_qvalue_nets=2,
+        action_spec = (env.full_action_spec_unbatched[("agents", "action")] if cfg.network.get("actor", "dense") == "local"
+                       else env.action_spec_unbatched)
+        loss = AsymmetricTD3Loss(actor, critic, action_spec=action_spec, num_qvalue_nets=2,
                        policy_noise=spec.td3_policy_noise, noise_clip=spec.td3_noise_clip, loss_function=spec.loss_function)
     else:
         loss = DDPGLoss(actor, critic, loss_function=spec.loss_function, delay_actor=True, delay_value=True)
+    if cfg.network.get("actor", "dense") == "local":   # each agent's reward, flags and value (independent DDPG)
+        loss.set_keys(reward=("agents", "reward"), done=("agents", "done"), terminated=("agents", "terminated"),
+                      state_action_value=("agents", "state_action_value"))
     loss.make_value_estimator(ValueEstimators.TD0, gamma=spec.gamma)
     return loss, ForeachSoftUpdate(loss, tau=spec.tau)
 

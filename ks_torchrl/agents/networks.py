@@ -188,6 +188,36 @@ def make_local_actor(n_agents: int, n_in: int, hidden=(6,), activations=("tanh",
                             in_keys=[(group, "observation")], out_keys=[(group, "action")])
 
 
+class LocalCriticNet(nn.Module):
+    r"""One critic shared by every actuator: TorchRL's ``MultiAgentMLP`` from each agent's window and
+    own amplitude (and, with ``n_state > 0``, the full state beside them) to its
+    :math:`Q_i` ``(*batch, n_agents, 1)``: the independent-DDPG critic of the agent's local reward."""
+
+    def __init__(self, n_agents: int, n_in: int, hidden=(64, 64), activations=("swish", "swish"), n_state: int = 0):
+        super().__init__()
+        from torchrl.modules import MultiAgentMLP
+        if len(set(activations)) != 1:
+            raise ValueError(f"a local critic takes one activation for its hidden layers, got {list(activations)}")
+        self.n_state = int(n_state)
+        self.net = MultiAgentMLP(int(n_in) + 1 + self.n_state, 1, int(n_agents), centralized=False, share_params=True,
+                                 num_cells=[int(h) for h in hidden], activation_class=ACTIVATIONS[activations[0]])
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor, state: torch.Tensor | None = None):
+        parts = [observation, action.to(observation.dtype)]
+        if self.n_state:
+            parts.append(state.to(observation.dtype).unsqueeze(-2).expand(*observation.shape[:-1], self.n_state))
+        return self.net(torch.cat(parts, -1))
+
+
+def make_local_critic(n_agents: int, n_in: int, hidden=(64, 64), activations=("swish", "swish"), n_state: int = 0,
+                      group: str = "agents") -> TensorDictModule:
+    """The local critic (:class:`LocalCriticNet`) reading the group's observation and action (and
+    ``"state"`` with ``n_state``), writing ``(group, "state_action_value")``."""
+    keys = [(group, "observation"), (group, "action")] + (["state"] if n_state else [])
+    return TensorDictModule(LocalCriticNet(n_agents, n_in, hidden, activations, n_state), in_keys=keys,
+                            out_keys=[(group, "state_action_value")])
+
+
 class Offset(nn.Module):
     """``o - o_T``: the readings as deviations from the target's."""
 

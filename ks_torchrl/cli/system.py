@@ -29,7 +29,7 @@ def _schemes():
 
 @dataclass
 class Lyapunov(Command):
-    """leading Lyapunov exponents of the uncontrolled L = 22 system"""
+    """leading Lyapunov exponents of the uncontrolled system (L = 22 by default, any L with --L)"""
 
     name = "lyapunov"
     flags = True
@@ -39,16 +39,22 @@ class Lyapunov(Command):
     seed: int = option(0, "seed of the runs' starts")
     scheme: str = option("sirk3", "time-stepping scheme of the solver", choices=_schemes)
     dt: float = option(0.05, "time step of the solver")
+    L: float = option(22.0, "domain length")
+    N: int = option(0, "grid points (0: the grid of the recipes' rule, about 2.9 points per unit length)")
 
     def run(self, call: Call) -> int:
-        from ..solver import ks_solver
+        from ..solver import grid_points, ks_solver
         from ..solver.lyapunov import lyapunov_exponents
 
-        solver = ks_solver(scheme=self.scheme, dt=self.dt)
+        if not self.L > 0:
+            return call.fail(f"--L={self.L!r} must be positive")
+        n = self.N or grid_points(self.L)
+        solver = ks_solver(L=self.L, N=n, scheme=self.scheme, dt=self.dt)
         result = lyapunov_exponents(solver, n_exponents=self.n_exponents, t_end=self.t_end,
                                     n_trajectories=self.trajectories, seed=self.seed)
-        text = "\n".join([f"Lyapunov exponents over {result['n_trajectories']} runs of {result['t_end']:g} time "
-                          f"units ({result['wall_s']:.1f} s):"]
+        result.update(L=self.L, N=n)
+        text = "\n".join([f"Lyapunov exponents at L = {self.L:g}, N = {n}, over {result['n_trajectories']} runs of "
+                          f"{result['t_end']:g} time units ({result['wall_s']:.1f} s):"]
                          + [f"  lambda_{i + 1} = {e:+.4f} +- {s:.4f}" for i, (e, s) in
                             enumerate(zip(result["exponents"], result["stderr"]))]
                          + [f"  mean energy = {result['mean_energy']:.4f}"])

@@ -13,7 +13,7 @@ from torchrl.envs import (CatFrames, Compose, DoubleToFloat, InitTracker, Reward
 
 from ..plant.initial import Mixture, PerturbedState
 from ..plant.rewards import REWARDS, WithActionCost, WithDistanceCost
-from ..transforms import ObservationDelay, SensorNoise
+from ..transforms import ActuatorAgents, ObservationDelay, SensorNoise
 from .systems import SIZE_KEYS, get_system
 
 #: Seeds of the attractor banks: training, evaluation and validation (model selection during
@@ -58,11 +58,15 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
             initial = Mixture([bank, near], [1 - env_cfg.near_target_fraction, env_cfg.near_target_fraction])
     if include_state is None:
         include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
-                         or cfg.network.actor_key == "state")
+                         or cfg.network.actor_key == "state"
+                         or (cfg.network.get("actor", "dense") == "local" and cfg.network.local_critic == "state"))
     # solver options reach the env only when set, so registered envs without them keep working
     solver_options = {k: env_cfg[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False),
                                                             ("compile_gradient", False))
                       if env_cfg[k] != default}
+    local = cfg.network.get("actor", "dense") == "local"   # one agent per actuator: the cells' distances too
+    if local:
+        solver_options["local_distance"] = True
     base = system.env_class(
         target=env_cfg.target, batch_size=(batch or env_cfg.num_envs,), device=env_cfg.device, scheme=env_cfg.scheme,
         dtype=getattr(torch, env_cfg.dtype), control_interval=env_cfg.control_interval, horizon=horizon or env_cfg.horizon,
@@ -81,6 +85,9 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         transforms.append(CatFrames(env_cfg.frame_stack, dim=-1, in_keys=["observation"], out_keys=["observation"]))
     if cfg.network.memory != "none":   # a recurrent actor's memory (the primer of agents.networks.MemoryActor)
         transforms.append(memory_primer(cfg.network.memory_size))
+    if local:   # after the history: each agent's window over every frame
+        transforms.append(ActuatorAgents.for_plant(base.plant, cfg.network.local_window, max(1, env_cfg.frame_stack),
+                                                   reward=reward, divergence_penalty=env_cfg.divergence_penalty))
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(cfg.seed if seed is None else seed)
     return env

@@ -72,7 +72,9 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     d0 = td["distance"].clone()
     traj = env.rollout(steps, policy, tensordict=td, auto_reset=False, break_when_any_done=False)
     distance = torch.cat([d0, traj["next", "distance"][..., 0]], dim=1)
-    out = {"distance": distance, "action": traj["action"], "time": torch.arange(steps + 1) * control_dt,
+    # a local policy's action is its agents' (one per actuator): the plant's amplitudes
+    action = traj["action"] if "action" in traj.keys() else traj["agents", "action"][..., 0]
+    out = {"distance": distance, "action": action, "time": torch.arange(steps + 1) * control_dt,
            "state": torch.cat([traj["state"][:, :1], traj["next", "state"]], dim=1),
            "observation": traj["observation"], "x": env.base_env.solver.grid.x.cpu(), "start": start}
     out.update({key: traj[key] for key in keep})

@@ -29,7 +29,7 @@ from omegaconf import MISSING
 from ..envs.systems import SYSTEMS
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
 from .checks import RecipeError, check_init, choice, non_negative, positive, require_labels, unit_interval
-from .size import SizeConfig, check_size
+from .size import SizeConfig, check_local, check_size
 
 
 #: The stages a recipe can list (``stages: [ddpg, apg]``), the sections each reads, and whether it
@@ -106,6 +106,9 @@ class NetworkConfig:
     actor_key: str = "observation"      # what the actor (the controller) sees: observation (sensors) | state
     memory: str = "none"                # none | gru: a recurrent actor (MemoryActor: TorchRL's GRUModule)
     memory_size: int = 64               # the GRU's hidden units
+    actor: str = "dense"                # dense (one MLP over every sensor) | local (one agent per actuator, shared)
+    local_window: int = 2               # local: the sensors each agent reads (its nearest, left to right)
+    local_critic: str = "local"         # local: per agent (independent DDPG) | state: the full state beside
 
     @staticmethod
     def check(network, cfg) -> None:
@@ -117,6 +120,7 @@ class NetworkConfig:
                               f"buffer.reflect={cfg.buffer.reflect} is not supported")
         for key in network.critic_keys:
             choice("network.critic_keys", key, ("observation", "state", "fourier"))
+        check_local(network, cfg)
 
 
 @dataclass

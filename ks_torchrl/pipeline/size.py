@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from omegaconf import OmegaConf
+
 from ..envs.ks import SENSOR_PLACEMENTS
 from ..envs.systems import SIZE_KEYS, SYSTEMS
 from ..solver.solutions import periods
@@ -65,4 +67,31 @@ def check_size(env) -> None:
                               "(tiled); E0 at every L") from None
 
 
-__all__ = ["SizeConfig", "check_size"]
+
+def check_local(network, cfg) -> None:
+    """``network.actor=local``: one agent per actuator (:class:`~ks_torchrl.transforms.ActuatorAgents`),
+    trained by the ddpg stage with one-step targets; what it does not support is refused here."""
+    choice("network.actor", network.actor, ("dense", "local"))
+    choice("network.local_critic", network.local_critic, ("local", "state"))
+    if network.actor != "local":
+        return
+    if not SYSTEMS[cfg.env.system].sized:
+        raise RecipeError(f"network.actor=local: system {cfg.env.system!r} has no actuator layout (a sized system)")
+    if not 1 <= network.local_window <= cfg.env.n_sensors:
+        raise RecipeError(f"network.local_window={network.local_window!r} must be from 1 to the "
+                          f"{cfg.env.n_sensors} sensors")
+    if len(set(network.actor_activations)) != 1:
+        raise RecipeError(f"network.actor=local takes one activation for every hidden layer, got "
+                          f"network.actor_activations={list(network.actor_activations)}")
+    other = [s for s in cfg.stages if s != "ddpg"]
+    unsupported = {"stages": other, "network.memory": network.memory != "none", "network.center_actor":
+                   network.center_actor, "loss.n_steps": cfg.loss.n_steps > 1, "buffer.reflect": cfg.buffer.reflect > 0,
+                   "buffer.slice_len": cfg.buffer.slice_len > 0, "exploration.param_noise": cfg.exploration.param_noise}
+    for key, bad in unsupported.items():
+        if bad:
+            value = other if key == "stages" else OmegaConf.select(cfg, key)
+            raise RecipeError(f"network.actor=local trains in the ddpg stage with one-step targets and OU noise: "
+                              f"{key}={value} is not supported with it")
+
+
+__all__ = ["SizeConfig", "check_local", "check_size"]

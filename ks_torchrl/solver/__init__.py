@@ -1,6 +1,6 @@
 """Spectral grid, semilinear PDEs, time-stepping schemes, actuators and sensors, invariant solutions."""
 from .actuation import GaussianActuators, GaussianSensors, PointSensors, evenly_spaced
-from .grid import SpectralGrid
+from .grid import POINTS_PER_LENGTH, SpectralGrid, grid_points
 from .pde import Burgers, KuramotoSivashinsky, SemilinearPDE
 from .schemes import ARS443, ETDRK4, KAR_SIRK3, SCHEMES, IMEXRungeKutta, Scheme, StagePlan
 from .solver import SpectralSolver, ks_solver
@@ -8,5 +8,5 @@ from .solver import SpectralSolver, ks_solver
 __all__ = [
     "ARS443", "Burgers", "ETDRK4", "GaussianActuators", "GaussianSensors", "IMEXRungeKutta", "KAR_SIRK3",
     "KuramotoSivashinsky", "PointSensors", "SCHEMES", "Scheme", "SemilinearPDE", "SpectralGrid",
-    "SpectralSolver", "StagePlan", "evenly_spaced", "ks_solver",
+    "POINTS_PER_LENGTH", "SpectralSolver", "StagePlan", "evenly_spaced", "grid_points", "ks_solver",
 ]

@@ -87,3 +87,30 @@ class SpectralGrid:
     def energy(self, v: torch.Tensor) -> torch.Tensor:
         r"""Energy :math:`E = \frac1L\int_0^L \tfrac12 v^2\,dx`, exact for the interpolant."""
         return 0.5 * (v * v).mean(dim=-1)
+
+
+#: Grid points per unit length of the recipes' grids: the paper's N = 64 at L = 22.
+POINTS_PER_LENGTH = 64 / 22
+
+
+def grid_points(L: float, density: float = POINTS_PER_LENGTH) -> int:
+    """The grid of a domain of length ``L``: the smallest even ``N >= density * L`` whose prime
+    factors are 2, 3 and 5 (fast FFT sizes). At ``L = 22`` it is the paper's 64.
+
+    Examples:
+        >>> [grid_points(L) for L in (22, 88, 200, 500)]
+        [64, 256, 600, 1458]
+    """
+    if not L > 0:
+        raise ValueError(f"L must be positive, got {L!r}")
+    n = max(8, int(-(-(density * L - 1e-9) // 1)))
+    while True:
+        if n % 2 == 0:
+            m = n
+            for p in (2, 3, 5):
+                while m % p == 0:
+                    m //= p
+            if m == 1:
+                return n
+        n += 1
+

@@ -120,6 +120,8 @@ class DDPGStage(StageBase):
         self.optimizer = make_optimizer(cfg, self.loss)
         self.update_fn = make_update(cfg, self.loss, self.optimizer)
         self.n_step = NStepReturns(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else None
+        # a local policy: one agent per actuator (its TD errors per agent, one priority per transition: the largest)
+        self.n_agents = self.env.observation_spec["agents"].shape[-1] if cfg.network.actor == "local" else 0
         self.stored_keys = stored_keys(self.loss, cfg.loss.n_steps)   # what a buffer row holds: what the loss reads
         if cfg.buffer.slice_len:   # sequence replay: the episode of each row, and the memory's burn-in
             self.stored_keys.append(TRAJECTORY_KEY)
@@ -235,6 +237,9 @@ class DDPGStage(StageBase):
                 sample = self.buffer.sample()
                 if cfg.buffer.slice_len:   # (sequences, steps), the burn-in steps dropped
                     sample = self.burn_in(sample.reshape(-1, cfg.buffer.slice_len))
+                if self.n_agents and "priority_weight" in sample.keys():   # a transition's weight, each agent's loss
+                    weight = sample.get("priority_weight")
+                    sample.set("priority_weight", weight.unsqueeze(-1).expand(*weight.shape, self.n_agents))
                 losses.append(self.update_fn(sample, self.updates % every == 0))
                 if cfg.buffer.prioritized:
                     self.buffer.update_tensordict_priority(sample)

@@ -1,0 +1,60 @@
+"""The local policy in the ddpg stage: one agent per actuator, TorchRL's losses with the agents' keys."""
+import tempfile
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from ks_torchrl.agents.ddpg import make_actor_critic, make_buffer
+from ks_torchrl.agents.losses import make_loss
+from ks_torchrl.envs import make_env
+from ks_torchrl.pipeline.checks import RecipeError
+from ks_torchrl.pipeline.config import load_config
+from ks_torchrl.pipeline.stages import DDPGStage
+
+
+@pytest.mark.parametrize("override, message", [
+    (["loss.n_steps=5"], "loss.n_steps=5 is not supported"),
+    (["stages=[ddpg,apg]"], "stages=\\['apg'\\] is not supported"),
+    (["network.local_window=9"], "network.local_window=9 must be from 1 to the 8 sensors"),
+    (["exploration.param_noise=true"], "exploration.param_noise=True is not supported"),
+    (["network.actor_hidden=[8,8]", "network.actor_activations=[swish,tanh]"], "one activation for every hidden"),
+])
+def test_what_the_local_policy_does_not_support_is_refused_in_one_line(override, message):
+    with pytest.raises(RecipeError, match=message):
+        load_config("smoke_local", override)
+
+
+def test_the_loss_reads_the_agents_keys_and_a_transitions_priority_is_its_largest_agent_error():
+    cfg = load_config("smoke_local")
+    env = make_env(cfg, batch=4)
+    actor, critic = make_actor_critic(cfg, env)
+    loss, _ = make_loss(cfg, actor, critic, env)
+    assert ("next", "agents", "reward") in loss.in_keys and ("next", "agents", "terminated") in loss.in_keys
+    data = env.rollout(5, actor).reshape(-1)
+    out = loss(data)
+    assert out["loss_value"].isfinite() and out["loss_actor"].isfinite()
+    assert data["td_error"].shape == (20, 8)   # one TD error per agent
+    buffer = make_buffer(cfg)
+    buffer.extend(data.exclude("td_error"))
+    sample = buffer.sample(6)   # rows drawn with replacement
+    sample["td_error"] = torch.arange(6 * 8, dtype=torch.float32).reshape(6, 8)
+    buffer.update_tensordict_priority(sample)
+    largest = {int(i): float(e) for i, e in zip(sample["index"], sample["td_error"].amax(1))}   # a repeat: the last
+    stored = torch.tensor([buffer.sampler._sum_tree[i] for i in largest])
+    expected = (torch.tensor(list(largest.values())) + buffer.sampler._eps) ** buffer.sampler._alpha
+    assert torch.allclose(stored, expected, rtol=1e-4)
+
+
+def test_the_ddpg_stage_trains_the_local_policy_and_its_actor_is_shared():
+    cfg = load_config("smoke_local", ["logger.backend=none", "collector.total_frames=80"])
+    stage = DDPGStage(cfg, tempfile.mkdtemp(), log=lambda *a: None)
+    before = {k: v.clone() for k, v in stage.actor.state_dict().items()}
+    stats = stage.train()
+    assert stats["frames"] == 80 and stats["updates"] > 0
+    after = stage.actor.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    wider = stage.actor.module.at(20)   # the trained weights run at another count
+    assert torch.allclose(wider(torch.ones(1, 20, 4))[:, :8], stage.actor.module(torch.ones(1, 8, 4)))
+    rows = stage.buffer[:]
+    assert all(torch.isfinite(v).all() for v in rows.values(True, True) if v.is_floating_point())
