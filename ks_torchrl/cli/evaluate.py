@@ -47,6 +47,8 @@ class Evaluate(Command):
     starts: str | None = option(None, "the rows of an (n, N) array (N grid values a start) as the starts, "
                                 "in order", metavar="states.npy")
     save_starts: str | None = option(None, "writes the (n, N) float64 starts the run used", metavar="file.npy")
+    plant: str | None = option(None, "runs the policy on another recipe's plant (its env section; a local policy "
+                               "at another size)", metavar="recipe")
     reference: str | None = option(None, "compares start by start with a reference of the same starts (a JSON of "
                                    "ks-torchrl optimal, mpc or reference)", metavar="ref.json")
 
@@ -61,7 +63,7 @@ class Evaluate(Command):
                 raise ValueError(f"starts={self.starts} and bank={self.bank} both name the starts; give one")
             bank = "evaluation" if self.bank is None else self.bank
             seed = bank_seed_of(bank)
-            cfg, actor, _ = load_policy(self.checkpoint, self.target)
+            cfg, actor, _ = load_policy(self.checkpoint, self.target, self.plant)
             initial, n = None, self.n
             if self.starts is not None:   # the user's states, in order (n: all of them by default)
                 initial = read_starts(self.starts, state_size(cfg))

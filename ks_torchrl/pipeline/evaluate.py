@@ -17,7 +17,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from ..agents.ddpg import make_actor_critic
 from ..envs.make import make_env
-from ..envs.systems import get_system
+from ..envs.systems import SIZE_KEYS, get_system
 from .checkpoint import POLICY_FORMAT, load_checked
 from .config import policy_file, saved_config, shipped_policy
 
@@ -196,13 +196,16 @@ def validation_score(cfg: DictConfig, actor, bank_seed: int) -> tuple:
 
 
 
-def load_policy(path, target: str | None = None):
+def load_policy(path, target: str | None = None, plant: str | None = None):
     """``(cfg, actor, critic)`` from a policy file, a training checkpoint, or a shipped policy's
     target name (``"E2"``).
 
     ``cfg`` is the recipe the policy was trained with; ``target`` runs the policy for another
-    target of its system. The actor is a TorchRL module from ``"observation"`` (the recipe's
-    frame history) to ``"action"``, in eval mode.
+    target of its system; ``plant`` (a recipe's name) on that recipe's plant:
+    the plant's keys (:data:`PLANT_KEYS`), the actor rebuilt for the plant's actuators with the same
+    weights (a local policy, ``network.actor=local``; a dense actor of another size is refused). The
+    actor is a TorchRL module from ``"observation"`` (the recipe's frame history) to ``"action"``
+    (a local one: the agents' keys), in eval mode.
 
     Examples:
         >>> cfg, actor, critic = load_policy("E2")
@@ -223,15 +226,41 @@ def load_policy(path, target: str | None = None):
     if target is not None and target != cfg.env.target:
         OmegaConf.set_readonly(cfg, False)
         cfg.env.target = target
+    trained = dict(cfg.env)
+    if plant is not None:
+        cfg = on_plant(cfg, plant)
     env = make_env(cfg, batch=1, train=False)
     actor, critic = make_actor_critic(cfg, env)
     try:
         actor.load_state_dict(ckpt["actor"])
         critic.load_state_dict(ckpt["critic"])
     except RuntimeError as err:
+        if plant is not None:
+            raise ValueError(f"plant={plant}: the policy's {cfg.network.actor} actor was trained for "
+                             f"{trained['n_actuators']} actuators and {trained['n_sensors']} sensors, the plant has "
+                             f"{cfg.env.n_actuators} and {cfg.env.n_sensors}: only a local policy "
+                             "(network.actor=local) runs at another size") from None
         raise RuntimeError(f"{path}: weights do not fit the networks of its recipe: {err}") from None
     return cfg, actor.eval(), critic.eval()
 
 
-__all__ = ["SwitchOn", "evaluate_policy", "hit_times", "load_policy", "run_policy", "summarise", "validation_score",
+#: What ``plant=<recipe>`` takes from that recipe's ``env`` section: the plant (its size keys too);
+#: the rest (batch, episodes, rewards, the frame history the actor reads) stays the policy's.
+PLANT_KEYS = ("system", "target", "control_interval", "actuator_normalisation", "action_bound", "scheme", *SIZE_KEYS)
+
+
+def on_plant(cfg: DictConfig, plant: str) -> DictConfig:
+    """The policy's recipe ``cfg`` on the recipe ``plant``'s plant (:data:`PLANT_KEYS` of its ``env``
+    section), its ``env`` section checked as a recipe's is."""
+    from .config import load_config
+    from .schema import EnvConfig, check_local
+
+    other = load_config(plant)
+    cfg = OmegaConf.merge(cfg, {"env": {k: other.env[k] for k in PLANT_KEYS}})
+    EnvConfig.check(cfg.env, cfg)
+    check_local(cfg.network, cfg)
+    return cfg
+
+
+__all__ = ["SwitchOn", "evaluate_policy", "PLANT_KEYS", "hit_times", "load_policy", "on_plant", "run_policy", "summarise", "validation_score",
            "wilson_interval"]

@@ -58,3 +58,21 @@ def test_the_ddpg_stage_trains_the_local_policy_and_its_actor_is_shared():
     assert torch.allclose(wider(torch.ones(1, 20, 4))[:, :8], stage.actor.module(torch.ones(1, 8, 4)))
     rows = stage.buffer[:]
     assert all(torch.isfinite(v).all() for v in rows.values(True, True) if v.is_floating_point())
+
+
+def test_a_local_policy_runs_on_another_plant_and_a_dense_one_is_refused(tmp_path):
+    from ks_torchrl.cli import main
+    from ks_torchrl.pipeline.evaluate import evaluate_policy, load_policy
+
+    cfg = load_config("smoke_local", ["logger.backend=none", "collector.total_frames=80"])
+    stage = DDPGStage(cfg, tmp_path, log=lambda *a: None)
+    stage.train()
+    path = stage.save_policy()
+    other, actor, _ = load_policy(path, plant="L22_local")   # 8 actuators on L = 22, sensors at them
+    assert (other.env.L, other.env.n_actuators, other.env.frame_stack) == (22.0, 8, 2)
+    assert torch.equal(actor.module.state_dict()["net.params.0.weight"], stage.actor.module.state_dict()["net.params.0.weight"])
+    result = evaluate_policy(other, actor, n=2, t_end=1.0)
+    assert result["n"] == 2 and len(result["final_distance"]) == 2
+    with pytest.raises(ValueError, match="plant=smoke_local: the policy's dense actor was trained for 4 actuators"):
+        load_policy("E2", plant="smoke_local")
+    assert main(["evaluate", f"checkpoint={path}", "plant=L22_local", "n=2", "t_end=1"]) == 0
