@@ -19,7 +19,8 @@ from ..agents.ddpg import make_actor_critic
 from ..envs.make import make_env
 from ..envs.systems import SIZE_KEYS, get_system
 from .checkpoint import POLICY_FORMAT, load_checked
-from .config import policy_file, saved_config, shipped_policy
+from .config import load_config, policy_file, saved_config, shipped_policy
+from .schema import EnvConfig, check_local
 
 
 def hit_times(distance: torch.Tensor, times: torch.Tensor, threshold: float) -> list:
@@ -252,9 +253,6 @@ PLANT_KEYS = ("system", "target", "control_interval", "actuator_normalisation", 
 def on_plant(cfg: DictConfig, plant: str) -> DictConfig:
     """The policy's recipe ``cfg`` on the recipe ``plant``'s plant (:data:`PLANT_KEYS` of its ``env``
     section), its ``env`` section checked as a recipe's is."""
-    from .config import load_config
-    from .schema import EnvConfig, check_local
-
     other = load_config(plant)
     cfg = OmegaConf.merge(cfg, {"env": {k: other.env[k] for k in PLANT_KEYS}})
     EnvConfig.check(cfg.env, cfg)
