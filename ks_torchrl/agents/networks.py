@@ -139,6 +139,85 @@ def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bo
                             in_keys=list(in_keys), out_keys=["action"])
 
 
+class LocalActorNet(nn.Module):
+    r"""One small actor shared by every actuator: TorchRL's ``MultiAgentMLP`` (``share_params=True``,
+    ``centralized=False``) from each agent's window ``(*batch, n_agents, n_in)`` to its amplitude
+    ``(*batch, n_agents, 1)``, saturated by ``bound * tanh``. The weights do not depend on the agent
+    count: :meth:`at` rebuilds the net for another count (another plant size) with the same weights.
+
+    Examples:
+        >>> net = LocalActorNet(8, 4, hidden=[6], activations=["tanh"])
+        >>> net(torch.zeros(3, 8, 4)).shape, net.at(20)(torch.zeros(3, 20, 4)).shape
+        (torch.Size([3, 8, 1]), torch.Size([3, 20, 1]))
+    """
+
+    def __init__(self, n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5):
+        super().__init__()
+        from torchrl.modules import MultiAgentMLP
+        hidden, activations = [int(h) for h in hidden], list(activations)
+        if len(set(activations)) != 1 or len(activations) != len(hidden):
+            raise ValueError(f"a local actor takes one activation for its {len(hidden)} hidden layers, "
+                             f"got {activations}")
+        if activations[0] not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {activations[0]!r}; valid: {sorted(ACTIVATIONS)}")
+        self.shape = (int(n_in), hidden, activations, float(bound))
+        self.net = MultiAgentMLP(n_in, 1, int(n_agents), centralized=False, share_params=True,
+                                 num_cells=hidden, activation_class=ACTIVATIONS[activations[0]])
+        self.squash = ScaledTanh(bound)
+
+    @property
+    def n_agents(self) -> int:
+        return self.net.n_agents
+
+    def forward(self, o: torch.Tensor) -> torch.Tensor:
+        return self.squash(self.net(o))
+
+    def at(self, n_agents: int) -> "LocalActorNet":
+        """The same actor for ``n_agents`` agents (``MultiAgentMLP`` checks its count): the weights copied."""
+        n_in, hidden, activations, bound = self.shape
+        other = LocalActorNet(n_agents, n_in, hidden, activations, bound)
+        other.load_state_dict(self.state_dict())
+        return other
+
+
+def make_local_actor(n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5,
+                     group: str = "agents") -> TensorDictModule:
+    """The local actor (:class:`LocalActorNet`) reading ``(group, "observation")`` and writing
+    ``(group, "action")``, the keys of :class:`~ks_torchrl.transforms.ActuatorAgents`."""
+    return TensorDictModule(LocalActorNet(n_agents, n_in, hidden, activations, bound),
+                            in_keys=[(group, "observation")], out_keys=[(group, "action")])
+
+
+class LocalCriticNet(nn.Module):
+    r"""One critic shared by every actuator: TorchRL's ``MultiAgentMLP`` from each agent's window and
+    own amplitude (and, with ``n_state > 0``, the full state beside them) to its
+    :math:`Q_i` ``(*batch, n_agents, 1)``: the independent-DDPG critic of the agent's local reward."""
+
+    def __init__(self, n_agents: int, n_in: int, hidden=(64, 64), activations=("swish", "swish"), n_state: int = 0):
+        super().__init__()
+        from torchrl.modules import MultiAgentMLP
+        if len(set(activations)) != 1:
+            raise ValueError(f"a local critic takes one activation for its hidden layers, got {list(activations)}")
+        self.n_state = int(n_state)
+        self.net = MultiAgentMLP(int(n_in) + 1 + self.n_state, 1, int(n_agents), centralized=False, share_params=True,
+                                 num_cells=[int(h) for h in hidden], activation_class=ACTIVATIONS[activations[0]])
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor, state: torch.Tensor | None = None):
+        parts = [observation, action.to(observation.dtype)]
+        if self.n_state:
+            parts.append(state.to(observation.dtype).unsqueeze(-2).expand(*observation.shape[:-1], self.n_state))
+        return self.net(torch.cat(parts, -1))
+
+
+def make_local_critic(n_agents: int, n_in: int, hidden=(64, 64), activations=("swish", "swish"), n_state: int = 0,
+                      group: str = "agents") -> TensorDictModule:
+    """The local critic (:class:`LocalCriticNet`) reading the group's observation and action (and
+    ``"state"`` with ``n_state``), writing ``(group, "state_action_value")``."""
+    keys = [(group, "observation"), (group, "action")] + (["state"] if n_state else [])
+    return TensorDictModule(LocalCriticNet(n_agents, n_in, hidden, activations, n_state), in_keys=keys,
+                            out_keys=[(group, "state_action_value")])
+
+
 class Offset(nn.Module):
     """``o - o_T``: the readings as deviations from the target's."""
 
