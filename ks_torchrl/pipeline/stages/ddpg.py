@@ -258,7 +258,8 @@ class DDPGStage(StageBase):
         the default stance.
         """
         if (not self.cfg.compile or self.updates < 2 * self.cfg.optim.updates_per_batch
-                or self.cfg.network.memory != "none"):   # a recurrent actor's loss recompiles on some samples
+                or self.cfg.network.memory != "none"   # a recurrent actor's loss recompiles on some samples
+                or self.n_agents):   # so does a local one's (MultiAgentMLP's vmap)
             return contextlib.nullcontext()
         return torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)
 
