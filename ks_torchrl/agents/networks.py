@@ -139,7 +139,32 @@ def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bo
                             in_keys=list(in_keys), out_keys=["action"])
 
 
-class LocalActorNet(nn.Module):
+class _SharedAgents(nn.Module):
+    """What the local nets share: their state dicts hold the ``MultiAgentMLP``'s parameters only.
+
+    TorchRL's losses make the critic functional, after which the ``MultiAgentMLP``'s parameter-free
+    template (``_empty_net``) shows in its state dict; a freshly built net has none. Those entries
+    are dropped when a state dict is saved or loaded, so a policy file loads into a new net.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._register_state_dict_hook(_SharedAgents._drop_template)
+        self._register_load_state_dict_pre_hook(_SharedAgents._drop_template_on_load)
+
+    @staticmethod
+    def _drop_template(module, state_dict, prefix, local_metadata):
+        for key in [k for k in state_dict if "._empty_net." in k or k.startswith(prefix + "net._empty_net.")]:
+            del state_dict[key]
+        return state_dict
+
+    @staticmethod
+    def _drop_template_on_load(state_dict, prefix, *args):
+        for key in [k for k in state_dict if k.startswith(prefix) and "_empty_net." in k]:
+            del state_dict[key]
+
+
+class LocalActorNet(_SharedAgents):
     r"""One small actor shared by every actuator: TorchRL's ``MultiAgentMLP`` (``share_params=True``,
     ``centralized=False``) from each agent's window ``(*batch, n_agents, n_in)`` to its amplitude
     ``(*batch, n_agents, 1)``, saturated by ``bound * tanh``. The weights do not depend on the agent
@@ -188,7 +213,7 @@ def make_local_actor(n_agents: int, n_in: int, hidden=(6,), activations=("tanh",
                             in_keys=[(group, "observation")], out_keys=[(group, "action")])
 
 
-class LocalCriticNet(nn.Module):
+class LocalCriticNet(_SharedAgents):
     r"""One critic shared by every actuator: TorchRL's ``MultiAgentMLP`` from each agent's window and
     own amplitude (and, with ``n_state > 0``, the full state beside them) to its
     :math:`Q_i` ``(*batch, n_agents, 1)``: the independent-DDPG critic of the agent's local reward."""

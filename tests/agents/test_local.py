@@ -76,3 +76,17 @@ def test_a_local_policy_runs_on_another_plant_and_a_dense_one_is_refused(tmp_pat
     with pytest.raises(ValueError, match="plant=smoke_local: the policy's dense actor was trained for 4 actuators"):
         load_policy("E2", plant="smoke_local")
     assert main(["evaluate", f"checkpoint={path}", "plant=L22_local", "n=2", "t_end=1"]) == 0
+
+
+def test_a_trained_local_critic_loads_into_a_new_one():
+    """A compiled run's loss leaves the MultiAgentMLP's parameter-free template (``_empty_net``) in the
+    critic's state dict (seen in an L22_local policy file); such a file still loads into a new critic."""
+    cfg = load_config("smoke_local")
+    env = make_env(cfg, batch=2)
+    _, critic = make_actor_critic(cfg, env)
+    template = critic.module.net._empty_net.state_dict()
+    saved = {**critic.state_dict(), **{f"module.net._empty_net.{k}": torch.zeros(v.shape) for k, v in template.items()}}
+    _, fresh = make_actor_critic(cfg, env)
+    fresh.load_state_dict(saved)
+    assert all(torch.equal(fresh.state_dict()[k], v) for k, v in critic.state_dict().items())
+    assert not any("_empty_net" in k for k in fresh.state_dict())
