@@ -43,6 +43,7 @@ def test_bad_arguments_are_named(bad):
         open_loop_optimal(load_config("E2_sensors"), **bad)
 
 
+@pytest.mark.timeout(150)   # it compiles the adjoint: 53 s on an empty Inductor cache, idle
 def test_warm_start_from_a_policy_is_never_worse_than_the_policy():
     from ks_torchrl.pipeline.evaluate import load_policy
     from ks_torchrl.analysis.optimal import closed_loop_actions, per_start_ratios
