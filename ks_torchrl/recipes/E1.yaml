@@ -1,7 +1,8 @@
 # E1 from the sensors, distilled from a full-state teacher (uses the model: the teacher reads the
 # simulated state, the apg stage differentiates the solver). The teacher stage trains the
-# full-state DDPG + APG actor first, with the run's seed and plant (recipe E1_state, in <run>/teacher/;
-# shipped for seeds 0-4 as seeds/E1_state_<seed>: distill.teacher=seeds/E1_state_<seed> skips it);
+# full-state DDPG + APG actor first, with the run's seed and plant (recipe E1_state over 192,000 DDPG
+# frames, in <run>/teacher/; distill.teacher=<a policy file> skips it: the shipped seeds/E1_state_<seed>
+# are E1_state's full 320,000 frames, the teachers of the recipe before);
 # DAgger rounds on the student's own closed loops label every visited state with the teacher's action; then the apg stage fine-tunes the student through the closed loop. The student reads the
 # 8-frame window; network.memory=gru makes it recurrent (a GRU memory beside the window, fitted along
 # whole trajectories: more validation successes, twice the training time). The model-free result
