@@ -115,3 +115,11 @@ def test_the_size_keys_of_the_recipe_and_of_the_env_agree():
     from ks_torchrl.envs import SIZE_KEYS
     from ks_torchrl.pipeline.size import SizeConfig
     assert {f.name: f.default for f in fields(SizeConfig)} == SIZE_KEYS
+
+
+def test_the_long_recipes_resolve_and_refuse_a_coarse_grid():
+    cfg = load_config("L200")
+    assert (cfg.env.L, cfg.env.N, cfg.env.n_actuators, cfg.env.target, cfg.network.actor) == (200.0, 256, 80, "E0", "local")
+    assert (load_config("L500").env.n_actuators, load_config("L88_E2").env.target) == (200, "E2")
+    with pytest.raises(RecipeError, match="env.N=8 is too small for env.L=200"):
+        load_config("L200", ["env.N=8"])
