@@ -128,6 +128,7 @@ class DDPGStage(StageBase):
             self.burn_in = MemoryBurnIn(self.actor, cfg.buffer.burn_in)
         self.logger = self.run.make_logger()
         self.frames = self.updates = self.batches = 0
+        self.updates_here = 0   # by this process: a resumed run compiles its loss again
         self.memory = []   # (frames, resident MB) at the start and at each checkpoint
         self.collector, self.carried = None, None   # the in-process collector; a resumed run's carried state
 
@@ -245,6 +246,7 @@ class DDPGStage(StageBase):
                     self.buffer.update_tensordict_priority(sample)
                 self.target_update.step()
                 self.updates += 1
+                self.updates_here += 1
         critic, actor = (torch.stack(column).mean() for column in zip(*losses))
         return {"loss_critic": float(critic), "loss_actor": float(actor)}
 
@@ -254,10 +256,10 @@ class DDPGStage(StageBase):
         Every update calls the compiled loss on a sample of the same keys, shapes and dtypes, with
         the same modules, so the guards (about 260 us a call over the TensorDict and the
         parameters, measured) can only pass; ``skip_guard_eval_unsafe`` still tells apart the
-        compiled entries that exist. Eager runs, and the first updates of a compiled run, keep
-        the default stance.
+        compiled entries that exist. Eager runs, and the first updates of a compiled run in each
+        process (a resumed run compiles again), keep the default stance.
         """
-        if (not self.cfg.compile or self.updates < 2 * self.cfg.optim.updates_per_batch
+        if (not self.cfg.compile or self.updates_here < 2 * self.cfg.optim.updates_per_batch
                 or self.cfg.network.memory != "none"   # a recurrent actor's loss recompiles on some samples
                 or self.n_agents):   # so does a local one's (MultiAgentMLP's vmap)
             return contextlib.nullcontext()
