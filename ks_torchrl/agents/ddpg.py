@@ -15,7 +15,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
-from ..envs.make import make_env
+from ..envs.make import local_policy, make_env
 from ..transforms import ReflectionAugmentation
 from ..transforms.agents import GROUP
 from .networks import MemoryActor, make_actor, make_critic, make_local_actor, make_local_critic
@@ -30,7 +30,7 @@ def observation_size(cfg: DictConfig, env) -> int:
 
 def make_actor_critic(cfg: DictConfig, env):
     net = cfg.network
-    if net.get("actor", "dense") == "local":   # one agent per actuator, one actor and one critic shared by all
+    if local_policy(cfg):   # one agent per actuator, one actor and one critic shared by all
         spec = env.observation_spec[GROUP, "observation"]
         n_agents, n_in = spec.shape[-2], spec.shape[-1]
         n_state = env.observation_spec["state"].shape[-1] if net.local_critic == "state" else 0
@@ -72,8 +72,7 @@ def make_exploration(cfg: DictConfig, actor, env):
     else:
         modules.append(actor)
     if noise.ou_sigma > 0:
-        local = cfg.network.get("actor", "dense") == "local"   # one noise process per actuator's agent
-        action_key = (GROUP, "action") if local else "action"
+        action_key = (GROUP, "action") if local_policy(cfg) else "action"   # a local policy: one noise per actuator
         modules.append(OrnsteinUhlenbeckProcessModule(
             spec=env.full_action_spec[action_key].clone(), action_key=action_key, sigma=noise.ou_sigma, theta=noise.ou_theta, dt=1.0,
             eps_init=1.0, eps_end=noise.ou_sigma_end / noise.ou_sigma, annealing_num_steps=max(1, noise.ou_anneal_frames),

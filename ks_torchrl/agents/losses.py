@@ -8,6 +8,8 @@ from torchrl.envs.transforms import BurnInTransform
 from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
+from ..envs.make import local_policy
+
 
 class ForeachSoftUpdate(SoftUpdate):
     r"""TorchRL's :class:`~torchrl.objectives.SoftUpdate` with the update of all parameters in one
@@ -111,15 +113,14 @@ class AsymmetricTD3Loss(TD3Loss):
 
 
 def make_loss(cfg: DictConfig, actor, critic, env):
-    spec = cfg.loss
+    spec, local = cfg.loss, local_policy(cfg)
     if spec.algorithm == "td3":
-        action_spec = (env.full_action_spec_unbatched[("agents", "action")] if cfg.network.get("actor", "dense") == "local"
-                       else env.action_spec_unbatched)
+        action_spec = env.full_action_spec_unbatched[("agents", "action")] if local else env.action_spec_unbatched
         loss = AsymmetricTD3Loss(actor, critic, action_spec=action_spec, num_qvalue_nets=2,
                        policy_noise=spec.td3_policy_noise, noise_clip=spec.td3_noise_clip, loss_function=spec.loss_function)
     else:
         loss = DDPGLoss(actor, critic, loss_function=spec.loss_function, delay_actor=True, delay_value=True)
-    if cfg.network.get("actor", "dense") == "local":   # each agent's reward, flags and value (independent DDPG)
+    if local:   # each agent's reward, flags and value (independent DDPG)
         loss.set_keys(reward=("agents", "reward"), done=("agents", "done"), terminated=("agents", "terminated"),
                       state_action_value=("agents", "state_action_value"))
     loss.make_value_estimator(ValueEstimators.TD0, gamma=spec.gamma)

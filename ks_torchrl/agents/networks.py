@@ -140,28 +140,32 @@ def make_actor(n_obs, n_act, hidden=(128, 64), activations=("swish", "tanh"), bo
 
 
 class _SharedAgents(nn.Module):
-    """What the local nets share: their state dicts hold the ``MultiAgentMLP``'s parameters only.
+    """What the local nets share: one ``MultiAgentMLP`` (parameters shared by every agent, one
+    activation for its hidden layers) to one value per agent; their state dicts hold its parameters only.
 
     TorchRL's losses make the critic functional, after which the ``MultiAgentMLP``'s parameter-free
     template (``_empty_net``) shows in its state dict; a freshly built net has none. Those entries
     are dropped when a state dict is saved or loaded, so a policy file loads into a new net.
     """
 
-    def __init__(self):
+    def __init__(self, n_agents: int, n_in: int, hidden, activations):
         super().__init__()
-        self._register_state_dict_hook(_SharedAgents._drop_template)
-        self._register_load_state_dict_pre_hook(_SharedAgents._drop_template_on_load)
+        from torchrl.modules import MultiAgentMLP
+        hidden, activations = [int(h) for h in hidden], list(activations)
+        if len(set(activations)) != 1 or len(activations) != len(hidden):
+            raise ValueError(f"a local net takes one activation for its {len(hidden)} hidden layers, got {activations}")
+        if activations[0] not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {activations[0]!r}; valid: {sorted(ACTIVATIONS)}")
+        self.net = MultiAgentMLP(int(n_in), 1, int(n_agents), centralized=False, share_params=True,
+                                 num_cells=hidden, activation_class=ACTIVATIONS[activations[0]])
+        self._register_state_dict_hook(lambda module, state_dict, prefix, meta: _drop_template(state_dict, prefix))
+        self._register_load_state_dict_pre_hook(lambda state_dict, prefix, *args: _drop_template(state_dict, prefix))
 
-    @staticmethod
-    def _drop_template(module, state_dict, prefix, local_metadata):
-        for key in [k for k in state_dict if "._empty_net." in k or k.startswith(prefix + "net._empty_net.")]:
-            del state_dict[key]
-        return state_dict
 
-    @staticmethod
-    def _drop_template_on_load(state_dict, prefix, *args):
-        for key in [k for k in state_dict if k.startswith(prefix) and "_empty_net." in k]:
-            del state_dict[key]
+def _drop_template(state_dict, prefix: str) -> dict:
+    for key in [k for k in state_dict if k.startswith(prefix) and "_empty_net." in k]:
+        del state_dict[key]
+    return state_dict
 
 
 class LocalActorNet(_SharedAgents):
@@ -177,17 +181,8 @@ class LocalActorNet(_SharedAgents):
     """
 
     def __init__(self, n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5):
-        super().__init__()
-        from torchrl.modules import MultiAgentMLP
-        hidden, activations = [int(h) for h in hidden], list(activations)
-        if len(set(activations)) != 1 or len(activations) != len(hidden):
-            raise ValueError(f"a local actor takes one activation for its {len(hidden)} hidden layers, "
-                             f"got {activations}")
-        if activations[0] not in ACTIVATIONS:
-            raise ValueError(f"unknown activation {activations[0]!r}; valid: {sorted(ACTIVATIONS)}")
-        self.shape = (int(n_in), hidden, activations, float(bound))
-        self.net = MultiAgentMLP(n_in, 1, int(n_agents), centralized=False, share_params=True,
-                                 num_cells=hidden, activation_class=ACTIVATIONS[activations[0]])
+        super().__init__(n_agents, n_in, hidden, activations)
+        self.shape = (int(n_in), list(hidden), list(activations), float(bound))
         self.squash = ScaledTanh(bound)
 
     @property
@@ -219,13 +214,8 @@ class LocalCriticNet(_SharedAgents):
     :math:`Q_i` ``(*batch, n_agents, 1)``: the independent-DDPG critic of the agent's local reward."""
 
     def __init__(self, n_agents: int, n_in: int, hidden=(64, 64), activations=("swish", "swish"), n_state: int = 0):
-        super().__init__()
-        from torchrl.modules import MultiAgentMLP
-        if len(set(activations)) != 1:
-            raise ValueError(f"a local critic takes one activation for its hidden layers, got {list(activations)}")
+        super().__init__(n_agents, int(n_in) + 1 + int(n_state), hidden, activations)
         self.n_state = int(n_state)
-        self.net = MultiAgentMLP(int(n_in) + 1 + self.n_state, 1, int(n_agents), centralized=False, share_params=True,
-                                 num_cells=[int(h) for h in hidden], activation_class=ACTIVATIONS[activations[0]])
 
     def forward(self, observation: torch.Tensor, action: torch.Tensor, state: torch.Tensor | None = None):
         parts = [observation, action.to(observation.dtype)]

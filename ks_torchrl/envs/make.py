@@ -14,7 +14,7 @@ from torchrl.envs import (CatFrames, Compose, DoubleToFloat, InitTracker, Reward
 from ..plant.initial import Mixture, PerturbedState
 from ..plant.rewards import REWARDS, WithActionCost, WithDistanceCost
 from ..transforms import ActuatorAgents, ObservationDelay, SensorNoise
-from .systems import SIZE_KEYS, get_system
+from .systems import get_system, size_changes
 
 #: Seeds of the attractor banks: training, evaluation and validation (model selection during
 #: training) draw from disjoint runs; the fresh bank is used by none of them (a check outside every bank).
@@ -59,12 +59,12 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
     if include_state is None:
         include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
                          or cfg.network.actor_key == "state"
-                         or (cfg.network.get("actor", "dense") == "local" and cfg.network.local_critic == "state"))
+                         or (local_policy(cfg) and cfg.network.local_critic == "state"))
     # solver options reach the env only when set, so registered envs without them keep working
     solver_options = {k: env_cfg[k] for k, default in (("solver_backend", "fft"), ("compile_solver", False),
                                                             ("compile_gradient", False))
                       if env_cfg[k] != default}
-    local = cfg.network.get("actor", "dense") == "local"   # one agent per actuator: the cells' distances too
+    local = local_policy(cfg)   # one agent per actuator: the cells' distances too
     if local:
         solver_options["local_distance"] = True
     base = system.env_class(
@@ -93,23 +93,22 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
     return env
 
 
+def local_policy(cfg: DictConfig) -> bool:
+    """Whether the recipe's actor is the local one (``network.actor=local``: one agent per actuator)."""
+    return cfg.network.actor == "local"
+
+
 def size_options(cfg: DictConfig) -> dict:
     """The recipe's size keys (:data:`~ks_torchrl.envs.systems.SIZE_KEYS`) that differ from the
-    paper's plant: what reaches a ``sized`` system's env class. An unsized system with any of them
-    set is a ``ValueError`` naming the first.
+    paper's plant: what reaches a ``sized`` system's env class (a recipe that sets one for an
+    unsized system is refused when it is loaded: :func:`~ks_torchrl.pipeline.size.check_size`).
 
     Examples:
         >>> from ks_torchrl.pipeline.config import load_config
         >>> size_options(load_config("smoke", ["env.L=88", "env.N=256", "env.target=E0"]))
         {'L': 88.0, 'N': 256}
     """
-    env_cfg = cfg.env
-    options = {k: env_cfg[k] for k, default in SIZE_KEYS.items() if env_cfg.get(k, default) != default}
-    if options and not get_system(env_cfg.system).sized:
-        key = next(iter(options))
-        raise ValueError(f"env.{key}={options[key]!r}: system {env_cfg.system!r} has no size keys "
-                         "(register it as System(..., sized=True))")
-    return options
+    return size_changes(cfg.env)
 
 
 def _grid(cfg: DictConfig) -> dict:
@@ -152,4 +151,4 @@ def bank_seed_of(name: str) -> int:
 
 
 __all__ = ["BANKS", "EVAL_BANK_SEED", "FRESH_BANK_SEED", "TRAIN_BANK_SEED", "VALIDATION_BANK_SEED", "bank_seed_of",
-           "initial_bank", "make_env", "memory_primer", "size_options", "target_state"]
+           "initial_bank", "local_policy", "make_env", "memory_primer", "size_options", "target_state"]

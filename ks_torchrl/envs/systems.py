@@ -62,6 +62,11 @@ SYSTEMS: dict[str, System] = {
 }
 
 
+def size_changes(env) -> dict:
+    """The size keys an ``env`` section (a mapping) sets to other than the paper's plant."""
+    return {k: env[k] for k, default in SIZE_KEYS.items() if env.get(k, default) != default}
+
+
 def register_system(name: str, system: System) -> None:
     """Make ``env.system=name`` available to recipes (replaces an existing entry of that name).
 
@@ -93,4 +98,4 @@ def get_system(name: str) -> System:
     return SYSTEMS[name]
 
 
-__all__ = ["SIZE_KEYS", "SYSTEMS", "System", "get_system", "register_system"]
+__all__ = ["SIZE_KEYS", "SYSTEMS", "System", "get_system", "register_system", "size_changes"]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from omegaconf import OmegaConf
 
 from ..envs.ks import SENSOR_PLACEMENTS
-from ..envs.systems import SIZE_KEYS, SYSTEMS
+from ..envs.systems import SYSTEMS, size_changes
 from ..solver.solutions import periods
 from .checks import RecipeError, choice, non_negative, positive
 
@@ -37,7 +37,7 @@ class SizeConfig:
 
 def check_size(env) -> None:
     """The ``env`` section's size keys, each failure one :class:`RecipeError` line naming the key."""
-    sized = {k: env[k] for k, default in SIZE_KEYS.items() if env[k] != default}
+    sized = size_changes(env)
     if sized and not SYSTEMS[env.system].sized:
         key = next(iter(sized))
         raise RecipeError(f"env.{key}={sized[key]!r}: system {env.system!r} has no size keys "

@@ -24,7 +24,7 @@ from ...agents.ddpg import (TRAJECTORY_KEY, buffer_capacity, exploration_parts, 
                             make_collector, make_exploration, make_optimizer)
 from ...agents.losses import MemoryBurnIn, make_loss, stored_keys
 from ...agents.nstep import NStepReturns
-from ...envs.make import make_env
+from ...envs.make import local_policy, make_env
 from ..checkpoint import restore_training_state, training_state
 from ..faults import WorkerLost, resident_memory_mb
 from ..progress import Every, Progress
@@ -121,7 +121,7 @@ class DDPGStage(StageBase):
         self.update_fn = make_update(cfg, self.loss, self.optimizer)
         self.n_step = NStepReturns(cfg.loss.gamma, cfg.loss.n_steps) if cfg.loss.n_steps > 1 else None
         # a local policy: one agent per actuator (its TD errors per agent, one priority per transition: the largest)
-        self.n_agents = self.env.observation_spec["agents"].shape[-1] if cfg.network.actor == "local" else 0
+        self.n_agents = self.env.observation_spec["agents"].shape[-1] if local_policy(cfg) else 0
         self.stored_keys = stored_keys(self.loss, cfg.loss.n_steps)   # what a buffer row holds: what the loss reads
         if cfg.buffer.slice_len:   # sequence replay: the episode of each row, and the memory's burn-in
             self.stored_keys.append(TRAJECTORY_KEY)
