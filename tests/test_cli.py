@@ -39,6 +39,18 @@ def test_bench_gradient_rows_have_the_documented_keys():
         assert r["fwd_steps_per_s"] > 0 and r["fwd_bwd_steps_per_s"] > 0 and r["fwd_bwd_vs_peer"] is None
 
 
+def test_bench_size_rows_grow_with_the_domain():
+    rows = bench.size_rows(lengths=(22.0, 50.0), batches=(2,), n_steps=2, frames=128)
+    assert [(r["L"], r["N"], r["actuators"]) for r in rows] == [(22.0, 64, 8), (50.0, 64, 20)]
+    for r in rows:
+        assert r["frames_per_s_b2"] > 0 and r["updates_per_s"] > 0
+        assert r["actuator_steps_per_s_b2"] == r["frames_per_s_b2"] * r["actuators"]
+        assert r["replay_gb"] == r["row_bytes"] * r["buffer_rows"] / 1e9
+    # a stored row holds each agent's observation, action, reward and done: it grows with the actuators
+    assert rows[1]["row_bytes"] > 2 * rows[0]["row_bytes"]
+    assert "replay GB" in bench.format_size(rows)
+
+
 def test_unknown_bench_suite_is_named(capsys):
     with pytest.raises(SystemExit) as exit_:
         main(["bench", "nope"])

@@ -20,7 +20,7 @@ def test_make_figures_writes_every_figure_and_the_summary(tmp_path):
         data = (tmp_path / name).read_bytes()
         assert data.startswith(PNG) and len(data) > 10_000, name
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert {r["controller"] for r in summary["rows"]} == set(X.CONTROLLERS)
+    assert {r["controller"] for r in summary["rows"]} == set(X.COMPARED)
     none = next(r for r in summary["rows"] if r["controller"] == "none")
     assert none["actuation_energy"] == 0 and none["successes"] == 0
     assert set(result["written"]) >= {"transitions", "robustness_E3", "noise_delay_E2"}
@@ -52,7 +52,7 @@ def test_burgers_figures_from_the_shipped_policy(tmp_path):
     result = make_figures("burgers", tmp_path, n=2, t_end=3.0, log=lambda *a: None)
     assert {p.name for p in tmp_path.iterdir()} == {"closed_loop_burgers.png", "baselines_burgers.png",
                                                     "summary_burgers.json"}
-    assert {r["controller"] for r in result["summary"]["rows"]} == set(X.CONTROLLERS)
+    assert {r["controller"] for r in result["summary"]["rows"]} == set(X.COMPARED)
 
 
 def test_time_to_target_study_shares_starts_and_checks_its_reference(tmp_path):

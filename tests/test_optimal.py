@@ -43,12 +43,13 @@ def test_bad_arguments_are_named(bad):
         open_loop_optimal(load_config("E2_sensors"), **bad)
 
 
-@pytest.mark.timeout(150)   # it compiles the adjoint: 53 s on an empty Inductor cache, idle
+@pytest.mark.timeout(150)   # four closed loops and 16 optimiser iterations over 25 time units
 def test_warm_start_from_a_policy_is_never_worse_than_the_policy():
     from ks_torchrl.pipeline.evaluate import load_policy
     from ks_torchrl.analysis.optimal import closed_loop_actions, per_start_ratios
 
     pcfg, actor, _ = load_policy("E2")
+    pcfg.env.compile_gradient = False   # eager: the compilation is tested in solver/
     own = closed_loop_actions(pcfg, actor, n=4, horizon=25.0)
     assert own["action"].shape == (4, 100, 4) and any(t is not None for t in own["time_to_target"])
     # zero iterations of learning: the first iterate replays the policy's actions exactly

@@ -185,4 +185,37 @@ class LQGPolicy(TensorDictModuleBase):
         return td
 
 
-__all__ = ["LQGPolicy", "LQRPolicy", "LinearModel"]
+class ProportionalPolicy(TensorDictModuleBase):
+    r"""Local proportional feedback :math:`a_i = \mathrm{clip}(-k\,(y_i - y_i^*))`: each actuator
+    against its own sensor's deviation from the target's reading (the reference of the local tasks:
+    no model, no state; sensor ``i`` is actuator ``i``'s, so the counts must agree). Only the newest
+    ``n_sensors`` entries of ``"observation"`` are read, so it runs behind a ``CatFrames`` history.
+
+    Examples:
+        >>> from ks_torchrl.envs import KuramotoSivashinskyEnv
+        >>> env = KuramotoSivashinskyEnv(target="E0", batch_size=[2])
+        >>> policy = ProportionalPolicy(torch.zeros(4), gain=2.0, action_bound=0.5)
+        >>> env.rollout(4, policy)["action"].abs().max() <= 0.5
+        tensor(True)
+    """
+
+    def __init__(self, sensor_target, gain: float, action_bound: float, n_actuators: int | None = None,
+                 observation_key="observation"):
+        super().__init__()
+        sensor_target = torch.as_tensor(sensor_target, dtype=torch.float32)
+        if n_actuators is not None and n_actuators != sensor_target.shape[-1]:
+            raise ValueError(f"a proportional controller pairs each actuator with one sensor: "
+                             f"{n_actuators} actuators, {sensor_target.shape[-1]} sensors")
+        if not gain >= 0:
+            raise ValueError(f"the proportional gain must be a number >= 0, got {gain}")
+        self.in_keys, self.out_keys = [observation_key], ["action"]
+        self.register_buffer("sensor_target", sensor_target)
+        self.gain, self.bound = float(gain), float(action_bound)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        y = td.get(self.in_keys[0])[..., -self.sensor_target.shape[-1]:]
+        td.set("action", (-self.gain * (y - self.sensor_target)).clamp(-self.bound, self.bound))
+        return td
+
+
+__all__ = ["LQGPolicy", "LQRPolicy", "LinearModel", "ProportionalPolicy"]

@@ -15,7 +15,8 @@ import torch
 
 from .bench_solver import (GRADIENT_CONFIGS, SOLVER_CONFIGS, env_scaling, env_throughput, gradient_throughput,
                            numpy_sirk3_steps_per_s, peer_solver_rows, solver_throughput)
-from .bench_training import STAGE_PATHS, collector_scaling, plain_ddpg_updates_per_s, stage_times, train_throughput
+from .bench_training import (SIZE_LENGTHS, STAGE_PATHS, collector_scaling, plain_ddpg_updates_per_s, size_rows, stage_times,
+                             train_throughput)
 
 
 def table(rows: list[dict], columns) -> str:
@@ -65,6 +66,15 @@ def format_stages(rows: list[dict]) -> str:
                         ("iterations", "iterations", "d"), ("stage s", "stage_s", ".0f")])
 
 
+def format_size(rows: list[dict]) -> str:
+    batches = sorted(int(k[len("frames_per_s_b"):]) for k in rows[0] if k.startswith("frames_per_s_b")) if rows else []
+    return table(rows, [("L", "L", "g"), ("N", "N", "d"), ("actuators", "actuators", "d"),
+                        *[(f"frames/s b{b}", f"frames_per_s_b{b}", ".3e") for b in batches],
+                        *[(f"act-steps/s b{b}", f"actuator_steps_per_s_b{b}", ".3e") for b in batches[-1:]],
+                        ("updates/s", "updates_per_s", ".1f"), ("bytes/row", "row_bytes", "d"),
+                        ("replay GB", "replay_gb", ".2f")])
+
+
 def scaling() -> dict:
     return {"env": env_scaling(), "collector": collector_scaling()}
 
@@ -81,9 +91,10 @@ def format_scaling(result: dict) -> str:
 #: ``ks-torchrl bench <name>``: ``(measure, format)`` of each suite, in the order of ``bench all``.
 SUITES = {"solver": (solver_throughput, format_solver), "gradient": (gradient_throughput, format_gradient),
           "env": (env_throughput, format_env), "train": (train_throughput, format_train),
-          "scaling": (scaling, format_scaling), "stages": (stage_times, format_stages)}
+          "scaling": (scaling, format_scaling), "stages": (stage_times, format_stages),
+          "size": (size_rows, format_size)}
 
-__all__ = ["GRADIENT_CONFIGS", "SOLVER_CONFIGS", "STAGE_PATHS", "SUITES", "collector_scaling", "env_scaling",
+__all__ = ["GRADIENT_CONFIGS", "SIZE_LENGTHS", "SOLVER_CONFIGS", "STAGE_PATHS", "SUITES", "collector_scaling", "env_scaling",
            "env_throughput", "format_env", "format_gradient", "format_scaling", "format_solver", "format_stages",
-           "format_train", "gradient_throughput", "machine", "numpy_sirk3_steps_per_s", "peer_solver_rows",
-           "plain_ddpg_updates_per_s", "scaling", "solver_throughput", "stage_times", "table", "train_throughput"]
+           "format_size", "format_train", "gradient_throughput", "machine", "numpy_sirk3_steps_per_s", "peer_solver_rows",
+           "plain_ddpg_updates_per_s", "scaling", "size_rows", "solver_throughput", "stage_times", "table", "train_throughput"]

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from ..agents.apg import APG
-from ..agents.ddpg import make_actor_critic, make_collector, make_exploration
+from ..agents.ddpg import buffer_capacity, make_actor_critic, make_collector, make_exploration
 from ..agents.mhe import MovingHorizonEstimator
 from ..agents.mpc import MPC
 from ..agents.shac import SHAC, make_value
@@ -209,6 +209,55 @@ def train_throughput(recipes=("E2_sensors", "paper", "E1_memory"), compile_modes
                          "torchrl_over_plain_time": plain / rate, "collect_frames_per_s": collect_fps,
                          "sample_ms": 1e3 / sample_rate,
                          "batch_size": cfg.optim.batch_size})
+    return rows
+
+
+#: ``bench size``: the domain lengths, and the grid and actuators of each (1.28 grid points and 0.4
+#: actuators per unit length, as the L200 and L500 recipes; L = 22 is the L22_local recipe's plant).
+SIZE_LENGTHS = (22.0, 50.0, 100.0, 200.0, 500.0)
+
+
+def size_overrides(L: float) -> list:
+    """The overrides of recipe ``L22_local`` that make its plant ``L`` units long (``bench size``)."""
+    if L == 22.0:
+        return []
+    N = max(64, 2 * int(round(0.64 * L)))
+    n = int(round(L / 2.5))
+    return [f"env.L={L:g}", f"env.N={N}", f"env.n_actuators={n}", f"env.n_sensors={n}", "env.actuator_sigma=1.0",
+            "env.sensor_sigma=1.0"]
+
+
+def size_rows(lengths=SIZE_LENGTHS, batches=(1, 16, 64), n_steps: int = 20, frames: int = 640) -> list[dict]:
+    """How cost grows with the domain (``ks-torchrl bench size``): per length, the plant of the
+    local task (:func:`size_overrides`; one agent per actuator, the shared actor of L22_local), its
+    env frames/s and actuator-steps/s (frames times actuators) at each batch, the ddpg stage's
+    updates/s of the shared local policy (eager, the recipe's batch of transitions), and the replay
+    buffer's memory at the recipe's capacity (the bytes of one stored row times its rows)."""
+    rows = []
+    for L in lengths:
+        cfg = load_config("L22_local", [*size_overrides(L), "compile=false", "logger.backend=none",
+                                        "optim.updates_per_batch=1", f"collector.frames_per_batch={frames}",
+                                        f"collector.total_frames={frames}", f"collector.init_random_frames={frames}"])
+        row = {"L": L, "N": cfg.env.N, "actuators": cfg.env.n_actuators}
+        for b in batches:
+            env = make_env(cfg, batch=b)
+            env.rollout(2)   # warm-up
+            fps = _best_rate(lambda: env.rollout(n_steps), n_steps * b, min_time=0.6)
+            row[f"frames_per_s_b{b}"], row[f"actuator_steps_per_s_b{b}"] = fps, fps * cfg.env.n_actuators
+        with tempfile.TemporaryDirectory() as tmp:
+            trainer = DDPGStage(cfg, tmp)
+            collector = make_collector(cfg, trainer.env, trainer.explorer, total_frames=frames)
+            for batch in collector:
+                trainer.buffer.extend(batch.reshape(-1).select(*trainer.stored_keys))
+            collector.shutdown()
+            stored = trainer.buffer.storage[:1]
+            row_bytes = sum(t.numel() * t.element_size() for t in stored.values(True, True))
+            for _ in range(5):   # warm-up
+                trainer.update()
+            row["updates_per_s"] = _best_rate(trainer.update, 1, min_time=1.0)
+        capacity = buffer_capacity(load_config("L22_local", size_overrides(L)))
+        row.update(row_bytes=row_bytes, buffer_rows=capacity, replay_gb=row_bytes * capacity / 1e9)
+        rows.append(row)
     return rows
 
 

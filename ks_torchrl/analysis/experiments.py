@@ -6,7 +6,8 @@ Every closed-loop experiment goes through :func:`ks_torchrl.pipeline.evaluate.ru
 
 * ``"ddpg"``: the deterministic actor of a policy file (no exploration noise);
 * ``"lqr"``: full-state LQR about the target (:class:`~ks_torchrl.agents.linear.LQRPolicy`);
-* ``"lqg"``: LQR on a steady Kalman estimate from the 4 sensors (:class:`LQGPolicy`);
+* ``"lqg"``: LQR on a steady Kalman estimate from the sensors (:class:`LQGPolicy`);
+* ``"proportional"``: each actuator against its own sensor's deviation (:class:`ProportionalPolicy`);
 * ``"none"``: zero actuation.
 
 **Phase space.** :math:`\hat e_n = 2|\hat v_n|/N`, the moduli of the first three Fourier
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,12 +27,15 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 
 from ..solver import solutions
-from ..agents.linear import LinearModel, LQGPolicy, LQRPolicy
+from ..agents.linear import LinearModel, LQGPolicy, LQRPolicy, ProportionalPolicy
 from ..envs import FixedState, PerturbedState, get_system, spectral
-from ..pipeline.evaluate import load_policy, run_policy, summarise
+from ..envs.make import VALIDATION_BANK_SEED, size_options
+from ..pipeline.evaluate import evaluate_policy, load_policy, run_policy, summarise
 from ..solver import ks_solver
 
-CONTROLLERS = ("ddpg", "lqr", "lqg", "none")
+CONTROLLERS = ("ddpg", "lqr", "lqg", "proportional", "none")
+#: The controllers of the paper's baseline figures (:func:`compare`).
+COMPARED = ("ddpg", "lqr", "lqg", "none")
 PHASE_SPACE_NAMES = ("E0", "E1", "E2", "E3", "TW1", "TW2")
 
 
@@ -59,34 +64,105 @@ def _with(cfg: DictConfig, **env_overrides) -> DictConfig:
 
 
 def make_controller(name: str, cfg: DictConfig, actor=None, action_weight: float = 1.0,
-                    process_noise: float = 1e-4):
-    """A controller for the target of ``cfg``. LQG's filter assumes the sensor noise std of the
-    recipe's env, at least 0.01 (a filter designed for exact sensors trusts them too much)."""
+                    process_noise: float = 1e-4, gain: float = 1.0):
+    """A controller for the target of ``cfg``, on its plant (its size keys included). LQG's filter
+    assumes the sensor noise std of the recipe's env, at least 0.01 (a filter designed for exact
+    sensors trusts them too much); ``gain`` is the proportional controller's :math:`k`."""
     if name == "ddpg":
         if actor is None:
             raise ValueError("controller 'ddpg' needs the actor of a policy file")
         return actor
     if name == "none":
-        return ZeroPolicy()
+        return ZeroPolicy(cfg.env.n_actuators)
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
     e = cfg.env
-    plant = (e.system, e.target, e.control_interval, e.scheme, e.actuator_normalisation, e.action_bound)
+    plant = (e.system, e.target, e.control_interval, e.scheme, e.actuator_normalisation, e.action_bound,
+             tuple(sorted(size_options(cfg).items())))
+    if name == "proportional":
+        return _proportional(plant, gain)
     return _linear_controller(name, plant, action_weight, process_noise, max(e.sensor_noise, 0.01))
+
+
+def _plant_env(plant):
+    system, target, control_interval, scheme, normalisation, bound, size = plant
+    size = dict(size)
+    state = get_system(system).target_state(target, **{k: v for k, v in size.items() if k in ("L", "N")})
+    return get_system(system).env_class(target=target, control_interval=control_interval, scheme=scheme,
+                                        actuator_normalisation=normalisation, action_bound=bound,
+                                        initial=FixedState(state), **size)
+
+
+def _proportional(plant, gain):
+    env = _plant_env(plant)
+    sensor_target = env.sensors(env.target).to(torch.float32).cpu()
+    return ProportionalPolicy(sensor_target, gain, env.action_bound, n_actuators=env.actuators.n_actuators)
 
 
 @functools.lru_cache(maxsize=64)
 def _linear_controller(name, plant, action_weight, process_noise, sensor_noise):
-    """Riccati solutions are the slow part (0.3 s each): one controller per plant and weights."""
-    system, target, control_interval, scheme, normalisation, bound = plant
-    state = get_system(system).target_state(target)
-    env = get_system(system).env_class(target=target, control_interval=control_interval, scheme=scheme,
-                                       actuator_normalisation=normalisation, action_bound=bound,
-                                       initial=FixedState(state))
-    model = LinearModel.from_env(env)
+    """Riccati solutions are the slow part (0.3 s each at N = 64): one controller per plant and weights."""
+    model = LinearModel.from_env(_plant_env(plant))
     if name == "lqr":
         return LQRPolicy(model, action_weight)
     return LQGPolicy(model, action_weight, process_noise, sensor_noise=sensor_noise)
+
+
+#: The feedback laws of :func:`feedback_reference`, with the parameter each tunes on the validation bank.
+FEEDBACK_LAWS = {"proportional": "gain", "lqr": "action_weight", "lqg": "action_weight", "none": None}
+
+
+def feedback_reference(cfg: DictConfig, law: str, n: int = 128, values=(1.0,), tune_n: int | None = None,
+                       t_end: float | None = None, log=None) -> dict:
+    """A feedback law on the recipe's plant from the ``n`` evaluation starts, in the format of the
+    references that ``ks-torchrl reference`` combines (``time_to_target`` per start, ``within``,
+    ``reached``), with the evaluation protocol's figures (held successes, final distances, actuation).
+
+    ``law``: ``proportional`` (each actuator against its own sensor, :class:`ProportionalPolicy`;
+    ``values`` its gains), ``lqr``/``lqg`` (``values`` their action weights) or ``none``. With several
+    values, each runs on ``tune_n`` starts of the validation bank (default ``eval.validation_n``) and
+    the one with the most held successes, then the earliest median time, runs on the evaluation
+    starts: a tuned reference, never tuned on the starts it is scored on. ``t_end``: time units from
+    each start (default: the recipe's ``eval.t_end``). A local recipe's plant is
+    run by the dense interface (the controllers read every sensor and write every actuator).
+
+    Examples:
+        >>> from ks_torchrl.pipeline.config import load_config
+        >>> r = feedback_reference(load_config("E2"), "proportional", n=2, values=(0.5, 1.0), tune_n=2, t_end=5.0)
+        >>> sorted(r["tuning"][0]), len(r["time_to_target"]), r["law"]
+        (['gain', 'successes', 'time_median'], 2, 'proportional')
+    """
+    if law not in FEEDBACK_LAWS:
+        raise ValueError(f"unknown feedback law {law!r}; valid: {', '.join(FEEDBACK_LAWS)}")
+    values = [float(v) for v in values]
+    if not values or (FEEDBACK_LAWS[law] is None and values != [1.0]):
+        raise ValueError(f"law={law} takes no parameter, got {values}" if values else "no value to tune")
+    cfg = OmegaConf.create(OmegaConf.to_container(cfg))
+    cfg.network.actor = "dense"   # the plant's own interface: every sensor in, every actuator out
+    param = FEEDBACK_LAWS[law] or "gain"
+    build = lambda v: make_controller(law, cfg, **{param: v})  # noqa: E731
+    t0, tuning = time.perf_counter(), []
+    if len(values) > 1:
+        for v in values:
+            r = evaluate_policy(cfg, build(v), n=tune_n or cfg.eval.validation_n, t_end=t_end,
+                                bank_seed=VALIDATION_BANK_SEED, seed=777)
+            tuning.append({param: v, "successes": r["successes"], "time_median": r["time_median"]})
+            if log is not None:
+                log(f"{law} {param}={v:g}: validation {r['successes']}/{r['n']} held within "
+                    f"{cfg.eval.success_within:g}, median time {r['time_median']}")
+        best = max(tuning, key=lambda t: (t["successes"], -(t["time_median"] if t["time_median"] is not None
+                                                             else float("inf"))))
+        chosen = best[param]
+    else:
+        chosen = values[0]
+    r = evaluate_policy(cfg, build(chosen), n=n, t_end=t_end)
+    times = r["time_to_target"]
+    within = cfg.eval.success_within
+    return {"target": cfg.env.target, "n": n, "law": law, param: chosen, "tuning": tuning,
+            "time_to_target": times, "within": sum(t is not None and t <= within for t in times),
+            "reached": sum(t is not None for t in times), "successes": r["successes"],
+            "final_distance": r["final_distance"], "final_distance_mean": r["final_distance_mean"],
+            "actuation_energy": r["actuation_energy"], "wall_s": time.perf_counter() - t0}
 
 
 def uncontrolled(t_end: float = 3000.0, seed: int = 0, every: float = 0.5) -> dict:
@@ -139,7 +215,7 @@ def robustness(policy_file, n: int = 10, t_end: float = 100.0, rms: float = 1.0,
     return closed_loop(policy_file, n=n, t_on=0.0, t_end=t_end, initial=initial, seed=seed)
 
 
-def compare(policy_file, controllers=CONTROLLERS, n: int = 15, t_on: float = 20.0, t_end: float = 100.0) -> dict:
+def compare(policy_file, controllers=COMPARED, n: int = 15, t_on: float = 20.0, t_end: float = 100.0) -> dict:
     """Every controller on the same initial conditions; ``{controller: closed_loop result}``."""
     return {c: closed_loop(policy_file, c, n=n, t_on=t_on, t_end=t_end) for c in controllers}
 
@@ -176,5 +252,5 @@ def noise_delay_study(policy_file, controllers=("ddpg", "lqr", "lqg"), noise=(0.
     return out
 
 
-__all__ = ["CONTROLLERS", "ZeroPolicy", "closed_loop", "compare", "fourier_moduli", "make_controller",
+__all__ = ["COMPARED", "CONTROLLERS", "FEEDBACK_LAWS", "feedback_reference", "ZeroPolicy", "closed_loop", "compare", "fourier_moduli", "make_controller",
            "noise_delay_study", "robustness", "transition", "uncontrolled"]

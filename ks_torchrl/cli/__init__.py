@@ -8,13 +8,13 @@ import sys
 
 from .evaluate import Evaluate, Figures, Readout
 from .options import OptionError, add_command, parse
-from .references import Mpc, Optimal, Reference
+from .references import Feedback, Mpc, Optimal, Reference
 from .runs import Convert, Recipe, Report, Sweep, Train
 from .system import Bench, Lyapunov, Solutions
 
 #: The commands, in the order of ``ks-torchrl --help``.
-COMMANDS = (Solutions, Lyapunov, Bench, Train, Convert, Recipe, Evaluate, Optimal, Mpc, Reference, Sweep, Report,
-            Readout, Figures)
+COMMANDS = (Solutions, Lyapunov, Bench, Train, Convert, Recipe, Evaluate, Optimal, Mpc, Feedback, Reference, Sweep,
+            Report, Readout, Figures)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,4 +1,5 @@
-"""Full-knowledge references through the differentiable solver: ``optimal``, ``mpc``, ``reference``."""
+"""References: through the differentiable solver (``optimal``, ``mpc``), feedback laws (``feedback``),
+and their per-start best (``reference``)."""
 from dataclasses import MISSING, dataclass
 
 from .evaluate import read_json
@@ -167,6 +168,53 @@ class Mpc(_OnARecipe):
                 f"{cfg.eval.success_within:g} from {r['within']}/{r['n']} starts, {r['successes']}/{r['n']} held "
                 f"to t = {r['t_end']:g}; {r['seconds_per_control_step']:.2f} s per control step for the batch, "
                 f"{r['wall_s']:.0f} s in all")
+        return call.done(r, text)
+
+
+@dataclass
+class Feedback(_OnARecipe):
+    """a feedback law (proportional, LQR, LQG or none) from the evaluation starts, as a reference
+
+    The model-free local reference (proportional: each actuator against its own sensor) and the
+    linear ones at the recipe's size; with several values, the law's parameter is tuned on the
+    validation bank and scored on the evaluation starts. Its JSON is one of ``reference``'s inputs.
+    """
+
+    name = "feedback"
+    law: str = option("proportional", "the law", choices=("proportional", "lqr", "lqg", "none"))
+    n: int = option(128, "starts")
+    values: str = option("1", "proportional: its gains; lqr, lqg: their action weights; comma-separated "
+                         "(several: tuned on the validation bank)", metavar="v1,v2,...")
+    tune_n: int | None = option(None, "validation starts of the tuning (default: the recipe's eval.validation_n)",
+                                metavar="int")
+    t_end: float | None = option(None, "time units from each start (default: the recipe's eval.t_end)",
+                                 metavar="float")
+
+    def run(self, call: Call) -> int:
+        from ..analysis.experiments import feedback_reference
+        from ..pipeline.checkpoint import git_commit
+        from ..pipeline.config import RecipeError
+
+        try:
+            try:
+                values = [float(v) for v in self.values.split(",")]
+            except ValueError:
+                raise OptionError(f"values={self.values!r}: comma-separated numbers expected") from None
+            if self.n <= 0:
+                raise OptionError(f"n must be positive, got n={self.n}")
+            cfg = self.config(call.rest)
+            _threads(cfg)
+            commit = git_commit()
+            r = feedback_reference(cfg, self.law, n=self.n, values=values, tune_n=self.tune_n, t_end=self.t_end,
+                                   log=log)
+        except (RecipeError, ValueError) as err:
+            return call.fail(err)
+        r["command"], r["commit"] = call.line(), commit
+        param = {"proportional": "gain", "lqr": "action_weight", "lqg": "action_weight"}.get(self.law)
+        chosen = f" ({param} {r[param]:g}{', tuned' if r['tuning'] else ''})" if param else ""
+        text = (f"target {r['target']}: {self.law}{chosen}: {r['successes']}/{r['n']} held within "
+                f"{cfg.eval.success_within:g}, reached from {r['reached']}/{r['n']}; mean final distance "
+                f"{r['final_distance_mean']:.3g}, actuation energy {r['actuation_energy']:.3g}")
         return call.done(r, text)
 
 
