@@ -158,7 +158,8 @@ def feedback_reference(cfg: DictConfig, law: str, n: int = 128, values=(1.0,), t
     r = evaluate_policy(cfg, build(chosen), n=n, t_end=t_end)
     times = r["time_to_target"]
     within = cfg.eval.success_within
-    return {"target": cfg.env.target, "n": n, "law": law, param: chosen, "tuning": tuning,
+    return {"target": cfg.env.target, "n": n, "law": law, **({param: chosen} if FEEDBACK_LAWS[law] else {}),
+            "tuning": tuning,
             "time_to_target": times, "within": sum(t is not None and t <= within for t in times),
             "reached": sum(t is not None for t in times), "successes": r["successes"],
             "final_distance": r["final_distance"], "final_distance_mean": r["final_distance_mean"],
