@@ -64,7 +64,9 @@ def test_best_reference_takes_the_earliest_time_per_start():
 def test_mpc_and_reference_commands(tmp_path, capsys):
     from ks_torchrl.cli import main
 
-    assert main(["mpc", "target=E2", "n=2", "horizon=1", "iters=1", "first_iters=2", "t_end=1", "--json"]) == 0
+    # eager: the compilation is tested in solver/
+    assert main(["mpc", "target=E2", "n=2", "horizon=1", "iters=1", "first_iters=2", "t_end=1",
+                 "env.compile_gradient=false", "--json"]) == 0
     mpc = json.loads(capsys.readouterr().out)
     assert mpc["n"] == 2 and len(mpc["first_hit_times"]) == 2 and mpc["seconds_per_control_step"] > 0
     (tmp_path / "mpc.json").write_text(json.dumps(mpc))
