@@ -18,6 +18,15 @@ def test_shipped_policy_holds_its_target(target):
     assert torch.isfinite(res["value"]).all()
 
 
+@pytest.mark.parametrize("plant", [None, "L500"])
+def test_the_shipped_L200_policy_holds_v0_at_200_and_unchanged_at_500(plant):
+    cfg, actor, _ = load_policy("L200", plant=plant)
+    assert (cfg.env.L, cfg.env.n_actuators) == ((200.0, 80) if plant is None else (500.0, 200))
+    start = PerturbedState(torch.zeros(cfg.env.N, dtype=torch.float64), amplitude=1.0, max_mode=40)
+    res = run_policy(cfg, actor, 2, 5.0, initial=start)
+    assert float(res["distance"][:, 0].min()) > 0.5 and float(res["distance"][:, -1].max()) < 0.1
+
+
 def test_uncontrolled_plant_leaves_the_target():
     """Control matters: with zero actuation the same starts drift away from E2."""
     cfg, actor, _ = load_policy("E2")
