@@ -12,3 +12,5 @@ env:
   n_sensors: 80
   sensor_sigma: 1.0
   actuator_sigma: 1.0
+collector:
+  total_frames: 32000             # 4,525 updates: every start held (seed 0, 705 s beside a second run; docs/results.md)
