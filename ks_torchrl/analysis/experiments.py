@@ -139,8 +139,8 @@ def feedback_reference(cfg: DictConfig, law: str, n: int = 128, values=(1.0,), t
         raise ValueError(f"law={law} takes no parameter, got {values}" if values else "no value to tune")
     cfg = OmegaConf.create(OmegaConf.to_container(cfg))
     cfg.network.actor = "dense"   # the plant's own interface: every sensor in, every actuator out
-    param = FEEDBACK_LAWS[law] or "gain"
-    build = lambda v: make_controller(law, cfg, **{param: v})  # noqa: E731
+    param = FEEDBACK_LAWS[law]
+    build = lambda v: make_controller(law, cfg, **({param: v} if param else {}))  # noqa: E731
     t0, tuning = time.perf_counter(), []
     if len(values) > 1:
         for v in values:
@@ -158,8 +158,7 @@ def feedback_reference(cfg: DictConfig, law: str, n: int = 128, values=(1.0,), t
     r = evaluate_policy(cfg, build(chosen), n=n, t_end=t_end)
     times = r["time_to_target"]
     within = cfg.eval.success_within
-    return {"target": cfg.env.target, "n": n, "law": law, **({param: chosen} if FEEDBACK_LAWS[law] else {}),
-            "tuning": tuning,
+    return {"target": cfg.env.target, "n": n, "law": law, **({param: chosen} if param else {}), "tuning": tuning,
             "time_to_target": times, "within": sum(t is not None and t <= within for t in times),
             "reached": sum(t is not None for t in times), "successes": r["successes"],
             "final_distance": r["final_distance"], "final_distance_mean": r["final_distance_mean"],
@@ -253,5 +252,5 @@ def noise_delay_study(policy_file, controllers=("ddpg", "lqr", "lqg"), noise=(0.
     return out
 
 
-__all__ = ["COMPARED", "CONTROLLERS", "FEEDBACK_LAWS", "feedback_reference", "ZeroPolicy", "closed_loop", "compare", "fourier_moduli", "make_controller",
-           "noise_delay_study", "robustness", "transition", "uncontrolled"]
+__all__ = ["COMPARED", "CONTROLLERS", "FEEDBACK_LAWS", "ZeroPolicy", "closed_loop", "compare", "feedback_reference",
+           "fourier_moduli", "make_controller", "noise_delay_study", "robustness", "transition", "uncontrolled"]

@@ -191,7 +191,7 @@ class Feedback(_OnARecipe):
                                  metavar="float")
 
     def run(self, call: Call) -> int:
-        from ..analysis.experiments import feedback_reference
+        from ..analysis.experiments import FEEDBACK_LAWS, feedback_reference
         from ..pipeline.checkpoint import git_commit
         from ..pipeline.config import RecipeError
 
@@ -210,7 +210,7 @@ class Feedback(_OnARecipe):
         except (RecipeError, ValueError) as err:
             return call.fail(err)
         r["command"], r["commit"] = call.line(), commit
-        param = {"proportional": "gain", "lqr": "action_weight", "lqg": "action_weight"}.get(self.law)
+        param = FEEDBACK_LAWS[self.law]
         chosen = f" ({param} {r[param]:g}{', tuned' if r['tuning'] else ''})" if param else ""
         text = (f"target {r['target']}: {self.law}{chosen}: {r['successes']}/{r['n']} held within "
                 f"{cfg.eval.success_within:g}, reached from {r['reached']}/{r['n']}; mean final distance "
