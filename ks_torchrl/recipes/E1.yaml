@@ -28,4 +28,4 @@ distill:
   max_pairs: 614400
   state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1
 apg:
-  iterations: 250                 # the student's fine-tuning (500 before; half the time, a higher p90: docs/results.md)
+  iterations: 500                 # the student's fine-tuning (250 before: 1.22 / 1.58 -> see docs/results.md)

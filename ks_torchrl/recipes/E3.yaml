@@ -25,4 +25,4 @@ distill:
   max_pairs: 614400
   state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1
 apg:
-  iterations: 500                 # the student's fine-tuning (1000 before; half the time, a higher p90: docs/results.md)
+  iterations: 400                 # the student's fine-tuning (500 before: a minute more from nothing; docs/results.md)
