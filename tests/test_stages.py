@@ -79,7 +79,7 @@ def test_the_teacher_takes_the_runs_seed_plant_and_evaluation_and_its_own_overri
     cfg = load_config("E1", ["seed=7", "env.horizon=100", "eval.n=64", "teacher.overrides=[apg.iterations=5]"])
     t = teacher_config(cfg)
     assert (t.seed, t.env, t.eval.n, t.apg.iterations, list(t.stages)) == (7, cfg.env, 64, 5, ["ddpg", "apg"])
-    assert cfg.apg.iterations == 250   # the student's own apg stage keeps the recipe's
+    assert cfg.apg.iterations == 500   # the student's own apg stage keeps the recipe's
     smoke = teacher_config(load_config("smoke_distill"))   # teacher.recipe empty: the base read on the state
     assert (smoke.name, smoke.network.actor_key, list(smoke.stages)) == ("smoke", "state", ["ddpg"])
 
