@@ -161,6 +161,26 @@ def _store_durations(config) -> None:
     DURATIONS.write_text("\n".join(lines + [f"{seconds:.1f} {nodeid}" for nodeid, seconds in slowest]) + "\n")
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    """A test that compiled a graph in this process (torch.compile's count of unique graphs grew)
+    without the ``compiles`` marker fails: an eager test that compiles by a recipe's default
+    (``compile``, ``env.compile_gradient``) costs the suite 10-40 s of Inductor for nothing."""
+    import sys
+
+    def graphs():
+        dynamo = sys.modules.get("torch._dynamo.utils")
+        return dynamo.counters["stats"]["unique_graphs"] if dynamo is not None else 0
+
+    before = graphs()
+    result = yield
+    compiled = graphs() - before
+    if compiled and item.get_closest_marker("compiles") is None:
+        pytest.fail(f"{item.nodeid} compiled {compiled} graph(s) with torch.compile: mark it "
+                    "@pytest.mark.compiles, or run it eager (compile=false, env.compile_gradient=false)")
+    return result
+
+
 _count = {"n": 0}
 
 

@@ -10,7 +10,8 @@ from ks_torchrl.agents.networks import MemoryActor
 from ks_torchrl.envs import FixedState, StateList, make_env
 from ks_torchrl.pipeline.config import RecipeError, load_config
 
-MEMORY = ["network.memory=gru", "network.memory_size=16", "env.frame_stack=1", "logger.backend=none"]
+MEMORY = ["network.memory=gru", "network.memory_size=16", "env.frame_stack=1", "logger.backend=none",
+          "env.compile_gradient=false"]   # eager: the compilation is tested in solver/
 
 
 def _cfg(*extra):

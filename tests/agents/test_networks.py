@@ -19,21 +19,21 @@ def test_centred_actor_is_zero_at_the_target_only():
 
 
 def test_target_stays_an_equilibrium_of_the_closed_loop():
-    cfg = load_config("E2_sensors", ["network.center_actor=true"])
+    cfg = load_config("E2_sensors", ["network.center_actor=true", "env.compile_gradient=false"])   # eager
     env = make_env(cfg, batch=2, train=False, include_state=True, divergence_threshold=1e6,
                    initial=FixedState(env_target := make_env(cfg, batch=1).base_env.target.clone()))
     actor, _ = make_actor_critic(cfg, env)
     d = env.rollout(40, actor)["next", "distance"]
     # float32 sensors and round-off only: the plant stays on E2 for 10 time units
     assert d.max() < 1e-4 and env_target.abs().max() > 1
-    plain, _ = make_actor_critic(load_config("E2_sensors", ["network.center_actor=false"]), env)
+    plain, _ = make_actor_critic(load_config("E2_sensors", ["network.center_actor=false", "env.compile_gradient=false"]), env)
     assert env.rollout(40, plain)["next", "distance"].max() > 1e-3
 
 
 def test_full_state_actor_reads_the_state_and_is_centred_on_the_target_state():
     """``network.actor_key=state``: the controller sees the 64 grid values (a full-information
     reference for the sensor-based actor), centred so that the target stays an equilibrium."""
-    cfg = load_config("E2_sensors", ["network.actor_key=state", "network.center_actor=true"])
+    cfg = load_config("E2_sensors", ["network.actor_key=state", "network.center_actor=true", "env.compile_gradient=false"])
     target = make_env(cfg, batch=1).base_env.target.clone()
     env = make_env(cfg, batch=2, train=False, divergence_threshold=1e6, initial=FixedState(target))
     assert "state" in env.observation_spec.keys()

@@ -9,7 +9,8 @@ from ks_torchrl.pipeline.config import load_config
 
 
 def _setup():
-    cfg = load_config("E2_sensors", ["loss.algorithm=td3", "env.num_envs=4"])   # critic_keys: observation, state
+    cfg = load_config("E2_sensors", ["loss.algorithm=td3", "env.num_envs=4",   # critic_keys: observation, state
+                                   "env.compile_gradient=false"])   # eager: the compilation is tested in solver/
     env = make_env(cfg, seed=0)
     actor, critic = make_actor_critic(cfg, env)
     loss, _ = make_loss(cfg, actor, critic, env)

@@ -85,6 +85,7 @@ def test_the_policy_loop_gradient_equals_autograd():
     torch.testing.assert_close(grads[1], grads[0], rtol=1e-8, atol=1e-12)
 
 
+@pytest.mark.compiles
 @pytest.mark.timeout(150)   # the first compilation on a fresh machine
 def test_compiled_adjoint_equals_eager_and_never_recompiles_on_the_grad_mode():
     from torch._dynamo.utils import counters
@@ -148,6 +149,7 @@ def test_the_gradient_path_switches_on_a_built_solver():
     assert solver._runner() is not eager and solver._runner().runner.compile
 
 
+@pytest.mark.compiles
 @pytest.mark.timeout(150)   # the first compilation on a fresh machine
 def test_compiled_rollout_in_chunks_equals_autograd():
     v0 = _state(batch=2)

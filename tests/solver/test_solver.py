@@ -184,6 +184,7 @@ def test_dense_backend_gradient_matches_fft():
     torch.testing.assert_close(grads[1], grads[0], rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.compiles
 def test_compiled_dense_advance_agrees_with_fft():
     v = chaotic_state((4,))
     g = 0.1 * torch.randn(4, 64, dtype=torch.float64)
@@ -204,6 +205,7 @@ def test_compile_without_dense_backend_is_refused():
         SpectralSolver(compile=True)
 
 
+@pytest.mark.compiles
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_compiled_dense_on_cuda_agrees_with_cpu():
     v = chaotic_state((16,))
