@@ -55,6 +55,22 @@ def test_burgers_figures_from_the_shipped_policy(tmp_path):
     assert {r["controller"] for r in result["summary"]["rows"]} == set(X.COMPARED)
 
 
+def test_the_local_policy_at_its_size_and_at_another_beside_the_uncontrolled_field(tmp_path):
+    """The shipped L200 policy (80 actuators) on the L500 plant (200): from the same start the
+    uncontrolled field stays chaotic and the policy, switched on at t = 1, brings it below the
+    success distance within 2 time units, at both sizes."""
+    from ks_torchrl.analysis.figures import fig_at_size
+
+    results = [X.at_size("L200", plant, t_on=1.0, t_end=2.0) for plant in (None, "L500")]
+    assert [(r["L"], r["n_actuators"], r["plant"]) for r in results] == [(200.0, 80, "L200"), (500.0, 200, "L500")]
+    for r in results:
+        assert r["none"]["state"].shape[-1] == r["ddpg"]["state"].shape[-1] == (256 if r["L"] == 200 else 640)
+        assert r["none"]["distance"][0, -1] > 0.5 > 0.1 > r["ddpg"]["distance"][0, -1]
+        assert abs(r["none"]["distance"][0, 0] - r["ddpg"]["distance"][0, 0]) < 1e-6   # the same start
+    path = fig_at_size(results, tmp_path, "L200")
+    assert path.endswith("at_size_L200.png") and (tmp_path / "at_size_L200.png").read_bytes().startswith(PNG)
+
+
 def test_time_to_target_study_shares_starts_and_checks_its_reference(tmp_path):
     study = X.time_to_target_study("E2", controllers=("ddpg", "lqr"), n=3, t_end=30.0)
     assert set(study) == {"ddpg", "lqr"} and all(len(s["time_to_target"]) == 3 for s in study.values())

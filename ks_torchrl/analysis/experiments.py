@@ -198,6 +198,29 @@ def closed_loop(policy_file, controller: str = "ddpg", n: int = 15, t_on: float 
     return res
 
 
+def at_size(policy_file, plant: str | None = None, n: int = 1, t_on: float = 20.0, t_end: float = 100.0,
+            seed: int = 12345) -> dict:
+    """A local policy on ``plant`` (another recipe's plant, its ``env`` section, as ``evaluate
+    plant=``; default: the policy's own), switched on at ``t_on`` for ``t_end`` time units, beside
+    the same starts uncontrolled.
+
+    Returns ``{"none": ..., "ddpg": ...}``, each :func:`run_policy`'s arrays with
+    :func:`summarise`'s statistics under ``"summary"``, and the plant's ``L``, ``n_actuators``,
+    ``target`` and ``plant``.
+    """
+    cfg, actor, _ = load_policy(policy_file, None, plant)
+    dense = OmegaConf.create(OmegaConf.to_container(cfg))
+    dense.network.actor = "dense"   # zero actuation by the plant's own interface (no agents' keys)
+    out = {}
+    for name, c in (("none", dense), ("ddpg", cfg)):
+        res = run_policy(c, make_controller(name, c, actor), n, t_on + t_end, seed=seed, control_from=t_on)
+        summary = summarise(res, cfg.eval, control_from=t_on)
+        out[name] = {k: v.numpy() if torch.is_tensor(v) else v for k, v in res.items()} | {"summary": summary}
+    out |= {"t_on": t_on, "L": float(cfg.env.L), "n_actuators": int(cfg.env.n_actuators), "target": cfg.env.target,
+            "plant": plant or Path(str(policy_file)).stem}
+    return out
+
+
 def transition(start: str, policy_file, t_on: float = 20.0, t_end: float = 80.0, noise: float = 1e-6) -> dict:
     """Paper Fig. 4 transitions: start on solution ``start``; the policy's target from ``t_on``."""
     state = torch.from_numpy(solutions.load()[start][0])

@@ -24,6 +24,8 @@ EXPERIMENTS = ("uncontrolled", "closed_loop", "transitions", "robustness", "base
                "summary")
 TRANSITIONS = (("E3", "E1"), ("E1", "E2"), ("E2", "E3"))
 MARKERS = {"E0": "o", "E1": "s", "E2": "D", "E3": "^", "TW1": "v", "TW2": "P"}
+#: ``figures target=<a shipped local policy>``: the other plants it runs on (None: its own)
+SIZE_PLANTS = {"L200": (None, "L500")}
 COLOURS = {"ddpg": "C0", "lqr": "C1", "lqg": "C2", "none": "0.4", "reference": "k"}
 
 
@@ -118,6 +120,28 @@ def _phase3d(ax, f, alpha=0.5, lw=0.6):
 
 def _x(res) -> np.ndarray:
     return np.asarray(res["x"])
+
+
+def fig_at_size(results, out: Path, name: str) -> str:
+    """One row per plant of :func:`~ks_torchrl.analysis.experiments.at_size`: the field
+    uncontrolled and under the policy from the same start, space-time, and both RMS distances."""
+    fig, axes = plt.subplots(len(results), 3, figsize=(17, 3.6 * len(results)), squeeze=False,
+                             gridspec_kw={"width_ratios": [1, 1, 0.7]}, layout="constrained")
+    for row, res in zip(axes, results):
+        vmax = float(max(np.abs(res[c]["state"][0]).max() for c in ("none", "ddpg")))
+        where = f"L = {res['L']:g}, {res['n_actuators']} actuators ({res['plant']})"
+        _spacetime(row[0], res["none"]["time"], _x(res["none"]), res["none"]["state"][0], title=f"uncontrolled, {where}",
+                   vmax=vmax)
+        im = _spacetime(row[1], res["ddpg"]["time"], _x(res["ddpg"]), res["ddpg"]["state"][0], res["t_on"],
+                        title=f"π_{name} towards {res['target']} from t = {res['t_on']:g}, {where}", vmax=vmax)
+        fig.colorbar(im, ax=row[1], label="v")
+        for c, label in (("none", "uncontrolled"), ("ddpg", f"π_{name}")):
+            row[2].plot(res[c]["time"], res[c]["distance"][0], label=label)
+        row[2].axhline(0.1, color="r", ls=":", lw=1, label="success threshold 0.1")
+        row[2].axvline(res["t_on"], color="k", ls="--", lw=1)
+        row[2].set(yscale="log", xlabel="t", ylabel=f"RMS distance to {res['target']}")
+        row[2].legend(fontsize=8)
+    return _save(fig, out / f"at_size_{name}.png")
 
 
 def fig_transitions(results, out: Path) -> str:
@@ -226,9 +250,11 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
         raise ValueError(f"unknown experiments {sorted(unknown)}; valid: {', '.join(EXPERIMENTS)}")
     if target == "burgers":
         return _burgers_figures(Path(out), n, t_end, (policies or {}).get("burgers", "burgers"), log)
+    if target in SIZE_PLANTS:
+        return _size_figures(Path(out), target, t_end, log)
     targets = ("E1", "E2", "E3") if target == "all" else (target,)
     if any(t not in ("E1", "E2", "E3") for t in targets):
-        raise ValueError(f"unknown target {target!r}; valid: E1, E2, E3, all, burgers")
+        raise ValueError(f"unknown target {target!r}; valid: E1, E2, E3, all, burgers, {', '.join(SIZE_PLANTS)}")
     policies = {t: t for t in ("E1", "E2", "E3")} | dict(policies or {})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -285,6 +311,23 @@ def make_figures(target: str = "E2", out="runs/figures", experiments=EXPERIMENTS
             w.writerows(summary["rows"])
         written["summary.csv"] = str(out / "summary.csv")
     return {"written": written, "summary": summary}
+
+
+def _size_figures(out: Path, policy: str, t_end, log) -> dict:
+    """The shipped local policy ``policy`` on its own plant and on those of :data:`SIZE_PLANTS`
+    (trained at one size, run at the others), from one evaluation start each."""
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for plant in SIZE_PLANTS[policy]:
+        log(f"{policy} on the plant of {plant or policy}: uncontrolled and controlled, {t_end:g} time units")
+        results.append(X.at_size(policy, plant, n=1, t_end=t_end))
+    rows = [{"plant": r["plant"], "L": r["L"], "n_actuators": r["n_actuators"], "controller": c,
+             "final_distance": float(r[c]["summary"]["final_distance"][0]),
+             "time_to_target": r[c]["summary"]["time_to_target"][0]} for r in results for c in ("none", "ddpg")]
+    written = {f"at_size_{policy}": fig_at_size(results, out, policy)}
+    (out / f"at_size_{policy}.json").write_text(json.dumps(rows, indent=1))
+    written[f"at_size_{policy}.json"] = str(out / f"at_size_{policy}.json")
+    return {"written": written, "summary": {"rows": []}, "at_size": rows}
 
 
 def _burgers_figures(out: Path, n, t_end, policy, log) -> dict:

@@ -99,7 +99,8 @@ class Figures(Command):
     """the paper's figures and the LQR/LQG comparison, as PNGs with summary.json and summary.csv"""
 
     name = "figures"
-    target: str = option("E2", "the target of the per-target experiments: E1, E2, E3, all or burgers")
+    target: str = option("E2", "the target of the per-target experiments: E1, E2, E3, all, burgers, or L200 (the local "
+                         "policy on its plant and on L500's, beside the uncontrolled field)")
     out: str = option("runs/figures", "the folder of the figures")
     experiments: str | None = option(None, "the experiments to run, comma-separated (default: all of "
                                      "ks_torchrl.analysis.figures.EXPERIMENTS)", metavar="a,b")
