@@ -74,6 +74,8 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         action_bound=env_cfg.action_bound, include_state=include_state,
         divergence_threshold=env_cfg.divergence_threshold if divergence_threshold is None else divergence_threshold,
         divergence_penalty=env_cfg.divergence_penalty, **solver_options, **size_options(cfg))
+    if env_cfg.solver_gradient != "adjoint":   # the solver's own switch (SpectralSolver.gradient)
+        base.plant.solver.gradient = env_cfg.solver_gradient
     transforms = [InitTracker(), StepCounter(), RewardSum()]
     if include_state and env_cfg.dtype == "float64":
         transforms.append(DoubleToFloat(in_keys=["state"]))  # networks are float32

@@ -66,6 +66,9 @@ class EnvConfig(SizeConfig):
     solver_backend: str = "fft"         # fft | dense (dense matrices: faster at small batches, N = 64)
     compile_solver: bool = False        # torch.compile blocks of solver steps (CUDA graphs on CUDA)
     compile_gradient: bool = True       # torch.compile the adjoint sweeps of the model-based stages (APG, optimiser, MPC)
+    # the gradient through the solver: adjoint (the dense plan's hand-written reverse sweep, O(N^2) a step) |
+    # autograd (torch.autograd through the FFT backend's steps: faster from N = 256, docs/performance.md)
+    solver_gradient: str = "adjoint"
     dtype: str = "float64"
     device: str = "cpu"
     sensor_noise: float = 0.0
@@ -85,6 +88,7 @@ class EnvConfig(SizeConfig):
         choice("env.dtype", env.dtype, ("float32", "float64"))
         choice("env.scheme", env.scheme, ("sirk3", "ars443", "etdrk4"))
         choice("env.solver_backend", env.solver_backend, ("fft", "dense"))
+        choice("env.solver_gradient", env.solver_gradient, ("adjoint", "autograd"))
         if not (env.device == "cpu" or env.device.startswith("cuda")):
             raise RecipeError(f"env.device={env.device!r} is not valid; valid values: cpu, cuda, cuda:<index>")
         if env.device.startswith("cuda") and not torch.cuda.is_available():

@@ -123,3 +123,25 @@ def test_the_long_recipes_resolve_and_refuse_a_coarse_grid():
     assert (load_config("L500").env.n_actuators, load_config("L88_E2").env.target) == (200, "E2")
     with pytest.raises(RecipeError, match="env.N=8 is too small for env.L=200"):
         load_config("L200", ["env.N=8"])
+
+
+def test_the_solver_gradient_key_picks_autograd_through_the_fft_steps_with_the_adjoints_gradient():
+    """``env.solver_gradient=autograd``: the plant's solver differentiates its FFT steps by autograd
+    (the cheaper path on long grids) and gives the dense adjoint's gradient to round-off; a bad
+    value is refused in one line."""
+    from ks_torchrl.plant import closed_loop
+
+    grads = {}
+    for mode in ("adjoint", "autograd"):
+        cfg = load_config("L88_E2", ["stages=[ddpg]", f"env.solver_gradient={mode}", "env.compile_gradient=false"])
+        env = make_env(cfg, batch=2, train=False, seed=3)
+        env.reset()   # two attractor states of the evaluation bank
+        plant = env.base_env.plant
+        assert plant.solver.gradient == mode
+        theta = torch.zeros(2, 3, plant.n_actuators, dtype=plant.dtype, requires_grad=True)
+        closed_loop(plant, env.base_env.state, 3, actions=0.5 * torch.tanh(theta + 0.1), grad=True).distances[:, 1:].sum().backward()
+        grads[mode] = theta.grad
+    assert grads["adjoint"].abs().max() > 1e-4
+    torch.testing.assert_close(grads["autograd"], grads["adjoint"], rtol=1e-9, atol=1e-12)
+    with pytest.raises(RecipeError, match="env.solver_gradient='tape'"):
+        load_config("L88_E2", ["env.solver_gradient=tape"])
