@@ -66,9 +66,7 @@ class EnvConfig(SizeConfig):
     solver_backend: str = "fft"         # fft | dense (dense matrices: faster at small batches, N = 64)
     compile_solver: bool = False        # torch.compile blocks of solver steps (CUDA graphs on CUDA)
     compile_gradient: bool = True       # torch.compile the adjoint sweeps of the model-based stages (APG, optimiser, MPC)
-    # the gradient through the solver: adjoint (the dense plan's hand-written reverse sweep, O(N^2) a step) |
-    # autograd (torch.autograd through the FFT backend's steps: faster from N = 256, docs/performance.md)
-    solver_gradient: str = "adjoint"
+    solver_gradient: str = "adjoint"    # adjoint (the dense plan's reverse sweep, N^2 a step) | autograd (FFT steps; N >= 256)
     dtype: str = "float64"
     device: str = "cpu"
     sensor_noise: float = 0.0
