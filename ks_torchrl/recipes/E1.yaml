@@ -2,7 +2,7 @@
 # simulated state, the apg stage differentiates the solver). The teacher stage trains the
 # full-state DDPG + APG actor first, with the run's seed and plant (recipe E1_state over 192,000 DDPG
 # frames, in <run>/teacher/; distill.teacher=<a policy file> skips it: the shipped seeds/E1_state_<seed>
-# are E1_state's full 320,000 frames, the teachers of the recipe before);
+# are this teacher stage's, trained from nothing);
 # DAgger rounds on the student's own closed loops label every visited state with the teacher's action; then the apg stage fine-tunes the student through the closed loop. The student reads the
 # 8-frame window; network.memory=gru makes it recurrent (a GRU memory beside the window, fitted along
 # whole trajectories: more validation successes, twice the training time). The model-free result
@@ -28,4 +28,4 @@ distill:
   max_pairs: 614400
   state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1
 apg:
-  iterations: 500                 # the student's fine-tuning (250 before: 1.22 / 1.58 -> see docs/results.md)
+  iterations: 500                 # the student's fine-tuning (250 before: ratio 1.22 / 1.57 over five seeds, now 1.18 / 1.48)

@@ -2,7 +2,7 @@
 # simulated state, the apg stage differentiates the solver). The teacher stage trains the
 # full-state DDPG + APG actor first, with the run's seed and plant (recipe E3_state, in <run>/teacher/;
 # shipped for seeds 0-4 as seeds/E3_state_<seed>: distill.teacher=seeds/E3_state_<seed> skips it);
-# DAgger rounds on the student's own closed loops label every visited state with the teacher's action; then the apg stage (E3's: 25 time units, 500 iterations) fine-tunes the student through
+# DAgger rounds on the student's own closed loops label every visited state with the teacher's action; then the apg stage (E3's: 25 time units, 400 iterations) fine-tunes the student through
 # the closed loop. The model-free result beside it is E3_sensors' ddpg stage.
 # Figures: (docs/results.md, "Distillation of a full-state actor").
 base: E3_sensors
@@ -25,4 +25,4 @@ distill:
   max_pairs: 614400
   state_head: 1.0                 # the auxiliary head that predicts the visited state (StateHead), weight 1
 apg:
-  iterations: 400                 # the student's fine-tuning (500 before: a minute more from nothing; docs/results.md)
+  iterations: 400                 # the student's fine-tuning (500 before: 67 s more; ratio 1.03 / 1.45 against 1.04 / 1.47)
