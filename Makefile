@@ -14,10 +14,11 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade "pip>=24"
 	$(BIN)/pip install --quiet --no-compile -c constraints.txt -e ".[dev]"
-	@# the stack's bytecode (15,000 files), on every core where pip would compile it in one process;
-	@# the few files that are not Python for this interpreter (torch's py312 test helpers) are passed over
-	$(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" \
-		> /dev/null || true
+	@# the stack's bytecode (11,600 of its 15,700 files), on every core where pip would compile it in one
+	@# process; passed over: the libraries' own tests and what no command imports (Ray's RLlib, Serve and
+	@# LLM parts, TorchRL's example scripts), and the few files that are not Python for this interpreter
+	$(BIN)/python -m compileall -q -j 0 -x '/(tests?|rllib|sota-implementations)/|/ray/(serve|llm)/' \
+		"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" > /dev/null || true
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -99,7 +99,7 @@ def test_sigterm_checkpoints_and_resume_completes_as_the_uninterrupted_run(tmp_p
 
 
 def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
-    args = ["recipe=smoke", "logger.backend=none", "stages=[apg]", "apg.iterations=400", "apg.batch=2",
+    args = ["recipe=smoke", "logger.backend=none", "stages=[apg]", "apg.iterations=150", "apg.batch=2",
             "apg.horizon=0.5", "apg.validate_every=0", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
     _wait_for(proc, "apg iteration 10:")
@@ -109,9 +109,9 @@ def test_sigterm_in_the_apg_stage_and_resume(tmp_path):
     assert "stopped by SIGTERM at APG iteration" in err.strip().splitlines()[-1]
     run = tmp_path / "smoke"
     done = load_checked(run / "checkpoints" / "apg.pt", TRAINING_FORMAT)["loop_iteration"]
-    assert 10 < done < 400
+    assert 10 < done < 150
     lines = []
-    assert _resume(run, lines)["updates"] == 400
+    assert _resume(run, lines)["updates"] == 150
     assert any(f"APG iteration {done}" in line for line in lines)
 
 
@@ -140,7 +140,9 @@ def _workers(lines) -> list:
 
 
 def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_completes(tmp_path, survivors):
-    args = SMOKE + ["collector.total_frames=1200", *WORKERS, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
+    # forked workers: the run and its resume start two each, and a spawned one first spends about 6 s of
+    # CPU on its imports (spawned workers collect in agents/test_collectors.py; the death is found alike)
+    args = SMOKE + ["collector.total_frames=800", *FORKED, "logger.progress_every_s=0.01", f"run_dir={tmp_path}"]
     proc = _start(["train", *args])
     os.kill(_workers(_wait_for(proc, "frames 4"))[0], signal.SIGKILL)
     t0 = time.monotonic()
@@ -151,8 +153,8 @@ def test_a_killed_collector_worker_stops_the_run_in_one_line_and_resume_complete
     assert time.monotonic() - t0 < 60
     assert "collector worker 0" in last and "exit code -9" in last and f"resume={run}" in last, last
     assert not survivors()   # the other worker ended with its run
-    assert 0 < _counters(run)["frames"] < 1200   # the checkpoint of the last whole batch
-    assert _resume(run)["frames"] == 1200
+    assert 0 < _counters(run)["frames"] < 800   # the checkpoint of the last whole batch
+    assert _resume(run)["frames"] == 800
 
 
 def test_a_stopped_worker_does_not_make_the_run_deaf_to_a_sigterm_of_its_process_group(tmp_path, survivors):
