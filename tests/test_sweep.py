@@ -89,33 +89,43 @@ def test_arguments_are_checked_before_anything_runs(tmp_path, capsys):
 @pytest.mark.timeout(420)
 def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_and_resume_completes_it(
         tmp_path, survivors):
-    """The grid: 2 configurations (1200 and 4000 frames) x 2 seeds, two trials at once. One training
-    is SIGKILLed after its first checkpoint (Tune retries it; it resumes), then the sweep gets
-    SIGTERM while a long trial is in its loop, then ``resume=`` completes the unfinished trials
-    only, and ``report`` gives the same tables."""
-    name = lambda frames, seed: "_".join(["smoke", f"collector.total_frames={frames}", *QUICK, f"seed{seed}"])  # noqa: E731
-    proc = _sweep(["recipe=smoke", "seeds=0,1", "collector.total_frames=1200,4000", *QUICK, f"run_dir={tmp_path}",
+    """The grid: 2 configurations (1200 and 2400 frames), two trials at once. The short one's
+    training is SIGKILLed after its first checkpoint (Tune retries it; it resumes) while the long
+    one is held in its loop (SIGSTOP, so that it is still running whatever the machine's load);
+    once the retry has ended, the long one goes on and the sweep gets SIGTERM; then ``resume=``
+    completes the unfinished trial only, and ``report`` gives the same tables. Each trial ends
+    with the counters of an uninterrupted run of its configuration."""
+    from ks_torchrl.pipeline.train import train
+
+    name = lambda frames: "_".join(["smoke", f"collector.total_frames={frames}", *QUICK, "seed0"])  # noqa: E731
+    proc = _sweep(["recipe=smoke", "seeds=0", "collector.total_frames=1200,2400", *QUICK, f"run_dir={tmp_path}",
                    "name=s"])
     sweep, trials = tmp_path / "s", tmp_path / "s" / "trials"
-    victim = name(1200, 1)
+    victim, long = name(1200), name(2400)
     pid = _wait(lambda: _in_loop(trials, victim), 200, "the trial's first checkpoint", proc)
     # the trainings at the sweep's priority, not Ray's default nice 15 for its workers
     assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0)
     os.kill(pid, signal.SIGKILL)
-    running = _wait(lambda: (trials / victim / "eval.json").is_file() and any(
-        _in_loop(trials, name(4000, s)) for s in (0, 1)), 200, "the killed trial's end with a long one running", proc)
-    assert running
-    finished = {t: (trials / t / "eval.json").stat().st_mtime_ns for t in (name(1200, 0), victim)}
+    held = _wait(lambda: _in_loop(trials, long), 200, "the long trial's first checkpoint", proc)
+    os.kill(held, signal.SIGSTOP)
+    try:
+        # the counters of uninterrupted runs, while the sweep retries the killed trial
+        whole = {frames: train("smoke", [f"collector.total_frames={frames}", *QUICK, "seed=0",
+                                         f"run_dir={tmp_path / 'whole' / str(frames)}"], log=lambda *a: None)
+                 for frames in (1200, 2400)}
+        _wait(lambda: (trials / victim / "eval.json").is_file(), 200, "the killed trial's end", proc)
+        assert _in_loop(trials, long) == held
+    finally:
+        os.kill(held, signal.SIGCONT)
+    finished = (trials / victim / "eval.json").stat().st_mtime_ns
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=180)
     assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
     last = err.strip().splitlines()[-1]
     assert f"resume with: ks-torchrl sweep resume={sweep}" in last, last
     assert any("failed (attempt 1)" in line for line in err.splitlines())
-    stopped = [name(4000, s) for s in (0, 1) if (trials / f"{name(4000, s)}.log").is_file()
-               and "stopped by SIGTERM" in (trials / f"{name(4000, s)}.log").read_text()]
-    assert stopped and f"{len(stopped)} running trial(s) checkpointed" in last   # its own checkpoint, not a kill
-    assert not all((trials / name(4000, s) / "eval.json").exists() for s in (0, 1))
+    assert "stopped by SIGTERM" in (trials / f"{long}.log").read_text()   # its own checkpoint, not a kill
+    assert "1 running trial(s) checkpointed" in last and not (trials / long / "eval.json").exists()
     deadline = time.monotonic() + 20   # Ray's workers end once its raylet has gone, not with the sweep at once
     while survivors() and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -125,27 +135,25 @@ def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_a
                            timeout=240, start_new_session=True)
     assert again.returncode == 0, again.stderr[-3000:]
     result = json.loads(again.stdout)
-    assert len(result["trials"]) == 4 and len(result["configurations"]) == 2 and not result["failed"]
-    for t, mtime in finished.items():   # the finished trials did not run again
-        assert (trials / t / "eval.json").stat().st_mtime_ns == mtime
+    assert len(result["trials"]) == 2 and len(result["configurations"]) == 2 and not result["failed"]
+    assert (trials / victim / "eval.json").stat().st_mtime_ns == finished   # the finished trial did not run again
     log = (trials / f"{victim}.log").read_text()
     assert log.count("# ") == 2 and "resume=" in log.split("# ")[-1] and "resuming" in log, log[-2000:]
-    assert (trials / f"{name(1200, 0)}.log").read_text().count("# ") == 1
-    evals = {(f, s): json.loads((trials / name(f, s) / "eval.json").read_text()) for f in (1200, 4000) for s in (0, 1)}
-    for frames in (1200, 4000):   # every trial ends with the counters of an uninterrupted run
-        assert {(e["frames"], e["updates"]) for k, e in evals.items() if k[0] == frames} == \
-            {(frames, evals[(frames, 0)]["updates"])}
+    log = (trials / f"{long}.log").read_text()
+    assert log.count("# ") == 2 and "resume=" in log.split("# ")[-1], log[-2000:]
+    for frames, trial in ((1200, victim), (2400, long)):   # as uninterrupted runs
+        e = json.loads((trials / trial / "eval.json").read_text())
+        assert (e["frames"], e["updates"]) == (frames, whole[frames]["updates"])
     assert sum(line.startswith("trial ") and "within 20" in line for line in again.stderr.splitlines()) >= 1
 
     rows = list(csv.DictReader((sweep / "results.csv").open()))
-    assert [r["row"] for r in rows].count("trial") == 4 and [r["row"] for r in rows].count("configuration") == 2
+    assert [r["row"] for r in rows].count("trial") == 2 and [r["row"] for r in rows].count("configuration") == 2
     fields = {"recipe", "overrides", "seed", "within", "within_lo", "within_hi", "held", "time_median",
               "ratio_median", "ratio_p90", "train_wall_s", "commit"}
     assert fields <= set(rows[0])
-    for config in result["configurations"]:
-        seeds = [t for t in result["trials"] if t["configuration"] == config["configuration"]]
-        assert config["within_mean"] == pytest.approx(sum(t["within"] for t in seeds) / 2)
-        assert config["within_min"] == min(t["within"] for t in seeds) and config["seeds"] == "0 1"
+    for config in result["configurations"]:   # one seed: its trial's figures (seeds: the test below)
+        trial, = [t for t in result["trials"] if t["configuration"] == config["configuration"]]
+        assert config["within_mean"] == config["within_min"] == trial["within"] and config["seeds"] == "0"
     assert (sweep / "within20.png").stat().st_size > 1000 and "| configuration |" in (sweep / "results.md").read_text()
     report_run = forkserver.run(CLI + ["report", str(sweep), "--json"], capture_output=True, text=True, timeout=120)
     assert report_run.returncode == 0, report_run.stderr[-2000:]
