@@ -1,20 +1,22 @@
 """ks_torchrl: deep reinforcement learning control of chaotic PDEs on TorchRL.
 
 The first system is the Kuramoto-Sivashinsky equation of Bucci et al. (2019), "Control of
-chaotic systems by deep reinforcement learning". The solver and the plant are imported eagerly;
-the TorchRL parts (envs, transforms, agents, pipeline) on first use, so ``import ks_torchrl``
-stays light. The layers: ``docs/architecture.md``.
+chaotic systems by deep reinforcement learning". Every name below is imported on first use, so
+``import ks_torchrl`` (and a module of it that needs none of them, such as the sweep's trial, run
+in each Ray worker) imports neither torch nor TorchRL. The layers: ``docs/architecture.md``.
 """
 from importlib import import_module
 
-from .plant import Plant, Trajectory, closed_loop
-from .solver import (ARS443, ETDRK4, KAR_SIRK3, Burgers, GaussianActuators, KuramotoSivashinsky,
-                     PointSensors, SemilinearPDE, SpectralGrid, SpectralSolver, ks_solver)
-
 __version__ = "0.1.0"
+
+_SOLVER = ("ARS443", "Burgers", "ETDRK4", "GaussianActuators", "KAR_SIRK3", "KuramotoSivashinsky",
+           "PointSensors", "SemilinearPDE", "SpectralGrid", "SpectralSolver", "ks_solver")
 
 #: Public API: name -> module (imported on first use).
 _LAZY = {
+    # the solver and the plant
+    **dict.fromkeys(_SOLVER, "ks_torchrl.solver"),
+    "Plant": "ks_torchrl.plant", "Trajectory": "ks_torchrl.plant", "closed_loop": "ks_torchrl.plant",
     # environments and their parts
     "SpectralPDEEnv": "ks_torchrl.envs", "KuramotoSivashinskyEnv": "ks_torchrl.envs",
     "BurgersEnv": "ks_torchrl.envs", "ReactionBurgers": "ks_torchrl.envs",
@@ -35,11 +37,7 @@ _LAZY = {
     "make_controller": "ks_torchrl.analysis.experiments",
 }
 
-__all__ = [
-    "ARS443", "Burgers", "ETDRK4", "GaussianActuators", "KAR_SIRK3", "KuramotoSivashinsky",
-    "Plant", "PointSensors", "SemilinearPDE", "SpectralGrid", "SpectralSolver", "Trajectory", "closed_loop",
-    "ks_solver", *_LAZY,
-]
+__all__ = list(_LAZY)
 
 
 def __getattr__(name):

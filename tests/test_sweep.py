@@ -28,6 +28,8 @@ from ks_torchrl.pipeline.faults import lock_holder  # noqa: E402
 
 CLI = [sys.executable, "-m", "ks_torchrl"]
 #: long enough (about 2 s of loop a trial) for a kill or a SIGTERM to land inside the loop
+FRAMES = ["collector.total_frames=1200"]
+#: a checkpoint every 200 frames, no logger, no evaluation before the end
 QUICK = ["checkpoint_every=200", "logger.backend=none", "logger.progress_every_s=0.01",
          "eval.every_frames=0"]
 
@@ -89,30 +91,28 @@ def test_arguments_are_checked_before_anything_runs(tmp_path, capsys):
 @pytest.mark.timeout(420)
 def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_and_resume_completes_it(
         tmp_path, survivors):
-    """The grid: 2 configurations (1200 and 2400 frames), two trials at once. The short one's
-    training is SIGKILLed after its first checkpoint (Tune retries it; it resumes) while the long
-    one is held in its loop (SIGSTOP, so that it is still running whatever the machine's load);
-    once the retry has ended, the long one goes on and the sweep gets SIGTERM; then ``resume=``
-    completes the unfinished trial only, and ``report`` gives the same tables. Each trial ends
-    with the counters of an uninterrupted run of its configuration."""
+    """The grid: 2 configurations (two action costs, 1200 frames each), two trials at once. The
+    first one's training is SIGKILLed after its first checkpoint (Tune retries it; it resumes) while
+    the other is held in its loop (SIGSTOP, so that it is still running whatever the machine's
+    load); once the retry has ended, the held one goes on and the sweep gets SIGTERM; then
+    ``resume=`` completes the unfinished trial only, and ``report`` gives the same tables. Each
+    trial ends with the counters of an uninterrupted run (the same for both costs)."""
     from ks_torchrl.pipeline.train import train
 
-    name = lambda frames: "_".join(["smoke", f"collector.total_frames={frames}", *QUICK, "seed0"])  # noqa: E731
-    proc = _sweep(["recipe=smoke", "seeds=0", "collector.total_frames=1200,2400", *QUICK, f"run_dir={tmp_path}",
+    name = lambda cost: "_".join(["smoke", f"env.action_cost={cost}", *FRAMES, *QUICK, "seed0"])  # noqa: E731
+    proc = _sweep(["recipe=smoke", "seeds=0", "env.action_cost=0.25,0.5", *FRAMES, *QUICK, f"run_dir={tmp_path}",
                    "name=s"])
     sweep, trials = tmp_path / "s", tmp_path / "s" / "trials"
-    victim, long = name(1200), name(2400)
+    victim, long = name(0.25), name(0.5)
     pid = _wait(lambda: _in_loop(trials, victim), 200, "the trial's first checkpoint", proc)
     # the trainings at the sweep's priority, not Ray's default nice 15 for its workers
     assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0)
     os.kill(pid, signal.SIGKILL)
-    held = _wait(lambda: _in_loop(trials, long), 200, "the long trial's first checkpoint", proc)
+    held = _wait(lambda: _in_loop(trials, long), 200, "the other trial's first checkpoint", proc)
     os.kill(held, signal.SIGSTOP)
     try:
-        # the counters of uninterrupted runs, while the sweep retries the killed trial
-        whole = {frames: train("smoke", [f"collector.total_frames={frames}", *QUICK, "seed=0",
-                                         f"run_dir={tmp_path / 'whole' / str(frames)}"], log=lambda *a: None)
-                 for frames in (1200, 2400)}
+        # the counters of an uninterrupted run, while the sweep retries the killed trial
+        whole = train("smoke", [*FRAMES, *QUICK, "seed=0", f"run_dir={tmp_path / 'whole'}"], log=lambda *a: None)
         _wait(lambda: (trials / victim / "eval.json").is_file(), 200, "the killed trial's end", proc)
         assert _in_loop(trials, long) == held
     finally:
@@ -141,9 +141,9 @@ def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_a
     assert log.count("# ") == 2 and "resume=" in log.split("# ")[-1] and "resuming" in log, log[-2000:]
     log = (trials / f"{long}.log").read_text()
     assert log.count("# ") == 2 and "resume=" in log.split("# ")[-1], log[-2000:]
-    for frames, trial in ((1200, victim), (2400, long)):   # as uninterrupted runs
+    for trial in (victim, long):   # as an uninterrupted run
         e = json.loads((trials / trial / "eval.json").read_text())
-        assert (e["frames"], e["updates"]) == (frames, whole[frames]["updates"])
+        assert (e["frames"], e["updates"]) == (1200, whole["updates"])
     assert sum(line.startswith("trial ") and "within 20" in line for line in again.stderr.splitlines()) >= 1
 
     rows = list(csv.DictReader((sweep / "results.csv").open()))

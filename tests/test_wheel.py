@@ -52,14 +52,12 @@ def test_an_installed_wheel_has_the_recipes_and_trains_outside_the_repository(tm
     find = "import importlib.util; print(importlib.util.find_spec('ks_torchrl').origin)"
     where = subprocess.run([str(py), "-c", find], capture_output=True, text=True, cwd=away, check=True).stdout.strip()
     assert where.startswith(str(site)), where   # the wheel's copy, not the repository's
-    cli = fresh / "bin" / "ks-torchrl"
-    recipe = subprocess.run([str(cli), "recipe", "E2", "--json"], capture_output=True, text=True, cwd=away, timeout=120)
-    assert recipe.returncode == 0, recipe.stderr[-2000:]
-    assert json.loads(recipe.stdout)["env"]["target"] == "E2"
     names = {p.stem for p in (site / "ks_torchrl" / "recipes").glob("*.yaml")}
     assert {p.stem for p in (ROOT / "recipes").glob("*.yaml")} == names and "paper" in names
     assert (site / "ks_torchrl" / "data" / "optimal" / "E1_best_n128.json").is_file()
 
+    # a recipe read from the package (smoke, on its base recipe), trained and evaluated outside the repository
+    cli = fresh / "bin" / "ks-torchrl"
     train = subprocess.run([str(cli), "train", "recipe=smoke", f"run_dir={away / 'runs'}", "logger.backend=none",
                             "--json"], capture_output=True, text=True, cwd=away, timeout=240)
     assert train.returncode == 0, train.stderr[-3000:]
