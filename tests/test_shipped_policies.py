@@ -18,9 +18,9 @@ def test_shipped_policy_holds_its_target(target):
     assert torch.isfinite(res["value"]).all()
 
 
-@pytest.mark.parametrize("plant", [None, "L500"])
-def test_the_shipped_L200_policy_holds_v0_at_200_and_unchanged_at_500(plant):
-    cfg, actor, _ = load_policy("L200", plant=plant)
+@pytest.mark.parametrize("name, plant", [("L200", None), ("L200", "L500"), ("L200_ddpg", None)])
+def test_the_shipped_L200_policies_hold_v0_at_200_and_unchanged_at_500(name, plant):
+    cfg, actor, _ = load_policy(name, plant=plant)
     assert (cfg.env.L, cfg.env.n_actuators) == ((200.0, 80) if plant is None else (500.0, 200))
     start = PerturbedState(torch.zeros(cfg.env.N, dtype=torch.float64), amplitude=1.0, max_mode=40)
     res = run_policy(cfg, actor, 2, 5.0, initial=start)

@@ -12,7 +12,9 @@ and :class:`APG` descends
 .. math:: J(\theta) = \frac1K \sum_{k=1}^{K} \Big[\ell(d(t_k)) + c\,|a_{k-1}|^2\Big]
 
 with :math:`\ell` the objective of :mod:`~ks_torchrl.plant.objectives` (``log_distance``, or the
-minimum-time surrogate ``soft_time``) and ``c`` the action cost, with the gradient of the whole
+minimum-time surrogate ``soft_time``) and ``c`` the action cost (with ``per_actuator``, of the mean
+over the actuators instead of the sum: a local policy's trade-off, each agent's reward weighing
+its own amplitude against its cell's distance), with the gradient of the whole
 trajectory from ``torch.autograd`` through the solver (truncated backpropagation through time
 over the horizon). The history reproduces TorchRL's ``CatFrames``, so the trained actor runs
 unchanged in the env; with ``policy_input="state"`` the actor reads the full state instead (the
@@ -47,8 +49,10 @@ class APG:
 
     def __init__(self, plant: Plant, policy: torch.nn.Module, horizon: float, frames: int = 1,
                  objective: str = "log_distance", action_cost: float = 0.0, success_distance: float = 0.1,
-                 tau: float = 0.25, lr: float = 1e-3, grad_clip: float = 1.0, policy_input: str = "observation"):
+                 tau: float = 0.25, lr: float = 1e-3, grad_clip: float = 1.0, policy_input: str = "observation",
+                 per_actuator: bool = False):
         self.plant, self.policy, self.frames = plant, policy, max(1, int(frames))
+        self.per_actuator = bool(per_actuator)
         self.policy_input = policy_input   # "state": a full-state actor (a diagnostic of the learner)
         self.steps = int(math.ceil(horizon / plant.control_dt))
         self.objective_name, self.action_cost = objective, float(action_cost)
@@ -67,7 +71,8 @@ class APG:
 
     def loss(self, distance: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """:math:`J` of distances ``(B, K)`` after each step and the actions ``(B, K, n)`` that led there."""
-        cost = (self.action_cost * action.pow(2).sum(-1)).to(distance.dtype).mean()
+        power = action.pow(2).mean(-1) if self.per_actuator else action.pow(2).sum(-1)
+        cost = (self.action_cost * power).to(distance.dtype).mean()
         return objective(self.objective_name, distance, self.success_distance, self.tau) + cost
 
     def step(self, starts: torch.Tensor) -> dict:

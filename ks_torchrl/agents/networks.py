@@ -6,6 +6,8 @@ from torch import nn
 from torchrl.modules import GRUModule, ValueOperator
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
+from ..transforms.agents import agent_windows
+
 ACTIVATIONS = {"swish": nn.SiLU, "silu": nn.SiLU, "tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU,
                "gelu": nn.GELU, "identity": nn.Identity}
 
@@ -198,6 +200,32 @@ class LocalActorNet(_SharedAgents):
         other = LocalActorNet(n_agents, n_in, hidden, activations, bound)
         other.load_state_dict(self.state_dict())
         return other
+
+
+class AgentsPolicy(nn.Module):
+    """A local actor as a module on the plant's readings, ``(*batch, frames * n_sensors) ->
+    (*batch, n_actuators)``: each actuator's window (the ``windows`` and ``frames`` of an
+    :class:`~ks_torchrl.transforms.ActuatorAgents`) through the shared net, one amplitude each. What
+    :func:`~ks_torchrl.plant.closed_loop` calls, so that the model-based stages (APG) train a local
+    policy; its parameters are the net's.
+
+    Examples:
+        >>> from ks_torchrl.envs import KuramotoSivashinskyEnv
+        >>> from ks_torchrl.transforms import ActuatorAgents
+        >>> plant = KuramotoSivashinskyEnv(target="E0", n_actuators=8, n_sensors=8).plant
+        >>> agents = ActuatorAgents.for_plant(plant, window=2)
+        >>> policy = AgentsPolicy(agents.windows, agents.frames, agents.n_sensors, LocalActorNet(8, 2))
+        >>> policy(torch.zeros(3, 8)).shape
+        torch.Size([3, 8])
+    """
+
+    def __init__(self, windows: torch.Tensor, frames: int, n_sensors: int, net: "LocalActorNet"):
+        super().__init__()
+        self.register_buffer("windows", torch.as_tensor(windows, dtype=torch.long).clone())
+        self.frames, self.n_sensors, self.net = int(frames), int(n_sensors), net
+
+    def forward(self, o: torch.Tensor) -> torch.Tensor:
+        return self.net(agent_windows(o, self.windows, self.frames, self.n_sensors)).squeeze(-1)
 
 
 def make_local_actor(n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5,

@@ -70,7 +70,8 @@ def check_size(env) -> None:
 
 def check_local(network, cfg) -> None:
     """``network.actor=local``: one agent per actuator (:class:`~ks_torchrl.transforms.ActuatorAgents`),
-    trained by the ddpg stage with one-step targets; what it does not support is refused here."""
+    trained by the ddpg stage with one-step targets and by the apg stage through the closed loop;
+    what it does not support is refused here."""
     choice("network.actor", network.actor, ("dense", "local"))
     choice("network.local_critic", network.local_critic, ("local", "state"))
     if network.actor != "local":
@@ -83,14 +84,14 @@ def check_local(network, cfg) -> None:
     if len(set(network.actor_activations)) != 1:
         raise RecipeError(f"network.actor=local takes one activation for every hidden layer, got "
                           f"network.actor_activations={list(network.actor_activations)}")
-    other = [s for s in cfg.stages if s != "ddpg"]
+    other = [s for s in cfg.stages if s not in ("ddpg", "apg")]
     unsupported = {"stages": other, "network.memory": network.memory != "none", "network.center_actor":
                    network.center_actor, "loss.n_steps": cfg.loss.n_steps > 1, "buffer.reflect": cfg.buffer.reflect > 0,
                    "buffer.slice_len": cfg.buffer.slice_len > 0, "exploration.param_noise": cfg.exploration.param_noise}
     for key, bad in unsupported.items():
         if bad:
             value = other if key == "stages" else OmegaConf.select(cfg, key)
-            raise RecipeError(f"network.actor=local trains in the ddpg stage with one-step targets and OU noise: "
+            raise RecipeError(f"network.actor=local trains in the ddpg stage (one-step targets, OU noise) and the apg stage: "
                               f"{key}={value} is not supported with it")
 
 

@@ -1,16 +1,21 @@
-# The KS200 task of Peitz et al. (2024) on this plant: L = 200 steered to v = 0 (E0) by 80 actuators
-# (spacing 2.5; peak-one Gaussians of standard deviation 1.0, gain 7.5; amplitudes in [-1, 1]), one
-# Gaussian-averaged sensor at each actuator, a decision every 0.1 time units; one agent per actuator
-# reading its own sensor, one small actor (6 tanh units) shared by every actuator (recipe L22_local
-# at L = 200). The grid: N = 256 (1.28 points per unit length; docs/training.md, the grid's check).
-base: L22_local
+# L200_ddpg's task (the KS200 plant of Peitz et al. 2024: L = 200 to v = 0, 80 actuators, one
+# Gaussian-averaged sensor at each) by the apg stage: it uses the model. Each agent reads the window of
+# its 5 nearest sensors (its own and two on each side; theirs: its own only; 3 and 1 measured slower,
+# docs/results.md), one actor of 16 tanh units shared by every actuator, trained from scratch through
+# the differentiable closed loop on the minimum-time surrogate over 3 time units (the gradient by
+# autograd through the FFT steps, N = 256), no action cost (the task is the time to v = 0; the
+# amplitudes are bounded). The model-free result beside it: L200_ddpg.
+base: L200_ddpg
 name: L200
+stages: [apg]
 env:
-  L: 200.0
-  N: 256
-  n_actuators: 80
-  n_sensors: 80
-  sensor_sigma: 1.0
-  actuator_sigma: 1.0
-collector:
-  total_frames: 32000             # 4,525 updates: every start held (seed 0, 705 s beside a second run; docs/results.md)
+  solver_gradient: autograd
+  action_cost: 0.0
+network:
+  local_window: 5
+  actor_hidden: [16]
+apg:
+  iterations: 400
+  batch: 16
+  horizon: 3.0
+  lr: 3.0e-3

@@ -36,6 +36,15 @@ def sensor_windows(actuators: torch.Tensor, sensors: torch.Tensor, L: float, win
     return torch.gather(nearest, 1, order)
 
 
+def agent_windows(observation: torch.Tensor, windows: torch.Tensor, frames: int, n_sensors: int) -> torch.Tensor:
+    """``(*batch, frames * n_sensors)`` readings (the history, oldest frame first) to each agent's
+    window over every frame, ``(*batch, n_agents, frames * window)``, frame by frame; ``windows`` as
+    :func:`sensor_windows` gives them."""
+    batch = observation.shape[:-1]
+    local = observation.reshape(*batch, frames, n_sensors)[..., windows]   # (*batch, frames, n_agents, window)
+    return local.movedim(-3, -2).reshape(*batch, windows.shape[0], -1)
+
+
 class ActuatorAgents(Transform):
     r"""The plant as ``n_agents = n_actuators`` agents, each reading the window of its nearest
     sensors (over the frame history that ``CatFrames`` stacked before this transform), acting on its
@@ -86,10 +95,7 @@ class ActuatorAgents(Transform):
 
     def agent_observation(self, observation: torch.Tensor) -> torch.Tensor:
         """``(*batch, frames * n_sensors)`` readings to ``(*batch, n_agents, frames * window)``."""
-        batch = observation.shape[:-1]
-        frames = observation.reshape(*batch, self.frames, self.n_sensors)
-        local = frames[..., self.windows]                    # (*batch, frames, n_agents, window)
-        return local.movedim(-3, -2).reshape(*batch, self.n_agents, -1)
+        return agent_windows(observation, self.windows, self.frames, self.n_sensors)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         batch = (*next_tensordict.batch_size, self.n_agents)
@@ -164,4 +170,4 @@ class ActuatorAgents(Transform):
         return input_spec
 
 
-__all__ = ["ActuatorAgents", "GROUP", "sensor_windows"]
+__all__ = ["ActuatorAgents", "GROUP", "agent_windows", "sensor_windows"]

@@ -10,12 +10,12 @@ from ks_torchrl.agents.losses import make_loss
 from ks_torchrl.envs import make_env
 from ks_torchrl.pipeline.checks import RecipeError
 from ks_torchrl.pipeline.config import load_config
-from ks_torchrl.pipeline.stages import DDPGStage
+from ks_torchrl.pipeline.stages import APGStage, DDPGStage
 
 
 @pytest.mark.parametrize("override, message", [
     (["loss.n_steps=5"], "loss.n_steps=5 is not supported"),
-    (["stages=[ddpg,apg]"], "stages=\\['apg'\\] is not supported"),
+    (["stages=[ddpg,shac]"], "stages=\\['shac'\\] is not supported"),
     (["network.local_window=9"], "network.local_window=9 must be from 1 to the 8 sensors"),
     (["exploration.param_noise=true"], "exploration.param_noise=True is not supported"),
     (["network.actor_hidden=[8,8]", "network.actor_activations=[swish,tanh]"], "one activation for every hidden"),
@@ -58,6 +58,18 @@ def test_the_ddpg_stage_trains_the_local_policy_and_its_actor_is_shared():
     assert torch.allclose(wider(torch.ones(1, 20, 4))[:, :8], stage.actor.module(torch.ones(1, 8, 4)))
     rows = stage.buffer[:]
     assert all(torch.isfinite(v).all() for v in rows.values(True, True) if v.is_floating_point())
+
+
+def test_the_apg_stage_trains_the_local_policy_through_the_closed_loop():
+    cfg = load_config("smoke_local", ["stages=[apg]", "apg.iterations=3", "apg.batch=2", "apg.horizon=1.0",
+                                      "apg.validate_every=0", "logger.backend=none"])
+    stage = APGStage(cfg, tempfile.mkdtemp(), log=lambda *a: None)
+    td = stage.actor(stage.env.reset())   # the closed loop's policy acts as the env's actor on the same readings
+    assert torch.equal(stage.algo.policy(td["observation"]), td["agents", "action"].squeeze(-1))
+    before = {k: v.clone() for k, v in stage.actor.state_dict().items()}
+    stats = stage.train()
+    assert stats["iterations"] == 3 and stats["skipped"] == 0
+    assert all(not torch.equal(before[k], v) for k, v in stage.actor.state_dict().items())   # every shared weight
 
 
 def test_a_local_policy_runs_on_another_plant_and_a_dense_one_is_refused(tmp_path):

@@ -15,8 +15,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from ...agents.apg import APG
 from ...agents.ddpg import make_actor_critic
-from ...agents.networks import MemoryActor, RecurrentPolicy
-from ...envs.make import make_env
+from ...agents.networks import AgentsPolicy, MemoryActor, RecurrentPolicy
+from ...envs.make import local_policy, make_env
 from ..checkpoint import POLICY_FORMAT, TRAINING_FORMAT, VERSION, load_checked
 from ..shipped import policy_file
 from .base import Policy, StageBase
@@ -62,11 +62,18 @@ class APGStage(StageBase):
         cfg, a = self.cfg, self.cfg.apg
         return APG(self.env.base_env.plant, self.policy_module(), horizon=a.horizon, frames=cfg.env.frame_stack,
                    objective=a.objective, action_cost=cfg.env.action_cost, success_distance=cfg.eval.success_distance,
-                   tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip, policy_input=cfg.network.actor_key)
+                   tau=a.tau, lr=a.lr, grad_clip=cfg.optim.grad_clip, policy_input=cfg.network.actor_key,
+                   per_actuator=local_policy(cfg))
 
     def policy_module(self):
-        """The actor as the closed loop calls it: its network, or a memory actor's step on plain tensors."""
-        return RecurrentPolicy(self.actor) if isinstance(self.actor, MemoryActor) else self.actor.module
+        """The actor as the closed loop calls it: its network, a memory actor's step on plain tensors,
+        or a local actor's shared net over each actuator's window (the env's ``ActuatorAgents``)."""
+        if isinstance(self.actor, MemoryActor):
+            return RecurrentPolicy(self.actor)
+        if local_policy(self.cfg):
+            agents = self.env.transform[-1]   # make_env's last transform: the agents' windows
+            return AgentsPolicy(agents.windows, agents.frames, agents.n_sensors, self.actor.module)
+        return self.actor.module
 
     def counters(self) -> tuple[int, int]:
         return 0, self.algo.iterations
