@@ -321,7 +321,9 @@ def _size_figures(out: Path, policy: str, t_end, log) -> dict:
     for plant in SIZE_PLANTS[policy]:
         log(f"{policy} on the plant of {plant or policy}: uncontrolled and controlled, {t_end:g} time units")
         results.append(X.at_size(policy, plant, n=1, t_end=t_end))
-    rows = [{"plant": r["plant"], "L": r["L"], "n_actuators": r["n_actuators"], "controller": c,
+    # "ddpg" is the experiments' key of the learned policy, whatever trained it: the rows name the policy
+    rows = [{"plant": r["plant"], "L": r["L"], "n_actuators": r["n_actuators"],
+             "controller": "none" if c == "none" else f"policy {policy}",
              "final_distance": float(r[c]["summary"]["final_distance"][0]),
              "time_to_target": r[c]["summary"]["time_to_target"][0]} for r in results for c in ("none", "ddpg")]
     written = {f"at_size_{policy}": fig_at_size(results, out, policy)}
