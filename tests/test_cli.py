@@ -51,6 +51,13 @@ def test_bench_size_rows_grow_with_the_domain():
     assert "replay GB" in bench.format_size(rows)
 
 
+def test_bench_grids_rows_are_the_solver_on_each_grid():
+    rows = bench.grid_rows(grids=((22.0, 64), (44.0, 128)), batches=(2,), n_steps=2, with_peers=False)
+    assert [(r["L"], r["N"], r["batch"]) for r in rows] == [(22.0, 64, 2), (44.0, 128, 2)]
+    assert all(r["steps_per_s"] > 0 and r["peer_steps_per_s"] is None and r["ratio"] is None for r in rows)
+    assert "/ exponax" in bench.format_grids(rows)
+
+
 def test_unknown_bench_suite_is_named(capsys):
     with pytest.raises(SystemExit) as exit_:
         main(["bench", "nope"])

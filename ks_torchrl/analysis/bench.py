@@ -13,7 +13,7 @@ import platform
 
 import torch
 
-from .bench_solver import (GRADIENT_CONFIGS, SOLVER_CONFIGS, env_scaling, env_throughput, gradient_throughput,
+from .bench_solver import (GRADIENT_CONFIGS, GRIDS, SOLVER_CONFIGS, env_scaling, env_throughput, gradient_throughput, grid_rows,
                            numpy_sirk3_steps_per_s, peer_solver_rows, solver_throughput)
 from .bench_training import (SIZE_LENGTHS, STAGE_PATHS, collector_scaling, plain_ddpg_updates_per_s, size_rows, stage_times,
                              train_throughput)
@@ -39,6 +39,13 @@ def format_solver(rows: list[dict]) -> str:
                         ("compile", "compile", ""), ("batch", "batch", "d"), ("steps/s", "steps_per_s", ".3e"),
                         ("numpy 1-traj", "baseline_steps_per_s", ".3e"),
                         ("ratio", "speedup_vs_numpy", ".1f")])
+
+
+def format_grids(rows: list[dict]) -> str:
+    return table([{**r, "peer": "-" if r["peer_steps_per_s"] is None else f"{r['peer_steps_per_s']:.3e}",
+                   "vs": "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"} for r in rows],
+                 [("L", "L", ".0f"), ("N", "N", "d"), ("batch", "batch", "d"), ("steps/s", "steps_per_s", ".3e"),
+                  ("exponax steps/s", "peer", ""), ("/ exponax", "vs", "")])
 
 
 def format_gradient(rows: list[dict]) -> str:
@@ -92,9 +99,9 @@ def format_scaling(result: dict) -> str:
 SUITES = {"solver": (solver_throughput, format_solver), "gradient": (gradient_throughput, format_gradient),
           "env": (env_throughput, format_env), "train": (train_throughput, format_train),
           "scaling": (scaling, format_scaling), "stages": (stage_times, format_stages),
-          "size": (size_rows, format_size)}
+          "size": (size_rows, format_size), "grids": (grid_rows, format_grids)}
 
-__all__ = ["GRADIENT_CONFIGS", "SIZE_LENGTHS", "SOLVER_CONFIGS", "STAGE_PATHS", "SUITES", "collector_scaling", "env_scaling",
-           "env_throughput", "format_env", "format_gradient", "format_scaling", "format_solver", "format_stages",
+__all__ = ["GRADIENT_CONFIGS", "GRIDS", "SIZE_LENGTHS", "SOLVER_CONFIGS", "STAGE_PATHS", "SUITES", "collector_scaling", "env_scaling",
+           "env_throughput", "format_env", "format_gradient", "format_grids", "grid_rows", "format_scaling", "format_solver", "format_stages",
            "format_size", "format_train", "gradient_throughput", "machine", "numpy_sirk3_steps_per_s", "peer_solver_rows",
            "plain_ddpg_updates_per_s", "scaling", "size_rows", "solver_throughput", "stage_times", "table", "train_throughput"]

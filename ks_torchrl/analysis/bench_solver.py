@@ -91,6 +91,29 @@ def peer_solver_rows(batches=(1, 16, 256, 4096)) -> list[dict]:
              "compile": True, "steps_per_s": r["steps_per_s"]} for r in peers.solver_rows(batches)]
 
 
+#: ``bench grids``: (L, N) of the long domains at 1.28 grid points per unit length (L200's grid and
+#: its doublings).
+GRIDS = ((200.0, 256), (400.0, 512), (800.0, 1024))
+
+
+def grid_rows(grids=GRIDS, batches=(1, 16), n_steps: int = 20, with_peers: bool = True) -> list[dict]:
+    """Solver-steps per second (batch x steps / s) on the long grids: the project's FFT solver
+    (float64, eager, its RK3 scheme) beside exponax's ETDRK2 stepper of the same L, N and step
+    (``pip install .[peers]``; ``ratio`` is the project's rate over the peer's, measured in the same run)."""
+    rows = []
+    for L, N in grids:
+        solver = ks_solver(L=L, N=N)
+        for batch in batches:
+            v = 0.1 * torch.randn(batch, N, dtype=torch.float64)
+            g = 0.1 * torch.randn(batch, N, dtype=torch.float64)
+            rate = _best_rate(lambda: solver.advance(v, n_steps, g), batch * n_steps)
+            rows.append({"L": L, "N": N, "batch": batch, "steps_per_s": rate, "peer_steps_per_s": None, "ratio": None})
+        if with_peers and peers.available():
+            for row, peer in zip(rows[-len(batches):], peers.solver_rows(batches, n_steps, L=L, N=N)):
+                row.update(peer_steps_per_s=peer["steps_per_s"], ratio=row["steps_per_s"] / peer["steps_per_s"])
+    return rows
+
+
 #: The configurations of ``bench gradient``: the solver's options, by name.
 GRADIENT_CONFIGS = {
     "fft+autograd": {"backend": "fft", "gradient": "autograd"},

@@ -25,12 +25,12 @@ def available() -> bool:
     return True
 
 
-def _setup():
+def _setup(L: float = 22.0, N: int = 64):
     import jax
     jax.config.update("jax_enable_x64", True)
     import exponax as ex
     import jax.numpy as jnp
-    stepper = ex.stepper.KuramotoSivashinskyConservative(1, 22.0, 64, 0.05, order=2)
+    stepper = ex.stepper.KuramotoSivashinskyConservative(1, L, N, 0.05, order=2)
     x = jnp.arange(64) * 22.0 / 64
     centres = jnp.array([0.0, 5.5, 11.0, 16.5])
     d = jnp.remainder(x[None, :] - centres[:, None] + 11.0, 22.0) - 11.0
@@ -38,14 +38,15 @@ def _setup():
     return jax, jnp, ex, stepper, shapes
 
 
-def solver_rows(batches=(1, 16, 256, 4096), n_steps: int = 20) -> list[dict]:
-    """Solver-steps/s (batch x steps / s) of ``n_steps`` steps with a held forcing."""
-    jax, jnp, ex, stepper, _ = _setup()
+def solver_rows(batches=(1, 16, 256, 4096), n_steps: int = 20, L: float = 22.0, N: int = 64) -> list[dict]:
+    """Solver-steps/s (batch x steps / s) of ``n_steps`` steps with a held forcing, on ``N`` points of
+    a domain of length ``L``."""
+    jax, jnp, ex, stepper, _ = _setup(L, N)
     rows = []
     for batch in batches:
         key = jax.random.PRNGKey(0)
-        u = 0.1 * jax.random.normal(key, (batch, 1, 64))
-        g = 0.1 * jax.random.normal(jax.random.PRNGKey(1), (batch, 1, 64))
+        u = 0.1 * jax.random.normal(key, (batch, 1, N))
+        g = 0.1 * jax.random.normal(jax.random.PRNGKey(1), (batch, 1, N))
 
         @jax.jit
         def run(u, g):
