@@ -40,7 +40,7 @@ def test_bench_gradient_rows_have_the_documented_keys():
 
 
 def test_bench_size_rows_grow_with_the_domain():
-    rows = bench.size_rows(lengths=(22.0, 50.0), batches=(2,), n_steps=2, frames=128)
+    rows = bench.size_rows(lengths=(22.0, 50.0), batches=(2,), n_steps=2, frames=128, min_time=0.05)
     assert [(r["L"], r["N"], r["actuators"]) for r in rows] == [(22.0, 64, 8), (50.0, 64, 20)]
     for r in rows:
         assert r["frames_per_s_b2"] > 0 and r["updates_per_s"] > 0

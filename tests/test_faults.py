@@ -206,18 +206,18 @@ def test_the_workers_end_when_their_run_is_killed(tmp_path, survivors):
 def test_a_file_size_limit_keeps_the_previous_checkpoint(tmp_path):
     from ks_torchrl.pipeline.train import train
 
-    train("smoke", [*SMOKE[1:], "collector.total_frames=800", f"run_dir={tmp_path / 'a'}"], log=lambda *a: None)
+    train("smoke", [*SMOKE[1:], "collector.total_frames=400", f"run_dir={tmp_path / 'a'}"], log=lambda *a: None)
     size = (tmp_path / "a" / "smoke" / "checkpoints" / "ddpg.pt").stat().st_size
-    limit = size + 200 * 700   # room for the first checkpoint, not for the second (800 more rows of ~800 bytes)
-    proc = _run(["train", *SMOKE, "collector.total_frames=1600", f"run_dir={tmp_path / 'b'}"],
+    limit = size + 200 * 700   # room for the first checkpoint, not for the second (400 more rows of ~800 bytes)
+    proc = _run(["train", *SMOKE, "collector.total_frames=800", f"run_dir={tmp_path / 'b'}"],
                 rlimits={resource.RLIMIT_FSIZE: (limit, limit)})
     run = tmp_path / "b" / "smoke"
     last = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "could not write" in last and "RLIMIT_FSIZE" in last and "previous one is intact" in last, last
-    assert _counters(run)["frames"] == 800        # the previous checkpoint still loads
+    assert _counters(run)["frames"] == 400        # the previous checkpoint still loads
     assert [p.name for p in (run / "checkpoints").iterdir()] == ["ddpg.pt"]   # no partial file
-    assert _resume(run)["frames"] == 1600
+    assert _resume(run)["frames"] == 800
 
 
 def test_resume_of_a_live_run_refuses_and_after_a_sigkill_takes_over_the_lock_and_completes(tmp_path, capsys):

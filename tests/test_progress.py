@@ -14,8 +14,11 @@ from pathlib import Path
 
 import pytest
 
+#: one hidden layer each: 15 kernels for Inductor to compile against the smoke nets' 19 (28 s of the
+#: run against 34 s on one thread, an empty cache)
 ARGS = ["recipe=smoke", "compile=true", "logger.progress_every_s=0.001", "logger.backend=none",
-        "collector.total_frames=120", "collector.init_random_frames=40"]
+        "collector.total_frames=120", "collector.init_random_frames=40", "network.actor_hidden=[8]",
+        "network.actor_activations=[tanh]", "network.critic_hidden=[8]", "network.critic_activations=[swish]"]
 
 
 def _command():

@@ -90,7 +90,7 @@ def test_arguments_are_checked_before_anything_runs(tmp_path, capsys):
 
 @pytest.mark.timeout(420)
 def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_and_resume_completes_it(
-        tmp_path, survivors):
+        tmp_path, survivors, capsys):
     """The grid: 2 configurations (two action costs, 1200 frames each), two trials at once. The
     first one's training is SIGKILLed after its first checkpoint (Tune retries it; it resumes) while
     the other is held in its loop (SIGSTOP, so that it is still running whatever the machine's
@@ -155,9 +155,11 @@ def test_a_killed_trial_is_retried_from_its_checkpoint_sigterm_stops_the_sweep_a
         trial, = [t for t in result["trials"] if t["configuration"] == config["configuration"]]
         assert config["within_mean"] == config["within_min"] == trial["within"] and config["seeds"] == "0"
     assert (sweep / "within20.png").stat().st_size > 1000 and "| configuration |" in (sweep / "results.md").read_text()
-    report_run = forkserver.run(CLI + ["report", str(sweep), "--json"], capture_output=True, text=True, timeout=120)
-    assert report_run.returncode == 0, report_run.stderr[-2000:]
-    regenerated = json.loads(report_run.stdout)
+    from ks_torchrl.cli import main   # the report of the folder, in this process (it reads files only)
+
+    capsys.readouterr()
+    assert main(["report", str(sweep), "--json"]) == 0
+    regenerated = json.loads(capsys.readouterr().out)
     assert regenerated["trials"] == result["trials"] and regenerated["configurations"] == result["configurations"]
 
 

@@ -227,12 +227,14 @@ def size_overrides(L: float) -> list:
             "env.sensor_sigma=1.0"]
 
 
-def size_rows(lengths=SIZE_LENGTHS, batches=(1, 16, 64), n_steps: int = 20, frames: int = 640) -> list[dict]:
+def size_rows(lengths=SIZE_LENGTHS, batches=(1, 16, 64), n_steps: int = 20, frames: int = 640,
+              min_time: float = 0.6) -> list[dict]:
     """How cost grows with the domain (``ks-torchrl bench size``): per length, the plant of the
     local task (:func:`size_overrides`; one agent per actuator, the shared actor of L22_local), its
     env frames/s and actuator-steps/s (frames times actuators) at each batch, the ddpg stage's
     updates/s of the shared local policy (eager, the recipe's batch of transitions), and the replay
-    buffer's memory at the recipe's capacity (the bytes of one stored row times its rows)."""
+    buffer's memory at the recipe's capacity (the bytes of one stored row times its rows). Each rate
+    is timed over ``min_time`` seconds (the updates' over 5/3 of it)."""
     rows = []
     for L in lengths:
         cfg = load_config("L22_local", [*size_overrides(L), "compile=false", "logger.backend=none",
@@ -242,7 +244,7 @@ def size_rows(lengths=SIZE_LENGTHS, batches=(1, 16, 64), n_steps: int = 20, fram
         for b in batches:
             env = make_env(cfg, batch=b)
             env.rollout(2)   # warm-up
-            fps = _best_rate(lambda: env.rollout(n_steps), n_steps * b, min_time=0.6)
+            fps = _best_rate(lambda: env.rollout(n_steps), n_steps * b, min_time=min_time)
             row[f"frames_per_s_b{b}"], row[f"actuator_steps_per_s_b{b}"] = fps, fps * cfg.env.n_actuators
         with tempfile.TemporaryDirectory() as tmp:
             trainer = DDPGStage(cfg, tmp)
@@ -254,7 +256,7 @@ def size_rows(lengths=SIZE_LENGTHS, batches=(1, 16, 64), n_steps: int = 20, fram
             row_bytes = sum(t.numel() * t.element_size() for t in stored.values(True, True))
             for _ in range(5):   # warm-up
                 trainer.update()
-            row["updates_per_s"] = _best_rate(trainer.update, 1, min_time=1.0)
+            row["updates_per_s"] = _best_rate(trainer.update, 1, min_time=min_time * 5 / 3)
         capacity = buffer_capacity(load_config("L22_local", size_overrides(L)))
         row.update(row_bytes=row_bytes, buffer_rows=capacity, replay_gb=row_bytes * capacity / 1e9)
         rows.append(row)
