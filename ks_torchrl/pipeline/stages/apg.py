@@ -17,6 +17,7 @@ from ...agents.apg import APG
 from ...agents.ddpg import make_actor_critic
 from ...agents.networks import AgentsPolicy, MemoryActor, RecurrentPolicy
 from ...envs.make import local_policy, make_env
+from ...transforms import ActuatorAgents
 from ..checkpoint import POLICY_FORMAT, TRAINING_FORMAT, VERSION, load_checked
 from ..shipped import policy_file
 from .base import Policy, StageBase
@@ -71,7 +72,7 @@ class APGStage(StageBase):
         if isinstance(self.actor, MemoryActor):
             return RecurrentPolicy(self.actor)
         if local_policy(self.cfg):
-            agents = self.env.transform[-1]   # make_env's last transform: the agents' windows
+            agents = next(t for t in self.env.transform if isinstance(t, ActuatorAgents))
             return AgentsPolicy(agents.windows, agents.frames, agents.n_sensors, self.actor.module)
         return self.actor.module
 
