@@ -6,7 +6,7 @@ from torch import nn
 from torchrl.modules import GRUModule, ValueOperator
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
-from ..transforms.agents import agent_windows
+from ..transforms.agents import agent_inputs
 
 ACTIVATIONS = {"swish": nn.SiLU, "silu": nn.SiLU, "tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU,
                "gelu": nn.GELU, "identity": nn.Identity}
@@ -205,7 +205,8 @@ class LocalActorNet(_SharedAgents):
 class AgentsPolicy(nn.Module):
     """A local actor as a module on the plant's readings, ``(*batch, frames * n_sensors) ->
     (*batch, n_actuators)``: each actuator's window (the ``windows`` and ``frames`` of an
-    :class:`~ks_torchrl.transforms.ActuatorAgents`) through the shared net, one amplitude each. What
+    :class:`~ks_torchrl.transforms.ActuatorAgents`, with its ``setpoint`` where it has one) through
+    the shared net, one amplitude each (:meth:`of` takes them from the transform). What
     :func:`~ks_torchrl.plant.closed_loop` calls, so that the model-based stages (APG) train a local
     policy; its parameters are the net's.
 
@@ -219,13 +220,20 @@ class AgentsPolicy(nn.Module):
         torch.Size([3, 8])
     """
 
-    def __init__(self, windows: torch.Tensor, frames: int, n_sensors: int, net: "LocalActorNet"):
+    def __init__(self, windows: torch.Tensor, frames: int, n_sensors: int, net: "LocalActorNet",
+                 setpoint: torch.Tensor | None = None):
         super().__init__()
         self.register_buffer("windows", torch.as_tensor(windows, dtype=torch.long).clone())
+        self.register_buffer("setpoint", None if setpoint is None else torch.as_tensor(setpoint).float().clone())
         self.frames, self.n_sensors, self.net = int(frames), int(n_sensors), net
 
+    @classmethod
+    def of(cls, agents, net: "LocalActorNet") -> "AgentsPolicy":
+        """The policy of ``net`` on the layout of ``agents`` (an ``ActuatorAgents``)."""
+        return cls(agents.windows, agents.frames, agents.n_sensors, net, agents.setpoint)
+
     def forward(self, o: torch.Tensor) -> torch.Tensor:
-        return self.net(agent_windows(o, self.windows, self.frames, self.n_sensors)).squeeze(-1)
+        return self.net(agent_inputs(o, self.windows, self.frames, self.n_sensors, self.setpoint)).squeeze(-1)
 
 
 def make_local_actor(n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5,

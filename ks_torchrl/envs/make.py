@@ -89,7 +89,8 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         transforms.append(memory_primer(cfg.network.memory_size))
     if local:   # after the history: each agent's window over every frame
         transforms.append(ActuatorAgents.for_plant(base.plant, cfg.network.local_window, max(1, env_cfg.frame_stack),
-                                                   reward=reward, divergence_penalty=env_cfg.divergence_penalty))
+                                                   reward=reward, divergence_penalty=env_cfg.divergence_penalty,
+                                                   setpoint=cfg.network.local_setpoint))
     env = TransformedEnv(base, Compose(*transforms))
     env.set_seed(cfg.seed if seed is None else seed)
     return env

@@ -110,6 +110,7 @@ class NetworkConfig:
     memory_size: int = 64               # the GRU's hidden units
     actor: str = "dense"                # dense (one MLP over every sensor) | local (one agent per actuator, shared)
     local_window: int = 2               # local: the sensors each agent reads (its nearest, left to right)
+    local_setpoint: bool = False        # local: each agent also reads the target's readings in its window
     local_critic: str = "local"         # local: per agent (independent DDPG) | state: the full state beside
 
     @staticmethod

@@ -70,8 +70,8 @@ def check_size(env) -> None:
 
 def check_local(network, cfg) -> None:
     """``network.actor=local``: one agent per actuator (:class:`~ks_torchrl.transforms.ActuatorAgents`),
-    trained by the ddpg stage with one-step targets and by the apg stage through the closed loop;
-    what it does not support is refused here."""
+    trained by the ddpg stage with one-step targets, by the apg stage through the closed loop and by
+    the distill stage from a full-state teacher; what it does not support is refused here."""
     choice("network.actor", network.actor, ("dense", "local"))
     choice("network.local_critic", network.local_critic, ("local", "state"))
     if network.actor != "local":
@@ -84,14 +84,17 @@ def check_local(network, cfg) -> None:
     if len(set(network.actor_activations)) != 1:
         raise RecipeError(f"network.actor=local takes one activation for every hidden layer, got "
                           f"network.actor_activations={list(network.actor_activations)}")
-    other = [s for s in cfg.stages if s not in ("ddpg", "apg")]
+    if "distill" in cfg.stages and cfg.distill.state_head > 0:
+        raise RecipeError(f"network.actor=local: the distill stage fits the shared actor on the teacher's labels "
+                          f"alone; distill.state_head={cfg.distill.state_head} is not supported with it")
+    other = [s for s in cfg.stages if s not in ("ddpg", "apg", "teacher", "distill")]
     unsupported = {"stages": other, "network.memory": network.memory != "none", "network.center_actor":
                    network.center_actor, "loss.n_steps": cfg.loss.n_steps > 1, "buffer.reflect": cfg.buffer.reflect > 0,
                    "buffer.slice_len": cfg.buffer.slice_len > 0, "exploration.param_noise": cfg.exploration.param_noise}
     for key, bad in unsupported.items():
         if bad:
             value = other if key == "stages" else OmegaConf.select(cfg, key)
-            raise RecipeError(f"network.actor=local trains in the ddpg stage (one-step targets, OU noise) and the apg stage: "
+            raise RecipeError(f"network.actor=local trains in the ddpg (one-step targets, OU noise), apg and distill stages: "
                               f"{key}={value} is not supported with it")
 
 

@@ -6,9 +6,9 @@ TorchRL has none of these. They are written on :class:`torchrl.envs.Transform`, 
 with TorchRL's own transforms (``CatFrames``, ``ObservationNorm``, ``StepCounter``,
 ``RewardSum``, ``InitTracker``) in a ``Compose`` in any order.
 """
-from .agents import ActuatorAgents, agent_windows, sensor_windows
+from .agents import ActuatorAgents, agent_inputs, agent_windows, sensor_windows
 from .delay import ActionDelay, ObservationDelay
 from .noise import SensorNoise
 from .symmetry import ReflectionAugmentation
 
-__all__ = ["ActionDelay", "ActuatorAgents", "agent_windows", "sensor_windows", "ObservationDelay", "ReflectionAugmentation", "SensorNoise"]
+__all__ = ["ActionDelay", "ActuatorAgents", "agent_inputs", "agent_windows", "sensor_windows", "ObservationDelay", "ReflectionAugmentation", "SensorNoise"]

@@ -45,6 +45,17 @@ def agent_windows(observation: torch.Tensor, windows: torch.Tensor, frames: int,
     return local.movedim(-3, -2).reshape(*batch, windows.shape[0], -1)
 
 
+def agent_inputs(observation: torch.Tensor, windows: torch.Tensor, frames: int, n_sensors: int,
+                 setpoint: torch.Tensor | None = None) -> torch.Tensor:
+    """Each agent's input: its window over every frame (:func:`agent_windows`) and, with
+    ``setpoint`` ``(n_agents, window)``, the target's readings in its window after them (the
+    setpoint each agent steers its window to; a constant per agent)."""
+    local = agent_windows(observation, windows, frames, n_sensors)
+    if setpoint is None or setpoint.shape[-1] == 0:
+        return local
+    return torch.cat([local, setpoint.to(local.dtype).expand(*local.shape[:-1], setpoint.shape[-1])], -1)
+
+
 class ActuatorAgents(Transform):
     r"""The plant as ``n_agents = n_actuators`` agents, each reading the window of its nearest
     sensors (over the frame history that ``CatFrames`` stacked before this transform), acting on its
@@ -52,7 +63,10 @@ class ActuatorAgents(Transform):
 
     Entries added under ``("agents", ...)``, shape ``(*batch, n_agents, ...)``:
 
-    * ``"observation"``: ``(frames * window)``, frame by frame, each the window's readings left to right;
+    * ``"observation"``: ``(frames * window)``, frame by frame, each the window's readings left to right
+      (with ``setpoint``, the target's readings in the window after them: ``(frames + 1) * window``;
+      a target that is not uniform, such as E2 tiled, differs from agent to agent, and a net shared
+      by every agent learns from it which part of the target its actuator sits under);
     * ``"reward"`` ``(1)``: ``reward(None, a_i, d_i)`` of the recipe's reward on the agent's own
       action :math:`a_i` and its cell's RMS distance :math:`d_i` (``"local_distance"`` of the env:
       :meth:`~ks_torchrl.plant.Plant.local_distance`), the divergence penalty where the plant diverged;
@@ -75,27 +89,42 @@ class ActuatorAgents(Transform):
     """
 
     def __init__(self, windows: torch.Tensor, n_sensors: int, action_bound: float, frames: int = 1,
-                 reward=None, divergence_penalty: float = -100.0):
+                 reward=None, divergence_penalty: float = -100.0, setpoint: torch.Tensor | None = None):
         super().__init__(in_keys=[], out_keys=[])
         self.register_buffer("windows", torch.as_tensor(windows, dtype=torch.long))
         if self.windows.ndim != 2:
             raise ValueError(f"windows must be (n_agents, window) indices, got shape {tuple(self.windows.shape)}")
+        if setpoint is not None and tuple(torch.as_tensor(setpoint).shape) != (int(n_sensors),):
+            raise ValueError(f"setpoint must be the target's {n_sensors} readings, got shape "
+                             f"{tuple(torch.as_tensor(setpoint).shape)}")
+        # each agent's window of the target's readings, (n_agents, window); (n_agents, 0) without one
+        self.register_buffer("setpoint", torch.zeros(self.windows.shape[0], 0) if setpoint is None else
+                             torch.as_tensor(setpoint, dtype=torch.float32)[self.windows])
         self.n_sensors, self.frames, self.action_bound = int(n_sensors), int(frames), float(action_bound)
         self.reward_fn, self.divergence_penalty = reward, float(divergence_penalty)
 
     @classmethod
-    def for_plant(cls, plant, window: int, frames: int = 1, reward=None, divergence_penalty: float = -100.0):
-        """The transform of ``plant``'s layout: each actuator's ``window`` nearest sensors."""
+    def for_plant(cls, plant, window: int, frames: int = 1, reward=None, divergence_penalty: float = -100.0,
+                  setpoint: bool = False):
+        """The transform of ``plant``'s layout: each actuator's ``window`` nearest sensors (with
+        ``setpoint``, and the target's readings there)."""
         windows = sensor_windows(plant.actuators.positions, plant.sensors.positions, plant.solver.grid.L, window)
-        return cls(windows, plant.n_sensors, plant.action_bound, frames, reward, divergence_penalty)
+        target = plant.observe(plant.target.unsqueeze(0))[0].float().cpu() if setpoint else None
+        return cls(windows, plant.n_sensors, plant.action_bound, frames, reward, divergence_penalty, target)
 
     @property
     def n_agents(self) -> int:
         return self.windows.shape[0]
 
     def agent_observation(self, observation: torch.Tensor) -> torch.Tensor:
-        """``(*batch, frames * n_sensors)`` readings to ``(*batch, n_agents, frames * window)``."""
-        return agent_windows(observation, self.windows, self.frames, self.n_sensors)
+        """``(*batch, frames * n_sensors)`` readings to ``(*batch, n_agents, width)``: each agent's
+        window over every frame, and its setpoint where the transform has one."""
+        return agent_inputs(observation, self.windows, self.frames, self.n_sensors, self.setpoint)
+
+    @property
+    def width(self) -> int:
+        """The values of one agent's observation."""
+        return self.frames * self.windows.shape[1] + self.setpoint.shape[1]
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         batch = (*next_tensordict.batch_size, self.n_agents)
@@ -147,8 +176,7 @@ class ActuatorAgents(Transform):
             raise ValueError(f"ActuatorAgents: the observation has {obs.shape[-1]} values, not frames * n_sensors = "
                              f"{self.frames} * {self.n_sensors}; put the transform after CatFrames")
         group = self._group(observation_spec)
-        width = self.frames * self.windows.shape[1]
-        group["observation"] = Unbounded((*observation_spec.shape, self.n_agents, width), dtype=obs.dtype,
+        group["observation"] = Unbounded((*observation_spec.shape, self.n_agents, self.width), dtype=obs.dtype,
                                          device=obs.device)
         for key in ("done", "terminated", "truncated"):
             group[key] = Categorical(2, (*observation_spec.shape, self.n_agents, 1), dtype=torch.bool,
@@ -170,4 +198,4 @@ class ActuatorAgents(Transform):
         return input_spec
 
 
-__all__ = ["ActuatorAgents", "GROUP", "agent_windows", "sensor_windows"]
+__all__ = ["ActuatorAgents", "GROUP", "agent_inputs", "agent_windows", "sensor_windows"]

@@ -73,7 +73,7 @@ class APGStage(StageBase):
             return RecurrentPolicy(self.actor)
         if local_policy(self.cfg):
             agents = next(t for t in self.env.transform if isinstance(t, ActuatorAgents))
-            return AgentsPolicy(agents.windows, agents.frames, agents.n_sensors, self.actor.module)
+            return AgentsPolicy.of(agents, self.actor.module)
         return self.actor.module
 
     def counters(self) -> tuple[int, int]:

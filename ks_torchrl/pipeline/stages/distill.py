@@ -34,10 +34,10 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from ...agents.dagger import DAgger, PolicyTeacher, SequenceDAgger
 from ...agents.ddpg import make_actor_critic
-from ...agents.networks import MemoryActor, StateHead
+from ...agents.networks import AgentsPolicy, MemoryActor, StateHead
 from ...agents.mpc import MPC
-from ...envs.make import TRAIN_BANK_SEED, initial_bank, make_env
-from ...transforms import ReflectionAugmentation
+from ...envs.make import TRAIN_BANK_SEED, initial_bank, local_policy, make_env
+from ...transforms import ActuatorAgents, ReflectionAugmentation
 from ..checkpoint import TRAINING_FORMAT, VERSION
 from ..evaluate import load_policy
 from ..labels import LABEL_KEYS, load_labels, save_labels
@@ -82,6 +82,9 @@ class DistillStage(StageBase):
         # a recurrent student (network.memory) is fitted along whole trajectories (SequenceDAgger)
         recurrent = isinstance(self.actor, MemoryActor)
         net = self.actor.head if recurrent else self.actor.module
+        # a local student: its shared net over each actuator's window (the env's ActuatorAgents)
+        student = (AgentsPolicy.of(next(t for t in self.env.transform if isinstance(t, ActuatorAgents)), net)
+                   if local_policy(cfg) else self.actor if recurrent else net)
         # an auxiliary state head (distill.state_head) learns from the visited states, which are then stored
         self.state_head = StateHead(net, self.plant.grid_size).to(cfg.env.device) if d.state_head > 0 else None
         stored = ("state",) if self.state_head is not None else ()
@@ -92,13 +95,13 @@ class DistillStage(StageBase):
         buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(rows, device=cfg.env.device), batch_size=batch,
                                         transform=self.reflection)
         learner, more = (SequenceDAgger, {"pairs_per_update": d.batch}) if recurrent else (DAgger, {})
-        self.dagger = learner(self.plant, self.actor if recurrent else self.actor.module, self.teacher,
+        self.dagger = learner(self.plant, student, self.teacher,
                               frames=cfg.env.frame_stack, buffer=buffer, batch_size=batch, lr=d.lr, **more,
                               weight_decay=d.weight_decay, seed=cfg.seed,
                               store_state=bool(stored),   # labels files hold the student's inputs, not the states
                               divergence_threshold=cfg.env.divergence_threshold, state_head=self.state_head,
                               state_weight=d.state_head, state_center=self.plant.target)
-        n_obs, n_act = self.env.observation_spec["observation"].shape[-1], self.env.action_spec.shape[-1]
+        n_obs, n_act = self.env.observation_spec["observation"].shape[-1], self.plant.n_actuators
         if d.labels and not self.checkpoint.is_file():   # a resumed run takes its pairs from the checkpoint
             given = load_labels(d.labels, n_obs, n_act, cfg.env.target)
             if len(given) + d.rounds * d.starts * d.steps > d.max_pairs:
@@ -127,6 +130,8 @@ class DistillStage(StageBase):
         for what, theirs, ours in (("network.actor_key", tcfg.network.actor_key, "state"),
                                    ("env.system", tcfg.env.system, cfg.env.system),
                                    ("env.target", tcfg.env.target, cfg.env.target),
+                                   ("env.L", tcfg.env.get("L", 22.0), cfg.env.get("L", 22.0)),
+                                   ("env.n_actuators", tcfg.env.get("n_actuators", 4), cfg.env.get("n_actuators", 4)),
                                    ("env.actuator_normalisation", tcfg.env.actuator_normalisation,
                                     cfg.env.actuator_normalisation)):
             if theirs != ours:
