@@ -254,7 +254,9 @@ def on_plant(cfg: DictConfig, plant: str) -> DictConfig:
     """The policy's recipe ``cfg`` on the recipe ``plant``'s plant (:data:`PLANT_KEYS` of its ``env``
     section), its ``env`` section checked as a recipe's is."""
     other = load_config(plant)
-    cfg = OmegaConf.merge(cfg, {"env": {k: other.env[k] for k in PLANT_KEYS}})
+    # it trains nothing there: the training's reflections (of the paper's layout only) are off
+    cfg = OmegaConf.merge(cfg, {"env": {k: other.env[k] for k in PLANT_KEYS}, "buffer": {"reflect": 0.0},
+                                "distill": {"reflect": 0.0}})
     EnvConfig.check(cfg.env, cfg)
     check_local(cfg.network, cfg)
     return cfg

@@ -74,6 +74,11 @@ def check_local(network, cfg) -> None:
     the distill stage from a full-state teacher; what it does not support is refused here."""
     choice("network.actor", network.actor, ("dense", "local"))
     choice("network.local_critic", network.local_critic, ("local", "state"))
+    for stage, key in (("ddpg", "buffer.reflect"), ("distill", "distill.reflect")):   # plant/symmetry.py's maps
+        if stage in cfg.stages and OmegaConf.select(cfg, key, default=0) > 0 and (cfg.env.n_actuators, cfg.env.n_sensors) != (4, 4):
+            raise RecipeError(f"{key}={OmegaConf.select(cfg, key)}: the reflection maps the paper's 4 actuators "
+                              f"and 4 sensors, not env.n_actuators={cfg.env.n_actuators}, "
+                              f"env.n_sensors={cfg.env.n_sensors}; set {key}=0")
     if network.actor != "local":
         return
     if not SYSTEMS[cfg.env.system].sized:

@@ -10,7 +10,7 @@ from ks_torchrl.agents.losses import make_loss
 from ks_torchrl.envs import make_env
 from ks_torchrl.pipeline.checks import RecipeError
 from ks_torchrl.pipeline.config import load_config
-from ks_torchrl.pipeline.stages import APGStage, DDPGStage
+from ks_torchrl.pipeline.stages import APGStage, DDPGStage, DistillStage
 
 
 @pytest.mark.parametrize("override, message", [
@@ -19,6 +19,8 @@ from ks_torchrl.pipeline.stages import APGStage, DDPGStage
     (["network.local_window=9"], "network.local_window=9 must be from 1 to the 8 sensors"),
     (["exploration.param_noise=true"], "exploration.param_noise=True is not supported"),
     (["network.actor_hidden=[8,8]", "network.actor_activations=[swish,tanh]"], "one activation for every hidden"),
+    (["stages=[distill]", "distill.reflect=0", "distill.state_head=1.0"], "distill.state_head=1.0 is not supported with it"),
+    (["stages=[distill]"], "distill.reflect=0.5: the reflection maps the paper's 4 actuators"),
 ])
 def test_what_the_local_policy_does_not_support_is_refused_in_one_line(override, message):
     with pytest.raises(RecipeError, match=message):
@@ -70,6 +72,23 @@ def test_the_apg_stage_trains_the_local_policy_through_the_closed_loop():
     stats = stage.train()
     assert stats["iterations"] == 3 and stats["skipped"] == 0
     assert all(not torch.equal(before[k], v) for k, v in stage.actor.state_dict().items())   # every shared weight
+
+
+def test_the_distill_stage_fits_the_local_policy_to_the_teachers_labels():
+    """The shared actor (with the agents' setpoints) regresses on the full-state teacher's labels:
+    the closed loop's student is the env's actor, and the fit lowers its error on the labels."""
+    cfg = load_config("smoke_local", ["stages=[distill]", "distill.teacher=mpc", "distill.rounds=1",
+                                      "distill.starts=4", "distill.steps=6", "distill.fit_updates=60",
+                                      "distill.batch=24", "distill.lr=3e-3", "distill.mpc_horizon=0.5",
+                                      "distill.mpc_first_iters=3", "distill.mpc_iters=1", "env.target=E2",
+                                      "network.local_setpoint=true", "distill.reflect=0", "logger.backend=none"])
+    stage = DistillStage(cfg, tempfile.mkdtemp(), log=lambda *a: None)
+    td = stage.actor(stage.env.reset())
+    assert torch.equal(stage.dagger.policy(td["observation"]), td["agents", "action"].squeeze(-1))
+    assert td["agents", "observation"].shape[-1] == 2 * 2 + 2   # 2 frames of its 2 sensors, its setpoint
+    stats = stage.train()
+    first = stats["history"][0]
+    assert stats["pairs"] == 24 and first["r2_after"] > first["r2_before"] + 0.2
 
 
 def test_a_local_policy_runs_on_another_plant_and_a_dense_one_is_refused(tmp_path):

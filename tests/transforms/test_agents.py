@@ -11,11 +11,12 @@ from ks_torchrl.solver import solutions
 from ks_torchrl.transforms import ActuatorAgents, sensor_windows
 
 
-def agents_env(n=8, L=44.0, N=128, window=2, frames=1, batch=3, **kw):
-    base = KuramotoSivashinskyEnv(batch_size=[batch], L=L, N=N, target="E0", n_actuators=n, n_sensors=n,
+def agents_env(n=8, L=44.0, N=128, window=2, frames=1, batch=3, target="E0", setpoint=False, **kw):
+    base = KuramotoSivashinskyEnv(batch_size=[batch], L=L, N=N, target=target, n_actuators=n, n_sensors=n,
                                   local_distance=True, **kw)
     transforms = ([CatFrames(frames, dim=-1, in_keys=["observation"], out_keys=["observation"])] if frames > 1 else [])
-    env = TransformedEnv(base, Compose(*transforms, ActuatorAgents.for_plant(base.plant, window, frames)))
+    agents = ActuatorAgents.for_plant(base.plant, window, frames, setpoint=setpoint)
+    env = TransformedEnv(base, Compose(*transforms, agents))
     env.set_seed(0)
     return env
 
@@ -93,3 +94,35 @@ def test_the_shared_actor_is_translation_equivariant_and_runs_at_another_count()
 def test_a_local_actor_takes_one_activation():
     with pytest.raises(ValueError, match="one activation for its 2 hidden layers"):
         LocalActorNet(4, 2, hidden=[8, 8], activations=["swish", "tanh"])
+
+
+def test_the_setpoint_is_the_targets_readings_in_each_window_and_keeps_the_equivariance_of_the_target():
+    """With ``setpoint`` each agent reads the tiled E2's readings in its window after its own: they
+    differ from agent to agent, repeat with the target's period, and a shift of the state by one
+    period of the target (4 actuators) shifts the shared actor's actions by 4 agents."""
+    from ks_torchrl.agents.networks import AgentsPolicy
+
+    torch.manual_seed(0)
+    env = agents_env(n=8, L=44.0, N=128, window=3, frames=2, batch=1, target="E2", setpoint=True,
+                     sensor_placement="staggered")
+    check_env_specs(env)
+    agents, base = env.transform[-1], env.base_env
+    target_readings = base.plant.observe(base.plant.target.unsqueeze(0))[0].float()
+    td = env.reset()
+    obs = td["agents", "observation"][0]   # (8 agents, 2 frames * 3 + 3)
+    assert obs.shape == (8, 9)
+    assert torch.allclose(obs[:, 6:], target_readings[agents.windows])
+    assert not torch.allclose(obs[0, 6:], obs[1, 6:])   # E2 is not uniform: the agents' setpoints differ
+    assert torch.allclose(obs[0, 6:], obs[4, 6:])       # ... and repeat with its period (22 = 4 actuators)
+    actor = make_local_actor(8, 9, hidden=[6], activations=["tanh"])
+    v = base.plant.target + 0.3 * torch.sin(torch.arange(128) * 2 * torch.pi / 128).to(base.plant.target)
+    actions = []
+    for state in (v, torch.roll(v, 64)):   # one period of the tiled target: 22 units, 64 points
+        base.initial = FixedState(state)
+        td = actor(env.reset())
+        actions.append(td["agents", "action"][0, :, 0])
+        policy = AgentsPolicy.of(agents, actor.module)   # the closed loop's policy: the same actions
+        assert torch.allclose(policy(td["observation"]), td["agents", "action"].squeeze(-1))
+    assert torch.allclose(actions[1], torch.roll(actions[0], 4), atol=1e-6)
+    with pytest.raises(ValueError, match="setpoint must be the target's 8 readings, got shape \\(3,\\)"):
+        ActuatorAgents(agents.windows, 8, 0.5, setpoint=torch.zeros(3))
