@@ -197,6 +197,43 @@ def teacher_config(cfg: DictConfig) -> DictConfig:
     return tcfg
 
 
+#: What the pretrain stage's recipe takes from the run's: the seed and how the run computes (its
+#: plant, evaluation and networks are its own; the networks must equal the run's).
+PRETRAIN_TAKES = ("seed", "threads", "compile", "cudagraphs", "checkpoint_every")
+
+
+def pretrain_config(cfg: DictConfig) -> DictConfig:
+    """The recipe of the run's pretrain stage, checked as any recipe is: ``pretrain.recipe`` with the
+    run's :data:`PRETRAIN_TAKES` settings and logger, then ``pretrain.overrides``. It trains the run's
+    actor on its own plant (a local policy where it learns best), so its ``network`` section and
+    frame history equal the run's (a dense actor: its actuators and sensors too).
+
+    Examples:
+        >>> p = pretrain_config(load_config("L88_E2", ["seed=5"]))
+        >>> p.name, p.seed, p.env.L, p.env.n_actuators, list(p.stages)
+        ('L22_E2_local', 5, 22.0, 4, ['teacher', 'distill', 'apg'])
+    """
+    recipe = cfg.pretrain.recipe
+    taken = [f"{key}={cfg[key]}" for key in PRETRAIN_TAKES] + [str(o) for o in cfg.pretrain.overrides]
+    try:
+        pcfg = load_config(recipe, taken)
+    except RecipeError as err:
+        raise RecipeError(f"pretrain.recipe={recipe!r}: {err}") from None
+    if "pretrain" in pcfg.stages:
+        raise RecipeError(f"pretrain.recipe={recipe!r} has a pretrain stage of its own (stages={list(pcfg.stages)})")
+    keys = [f"network.{k}" for k in cfg.network] + ["env.frame_stack", "env.action_bound"]
+    if cfg.network.actor != "local":   # a dense actor's input and output sizes are the plant's
+        keys += ["env.n_actuators", "env.n_sensors"]
+    for key in keys:
+        theirs, ours = OmegaConf.select(pcfg, key), OmegaConf.select(cfg, key)
+        if theirs != ours:
+            raise RecipeError(f"pretrain.recipe={recipe!r} has {key}={theirs!r}; the run's actor has {ours!r}")
+    with read_write(pcfg):
+        pcfg.logger = cfg.logger
+    OmegaConf.set_readonly(pcfg, True)
+    return pcfg
+
+
 def saved_config(container: dict) -> DictConfig:
     """A recipe stored in a checkpoint or policy file, merged onto the schema: keys added to the
     schema after it was saved get their defaults, a recipe of the flags' spelling gets its stages
@@ -240,13 +277,15 @@ def validate(cfg: DictConfig) -> None:
             STAGE_SCHEMAS[name].check(cfg[name], cfg)
     if "teacher" in cfg.stages:
         teacher_config(cfg)   # the teacher's recipe fails here too, before a run folder exists
+    if "pretrain" in cfg.stages:
+        pretrain_config(cfg)
     model = [s for s in cfg.stages if s in MODEL_STAGES]
     if model and (cfg.env.sensor_noise > 0 or cfg.env.observation_delay > 0):
         raise RecipeError(f"the {model[0]} stage uses the model, which has no sensor noise or delay (env.sensor_noise="
                           f"{cfg.env.sensor_noise}, env.observation_delay={cfg.env.observation_delay})")
 
 
-__all__ = ["RECIPE_DIR", "RecipeError", "TEACHER_TAKES", "available_recipes", "check_stages", "drop_named_teacher",
-           "labels_file", "load_config", "teacher_config",
+__all__ = ["PRETRAIN_TAKES", "RECIPE_DIR", "RecipeError", "TEACHER_TAKES", "available_recipes", "check_stages", "drop_named_teacher",
+           "labels_file", "load_config", "pretrain_config", "teacher_config",
            "policy_file", "require_labels", "saved_config", "shipped_labels", "shipped_policy", "stages_of",
            "translate_old", "validate"]

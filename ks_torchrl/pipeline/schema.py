@@ -29,18 +29,16 @@ from omegaconf import MISSING
 from ..envs.systems import SYSTEMS
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
 from .checks import RecipeError, check_init, choice, non_negative, positive, require_labels, unit_interval
-from .size import SizeConfig, check_local, check_size
+from .size import PretrainConfig, SizeConfig, check_local, check_size
 
 
-#: The stages a recipe can list (``stages: [ddpg, apg]``), the sections each reads, and whether it
-#: uses the model (the plant's solver and its gradient, or the true state): those stages refuse
-#: what the model does not describe (sensor noise, delay).
+#: The stages a recipe can list (``stages: [ddpg, apg]``), the sections each reads, and whether it uses the
+#: model (the solver, its gradient or the true state: those refuse sensor noise and delay, which it lacks).
 STAGE_SECTIONS = {"teacher": ("teacher",), "ddpg": ("loss", "optim", "exploration", "buffer", "collector"),
-                  "apg": ("apg",), "shac": ("shac",), "distill": ("distill",)}
+                  "apg": ("apg",), "shac": ("shac",), "distill": ("distill",), "pretrain": ("pretrain",)}
 MODEL_STAGES = ("teacher", "apg", "shac", "distill")
-#: Stages that train from scratch (the first of a list, after the teacher stage); the others start
-#: from the policy handed on.
-FIRST_STAGES = ("ddpg", "distill")
+#: Stages that train from scratch (the first, after the teacher stage); the others start from the policy handed on.
+FIRST_STAGES = ("ddpg", "distill", "pretrain")
 #: ``distill.teacher``'s value for the actor of the run's own teacher stage (``stages: [teacher, distill, ...]``).
 TEACHER_FROM_STAGE = "stage"
 
@@ -433,6 +431,7 @@ class TrainConfig:
     shac: ShacConfig = field(default_factory=ShacConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
@@ -444,7 +443,8 @@ class TrainConfig:
 #: (apg, shac, distill) is checked when the stage is listed.
 ALWAYS_CHECKED = {"env": EnvConfig, "network": NetworkConfig, "loss": LossConfig, "optim": OptimConfig,
                   "buffer": BufferConfig, "collector": CollectorConfig, "logger": LoggerConfig, "eval": EvalConfig}
-STAGE_SCHEMAS = {"teacher": TeacherConfig, "apg": ApgConfig, "shac": ShacConfig, "distill": DistillConfig}
+STAGE_SCHEMAS = {"teacher": TeacherConfig, "apg": ApgConfig, "shac": ShacConfig, "distill": DistillConfig,
+                 "pretrain": PretrainConfig}
 
 __all__ = ["ALWAYS_CHECKED", "FIRST_STAGES", "MODEL_STAGES", "RecipeError", "STAGE_SCHEMAS", "STAGE_SECTIONS",
            "TEACHER_FROM_STAGE", "TrainConfig", "require_labels"]

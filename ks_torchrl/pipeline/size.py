@@ -10,7 +10,7 @@ Examples:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from omegaconf import OmegaConf
 
@@ -92,7 +92,7 @@ def check_local(network, cfg) -> None:
     if "distill" in cfg.stages and cfg.distill.state_head > 0:
         raise RecipeError(f"network.actor=local: the distill stage fits the shared actor on the teacher's labels "
                           f"alone; distill.state_head={cfg.distill.state_head} is not supported with it")
-    other = [s for s in cfg.stages if s not in ("ddpg", "apg", "teacher", "distill")]
+    other = [s for s in cfg.stages if s not in ("ddpg", "apg", "teacher", "distill", "pretrain")]
     unsupported = {"stages": other, "network.memory": network.memory != "none", "network.center_actor":
                    network.center_actor, "loss.n_steps": cfg.loss.n_steps > 1, "buffer.reflect": cfg.buffer.reflect > 0,
                    "buffer.slice_len": cfg.buffer.slice_len > 0, "exploration.param_noise": cfg.exploration.param_noise}
@@ -103,4 +103,22 @@ def check_local(network, cfg) -> None:
                               f"{key}={value} is not supported with it")
 
 
-__all__ = ["SizeConfig", "check_local", "check_size"]
+@dataclass
+class PretrainConfig:
+    """The ``pretrain`` stage (pipeline/stages/pretrain.py): the run's actor trained first by another
+    recipe on that recipe's own plant (a local policy where it learns best: L = 22 for the tiled
+    targets), in ``<run>/pretrain/``, with the run's seed, threads, compilation and logger, then
+    ``overrides``; its final weights, rebuilt for the run's plant, start the next stage."""
+    recipe: str = ""                    # the recipe that trains the actor first
+    overrides: list = field(default_factory=list)   # key=value on that recipe, after the run's settings
+
+    @staticmethod
+    def check(p, cfg) -> None:
+        if not p.recipe:
+            raise RecipeError("pretrain.recipe is empty: name the recipe that trains the actor first")
+        for item in p.overrides:
+            if "=" not in str(item):
+                raise RecipeError(f"pretrain.overrides: {item!r} is not of the form key=value")
+
+
+__all__ = ["PretrainConfig", "SizeConfig", "check_local", "check_size"]

@@ -24,7 +24,7 @@ from .stages import STAGES, Policy
 #: What a stage's checkpoint holds at least, by stage.
 REQUIRED = {"ddpg": ("config", "loss", "buffer", "frames"), "apg": ("config", "actor", "loop_iteration"),
             "shac": ("config", "actor", "loop_iteration"), "distill": ("config", "actor", "round"),
-            "teacher": ("config", "teacher")}
+            "teacher": ("config", "teacher"), "pretrain": ("config", "teacher")}
 
 
 def train(recipe: str = "E2", overrides=(), log=print) -> dict:
@@ -66,8 +66,8 @@ def run_in(cfg: DictConfig, run: RunFolder, stop: StopRequest, log, resume: bool
 
 
 def position(ckpt: dict) -> str:
-    if ckpt.get("stage") == "teacher":
-        return "the teacher's run (teacher/)"
+    if ckpt.get("stage") in ("teacher", "pretrain"):
+        return f"the {ckpt['stage']} stage's run ({ckpt['stage']}/)"
     if "frames" in ckpt and "buffer" in ckpt:
         return f"{ckpt['frames']} frames, {ckpt['updates']} updates"
     if "round" in ckpt:

@@ -121,3 +121,34 @@ def test_a_trained_local_critic_loads_into_a_new_one():
     fresh.load_state_dict(saved)
     assert all(torch.equal(fresh.state_dict()[k], v) for k, v in critic.state_dict().items())
     assert not any("_empty_net" in k for k in fresh.state_dict())
+
+
+def test_the_pretrain_stage_trains_the_local_actor_on_its_own_plant_and_hands_it_on_at_the_runs_size(tmp_path):
+    """``stages: [pretrain, apg]``: the pretrain recipe trains the shared actor at L = 22 with 4 agents in
+    ``<run>/pretrain/``; the run's plant (L = 44, 8 agents) starts the apg stage from the same weights."""
+    from ks_torchrl.pipeline.evaluate import load_policy
+    from ks_torchrl.pipeline.train import train
+
+    small = ["env.L=22.0", "env.N=64", "env.n_actuators=4", "env.n_sensors=4", "collector.total_frames=40"]
+    result = train("smoke_local", ["stages=[pretrain,apg]", "pretrain.recipe=smoke_local",
+                                   f"pretrain.overrides=[{','.join(small)}]", "apg.iterations=2", "apg.batch=2",
+                                   "apg.horizon=0.5", "apg.validate_every=0", "eval.n=2", "eval.t_end=1.0",
+                                   f"run_dir={tmp_path}", "logger.backend=none"], log=lambda *a: None)
+    run = tmp_path / "smoke_local"
+    inner, inner_actor, _ = load_policy(run / "pretrain" / "policy.pt")
+    handed, handed_actor, _ = load_policy(run / "policy_pretrain.pt")
+    assert (inner.env.L, inner.env.n_actuators, handed.env.L, handed.env.n_actuators) == (22.0, 4, 44.0, 8)
+    assert inner_actor.module.n_agents == 4 and handed_actor.module.n_agents == 8
+    for key, value in inner_actor.state_dict().items():
+        assert torch.equal(value, handed_actor.state_dict()[key])
+    assert result["stages"]["pretrain"]["n"] == 2 and result["pretrain_recipe"] == "smoke_local"
+    _, final, _ = load_policy(run / "policy.pt")   # the apg stage moved the weights it was handed
+    assert any(not torch.equal(v, final.state_dict()[k]) for k, v in handed_actor.state_dict().items())
+
+
+def test_a_pretrain_recipe_with_another_actor_is_refused_in_one_line():
+    with pytest.raises(RecipeError, match="pretrain.recipe='smoke_local' has network.local_window=2; "
+                                          "the run's actor has 3"):
+        load_config("smoke_local", ["stages=[pretrain]", "pretrain.recipe=smoke_local", "network.local_window=3"])
+    with pytest.raises(RecipeError, match="the pretrain stage trains from scratch, so it comes first"):
+        load_config("smoke_local", ["stages=[ddpg,pretrain]", "pretrain.recipe=smoke_local"])

@@ -3,11 +3,12 @@
 from .apg import APGStage
 from .base import Policy, Stage, StageBase
 from .ddpg import DDPGStage
+from .pretrain import PretrainStage
 from .distill import DistillStage
 from .shac import SHACStage
 from .teacher import TeacherStage
 
 #: The stages by their name in ``stages:`` (the schema's ``STAGE_SECTIONS`` lists the same names).
-STAGES = {stage.name: stage for stage in (TeacherStage, DDPGStage, APGStage, SHACStage, DistillStage)}
+STAGES = {stage.name: stage for stage in (TeacherStage, PretrainStage, DDPGStage, APGStage, SHACStage, DistillStage)}
 
-__all__ = ["APGStage", "DDPGStage", "DistillStage", "Policy", "SHACStage", "STAGES", "Stage", "StageBase", "TeacherStage"]
+__all__ = ["APGStage", "DDPGStage", "DistillStage", "Policy", "PretrainStage", "SHACStage", "STAGES", "Stage", "StageBase", "TeacherStage"]

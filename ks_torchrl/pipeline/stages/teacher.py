@@ -45,6 +45,7 @@ class TeacherStage(StageBase):
     name = "teacher"
     hands_on = "teacher"
     nested = True   # built with the runner's function that runs a recipe in a folder
+    folder_name = "teacher"   # the nested run's folder in the run folder
 
     def __init__(self, cfg: DictConfig, run, log=print, stop=None, policy: Policy | None = None, runner=None):
         super().__init__(cfg, run, log, stop)
@@ -55,12 +56,18 @@ class TeacherStage(StageBase):
             raise ValueError(f"the teacher stage comes first; it was handed {policy.source}")
         self.runner = runner
         # a resumed run's teacher keeps the recipe it was started with (the recipes may have changed since)
-        saved = self.run.teacher_path / "config.yaml"
+        path = self.run.path / self.folder_name
+        saved = path / "config.yaml"
         self.teacher = (saved_config(OmegaConf.to_container(OmegaConf.load(saved))) if saved.is_file()
-                        else teacher_config(cfg))
-        self.folder = RunFolder(self.run.teacher_path, self.teacher, resume_path=self.run.path)
+                        else self.nested_config(cfg))
+        self.folder = RunFolder(path, self.teacher, resume_path=self.run.path)
         self.actor = self.critic = None
         self.result: dict | None = None
+
+    @staticmethod
+    def nested_config(cfg: DictConfig) -> DictConfig:
+        """The recipe run in the nested folder: the teacher's (:func:`~ks_torchrl.pipeline.config.teacher_config`)."""
+        return teacher_config(cfg)
 
     @classmethod
     def kept_policy(cls, run: RunFolder):
