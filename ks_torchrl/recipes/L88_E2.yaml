@@ -5,15 +5,16 @@
 # reading its 4 nearest sensors over the 8-frame history and the target's readings there, one
 # actor shared by every actuator. The pretrain stage trains it at L = 22 (the recipe L22_E2_local:
 # teacher, distillation and apg there; it uses the model), then the apg stage fine-tunes the same
-# weights here through the L = 88 closed loop (300 iterations of 32 starts over 20 time units, the
-# minimum-time surrogate; it uses the model). Figures: (docs/results.md, "The paper's plant made long").
+# weights here through the L = 88 closed loop (600 iterations of 32 starts over 20 time units, the
+# minimum-time surrogate, learning rate 1e-3; it uses the model). Figures: (docs/results.md, "The paper's plant made long").
 base: L22_E2_local
 name: L88_E2
 stages: [pretrain, apg]
 pretrain:
   recipe: L22_E2_local
 apg:
-  iterations: 300
+  iterations: 600
+  lr: 1.0e-3
   batch: 32
   horizon: 20.0
 env:
