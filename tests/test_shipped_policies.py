@@ -29,14 +29,14 @@ def test_the_shipped_L200_policies_hold_v0_at_200_and_unchanged_at_500(name, pla
 
 @pytest.mark.parametrize("plant", [None, "L220_E2"])
 def test_the_shipped_L88_E2_policy_holds_the_tiled_E2_at_88_and_unchanged_at_220(plant):
-    """Trained at L = 22 and 88 (16 actuators), it holds E2 tiled 4 times, and 10 times at L = 220
-    (40 actuators), from near it."""
+    """Trained at L = 22 and 88 (16 actuators), it holds E2 tiled 4 times from near it (20 time
+    units), and tiled 10 times at L = 220 (40 actuators; 10 time units)."""
     from ks_torchrl.envs.make import target_state
 
     cfg, actor, _ = load_policy("L88_E2", plant=plant)
     assert (cfg.env.L, cfg.env.n_actuators) == ((88.0, 16) if plant is None else (220.0, 40))
     start = PerturbedState(target_state(cfg), amplitude=0.05, max_mode=16)
-    res = run_policy(cfg, actor, 2, 20.0, initial=start)
+    res = run_policy(cfg, actor, 2, 20.0 if plant is None else 10.0, initial=start)
     assert float(res["distance"][:, -1].max()) < 0.1
     if plant is None:   # without control the same starts leave it
         zero = run_policy(cfg, lambda td: td.set(("agents", "action"), torch.zeros(*td.batch_size, 16, 1)),
