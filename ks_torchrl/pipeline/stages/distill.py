@@ -130,8 +130,8 @@ class DistillStage(StageBase):
         for what, theirs, ours in (("network.actor_key", tcfg.network.actor_key, "state"),
                                    ("env.system", tcfg.env.system, cfg.env.system),
                                    ("env.target", tcfg.env.target, cfg.env.target),
-                                   ("env.L", tcfg.env.get("L", 22.0), cfg.env.get("L", 22.0)),
-                                   ("env.n_actuators", tcfg.env.get("n_actuators", 4), cfg.env.get("n_actuators", 4)),
+                                   ("env.L", tcfg.env.L, cfg.env.L),
+                                   ("env.n_actuators", tcfg.env.n_actuators, cfg.env.n_actuators),
                                    ("env.actuator_normalisation", tcfg.env.actuator_normalisation,
                                     cfg.env.actuator_normalisation)):
             if theirs != ours:

@@ -19,9 +19,8 @@ from omegaconf import DictConfig
 
 from ...agents.ddpg import make_actor_critic
 from ...envs.make import make_env
+from ..checkpoint import POLICY_FORMAT, load_checked
 from ..config import pretrain_config
-from ..evaluate import load_policy
-from ..run import RunFolder
 from .base import Policy, StageBase
 from .teacher import TeacherStage
 
@@ -33,6 +32,7 @@ class PretrainStage(TeacherStage):
     Examples:
         >>> import tempfile
         >>> from ks_torchrl.pipeline.config import load_config
+        >>> from ks_torchrl.pipeline.run import RunFolder
         >>> cfg = load_config("smoke_local", ["stages=[pretrain]", "pretrain.recipe=smoke_local", f"run_dir={tempfile.mkdtemp()}",
         ...                                   "pretrain.overrides=[env.L=22.0,env.N=64,env.n_actuators=4,env.n_sensors=4]"])
         >>> stage = PretrainStage(cfg, RunFolder.new(cfg), runner=lambda *a: {})
@@ -55,9 +55,10 @@ class PretrainStage(TeacherStage):
         self.log(f"pretrain stage: recipe {self.teacher.recipe} (stages {list(self.teacher.stages)}, "
                  f"L = {self.teacher.env.L:g}, {self.teacher.env.n_actuators} actuators) in {self.folder.path}")
         self.result = self.runner(self.teacher, self.folder, self.stop, self.log)
-        _, actor, critic = load_policy(self.folder.path / "policy.pt")
+        path = self.folder.path / "policy.pt"
+        ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
         self.actor, self.critic = make_actor_critic(self.cfg, make_env(self.cfg, batch=1))   # the run's plant
-        self.start_from(Policy(actor.state_dict(), critic.state_dict(), str(self.folder.path / "policy.pt")))
+        self.start_from(Policy(ckpt["actor"], ckpt["critic"], str(path)))
         self.save_policy()
         return self.summary(time.perf_counter() - t0)
 
