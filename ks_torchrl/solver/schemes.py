@@ -62,6 +62,16 @@ class StagePlan:
             f_terms = sorted((k[1], c) for k, c in nonzero.items() if isinstance(k, tuple))
             self.stages.append(Stage(nonzero.get("x"), f_terms, nonzero.get("g")))
 
+    def reshape(self, shape) -> "StagePlan":
+        """The plan with every coefficient reshaped to ``shape`` (a scheme compiles on the flattened lattice)."""
+        def cast(c):
+            return None if c is None else c.reshape(shape)
+
+        plan = StagePlan.__new__(StagePlan)
+        plan.stages = [Stage(cast(s.x_coef), [(j, cast(c)) for j, c in s.f_terms], cast(s.g_coef))
+                       for s in self.stages]
+        return plan
+
     def to(self, device, dtype) -> "StagePlan":
         def cast(c):
             return None if c is None else c.to(device=device, dtype=dtype)
@@ -210,4 +220,45 @@ class ETDRK4(Scheme):
         return StagePlan([a, b, c, new])
 
 
-SCHEMES = {"sirk3": KAR_SIRK3, "ars443": ARS443, "etdrk4": ETDRK4()}
+class ETDRK2(Scheme):
+    r"""Exponential time differencing RK2 of Cox & Matthews (2002), the scheme of exponax's
+    steppers at ``order=2``, with :math:`E = e^{\lambda h}` and :math:`N(u) = p\hat F(u) + \hat g`:
+
+    .. math::
+        a = E v + h\varphi_1(\lambda h) N(v),\qquad
+        v^{n+1} = a + h\varphi_2(\lambda h)\,(N(a) - N(v)),
+
+    :math:`\varphi_1(z) = (e^z - 1)/z`, :math:`\varphi_2(z) = (e^z - 1 - z)/z^2`, computed as means
+    over ``n_contour`` points of a circle of radius 1 around each :math:`\lambda h` (as
+    :class:`ETDRK4`). A steady state :math:`\lambda v + N(v) = 0` is a fixed point of the step.
+    """
+
+    name = "etdrk2"
+    design_order = 2
+    published_order = 2
+
+    def __init__(self, n_contour: int = 64):
+        self.n_contour = n_contour
+
+    def coefficients(self, lam: torch.Tensor, h: float):
+        m = self.n_contour
+        r = torch.exp(1j * math.pi * (torch.arange(1, m + 1, dtype=torch.float64) - 0.5) / m)
+        lr = h * lam[:, None] + r[None, :]
+        exp_lr = torch.exp(lr)
+        phi1 = h * torch.mean((exp_lr - 1) / lr, dim=1)
+        phi2 = h * torch.mean((exp_lr - 1 - lr) / lr**2, dim=1)
+        if torch.all(lam.imag == 0):
+            phi1, phi2 = phi1.real.to(torch.complex128), phi2.real.to(torch.complex128)
+        return torch.exp(lam * h), phi1, phi2
+
+    def compile(self, lam, p, dt):
+        n = lam.shape[0]
+        e, phi1, phi2 = self.coefficients(lam, dt)
+        x = Combination.term("x", n)
+        g = Combination.term("g", n)
+        a = e * x + phi1 * (p * Combination.term(("f", 0), n) + g)
+        new = a + (phi2 * p) * (Combination.term(("f", 1), n) - Combination.term(("f", 0), n))
+        return StagePlan([a, new])
+
+
+SCHEMES = {"sirk3": KAR_SIRK3, "ars443": ARS443, "etdrk4": ETDRK4(), "etdrk2": ETDRK2()}

@@ -5,7 +5,7 @@ import torch
 
 from .adjoint import AdjointRunner, DenseAdvance, DenseRollout, dense_stage_values
 from .grid import SpectralGrid
-from .pde import KuramotoSivashinsky, SemilinearPDE
+from .pde import PDE, KuramotoSivashinsky, SemilinearPDE
 from .schemes import SCHEMES, Scheme
 
 
@@ -58,7 +58,7 @@ class SpectralSolver:
         torch.Size([16, 64])
     """
 
-    def __init__(self, pde: SemilinearPDE | None = None, L: float = 22.0, N: int = 64,
+    def __init__(self, pde: PDE | None = None, L: float | tuple = 22.0, N: int | tuple = 64,
                  dt: float = 0.05, scheme: str | Scheme = "sirk3", dealias: bool = False,
                  conserve_mean: bool = True, dtype=torch.float64, device=None, backend: str = "fft",
                  compile: bool = False, compile_steps: int = 20, gradient: str = "adjoint",
@@ -83,13 +83,22 @@ class SpectralSolver:
         self.conserve_mean = conserve_mean
         self.dtype = dtype
         self.device = self.grid.device
-        lam = self.pde.linear_symbol(self.grid.q.cpu())
-        p = self.pde.nonlinear_symbol(self.grid.q.cpu())
+        shape = self.grid.spectral_shape
+        lam = self.pde.linear_operator(self.grid).to(torch.complex128).cpu().expand(shape)
+        p = self.pde.nonlinear_multiplier(self.grid).to(torch.complex128).cpu().expand(shape)
         if dealias:
             p = p * self.grid.dealias_mask().cpu()
         self.linear_symbol = lam.to(self.device, self.grid.complex_dtype)
         self.nonlinear_symbol = p.to(self.device, self.grid.complex_dtype)
-        self.plan = scheme.compile(lam, p, self.dt).to(self.device, self.grid.complex_dtype)
+        # a scheme is compiled mode by mode: on the flattened lattice, then given its shape back
+        self.plan = scheme.compile(lam.reshape(-1), p.reshape(-1), self.dt).reshape(shape).to(
+            self.device, self.grid.complex_dtype)
+        # the dense plan and its adjoint hold N x N matrices of a pointwise nonlinearity: lines only
+        self.dense_capable = isinstance(self.pde, SemilinearPDE) and self.grid.ndim == 1
+        if backend == "dense" and not self.dense_capable:
+            raise ValueError(f"backend='dense' needs a SemilinearPDE on a line, got {type(self.pde).__name__} "
+                             f"in {self.grid.ndim}D: use backend='fft'")
+        self.conserve_mean = conserve_mean or getattr(self.pde, "state_mean_free", False)
         self.backend = backend
         self.compile = bool(compile)
         self.compile_steps = compile_steps
@@ -119,10 +128,10 @@ class SpectralSolver:
     def _forcing_hat(self, g):
         if g is None:
             return None
-        g_hat = torch.fft.rfft(torch.as_tensor(g, dtype=self.dtype, device=self.device), dim=-1)
+        g_hat = self.grid.fft(torch.as_tensor(g, dtype=self.dtype, device=self.device))
         if self.conserve_mean:
             g_hat = g_hat.clone()
-            g_hat[..., 0] = 0.0
+            g_hat[self.grid.mean_index] = 0.0
         return g_hat
 
     def _forcing_terms(self, g):
@@ -133,8 +142,7 @@ class SpectralSolver:
 
     # -- stepping ----------------------------------------------------------------------------
     def _nonlinear_hat(self, u_hat):
-        u = torch.fft.irfft(u_hat, n=self.grid.N, dim=-1)
-        return torch.fft.rfft(self.pde.pointwise(u), dim=-1)
+        return self.pde.nonlinear(u_hat, self.grid)
 
     def _step_hat(self, x_hat, forcing_terms):
         values = [x_hat]
@@ -153,8 +161,9 @@ class SpectralSolver:
     def _check_state(self, v):
         if not isinstance(v, torch.Tensor):
             raise TypeError(f"state must be a torch.Tensor, got {type(v).__name__}")
-        if v.shape[-1:] != (self.grid.N,):
-            raise ValueError(f"state must have shape (*batch, {self.grid.N}), got {tuple(v.shape)}")
+        shape = self.grid.shape
+        if v.shape[len(v.shape) - len(shape):] != shape or v.dim() < len(shape):
+            raise ValueError(f"state must have shape (*batch, {', '.join(map(str, shape))}), got {tuple(v.shape)}")
 
     def step(self, v: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
         """One time step of ``dt`` from physical state ``v`` with forcing ``g``."""
@@ -172,10 +181,10 @@ class SpectralSolver:
                     return self._advance_dense(v.to(self.dtype), int(n_steps), g)
             return self._advance_dense(v.to(self.dtype), int(n_steps), g)
         forcing_terms = self._forcing_terms(g)
-        x_hat = torch.fft.rfft(v.to(self.dtype), dim=-1)
+        x_hat = self.grid.fft(v.to(self.dtype))
         for _ in range(int(n_steps)):
             x_hat = self._step_hat(x_hat, forcing_terms)
-        return torch.fft.irfft(x_hat, n=self.grid.N, dim=-1)
+        return self.grid.ifft(x_hat)
 
     def _advance_dense(self, v, n_steps: int, g):
         with self._threads_for(v):
@@ -184,14 +193,14 @@ class SpectralSolver:
     def _threads_for(self, v):
         """A few plants: one CPU thread (the kernels and GEMMs are too small to share; measured
         1.1-1.5x faster at batch 1-16 than two threads)."""
-        single = self.device.type == "cpu" and v.numel() <= SINGLE_THREAD_ROWS * self.grid.N
+        single = self.device.type == "cpu" and v.numel() <= SINGLE_THREAD_ROWS * self.grid.n_points
         return _Threads(1 if single else None)
 
     def _adjoint_applies(self, v, g) -> bool:
         """Whether a call differentiates through the adjoint: gradients asked for, and no
         ``torch.func`` transform active (``jvp``, ``jacrev``, ``vmap`` go through autograd of
         every operation, as they need a rule the adjoint does not define)."""
-        return (self.gradient == "adjoint" and torch.is_grad_enabled() and _needs_grad(v, g)
+        return (self.gradient == "adjoint" and self.dense_capable and torch.is_grad_enabled() and _needs_grad(v, g)
                 and not torch._C._are_functorch_transforms_active()
                 and not _dual(v) and not (isinstance(g, torch.Tensor) and _dual(g)))
 
@@ -212,14 +221,16 @@ class SpectralSolver:
         return DenseAdvance.apply(v, g, self._runner(), n_steps)
 
     def advance_sequence(self, v: torch.Tensor, n_steps: int, g: torch.Tensor) -> torch.Tensor:
-        """States ``(B, K + 1, N)``, the start first, from ``v`` ``(B, N)`` under the forcings ``g``
-        ``(B, K, N)``, each held for ``n_steps`` steps: ``K`` calls of :meth:`advance`.
+        """States ``(B, K + 1, *shape)``, the start first, from ``v`` ``(B, *shape)`` under the forcings ``g``
+        ``(B, K, *shape)``, each held for ``n_steps`` steps: ``K`` calls of :meth:`advance`.
 
         With gradients (``gradient="adjoint"``) the whole sequence is one
         :class:`~ks_torchrl.solver.adjoint.DenseRollout` node."""
         self._check_state(v)
-        if g.dim() != 3 or g.shape[0] != v.shape[0] or g.shape[-1] != self.grid.N:
-            raise ValueError(f"forcings must have shape ({v.shape[0]}, K, {self.grid.N}), got {tuple(g.shape)}")
+        shape = self.grid.shape
+        if g.dim() != 2 + len(shape) or g.shape[0] != v.shape[0] or tuple(g.shape[2:]) != shape:
+            raise ValueError(f"forcings must have shape ({v.shape[0]}, K, {', '.join(map(str, shape))}), "
+                             f"got {tuple(g.shape)}")
         v, g = v.to(self.dtype), g.to(self.dtype)
         if int(n_steps) > 0 and g.shape[1] > 0 and self._adjoint_applies(v, g):
             return DenseRollout.apply(v, g, self._runner(), int(n_steps))
@@ -253,15 +264,15 @@ class SpectralSolver:
 
     def trajectory(self, v: torch.Tensor, n_steps: int, every: int = 1,
                    g: torch.Tensor | None = None) -> torch.Tensor:
-        """States every ``every`` steps, initial state included: shape ``(n_steps // every + 1, *batch, N)``."""
+        """States every ``every`` steps, initial state included: shape ``(n_steps // every + 1, *batch, *shape)``."""
         self._check_state(v)
         forcing_terms = self._forcing_terms(g)
-        x_hat = torch.fft.rfft(v.to(self.dtype), dim=-1)
+        x_hat = self.grid.fft(v.to(self.dtype))
         out = [v.to(self.dtype)]
         for n in range(1, int(n_steps) + 1):
             x_hat = self._step_hat(x_hat, forcing_terms)
             if n % every == 0:
-                out.append(torch.fft.irfft(x_hat, n=self.grid.N, dim=-1))
+                out.append(self.grid.ifft(x_hat))
         return torch.stack(out)
 
     # -- continuous-time operators -----------------------------------------------------------
@@ -271,22 +282,28 @@ class SpectralSolver:
         ``speed`` :math:`c` adds the advection of the frame moving with velocity :math:`c`, so a
         traveling wave :math:`v(x - ct)` has zero right-hand side in its co-moving frame.
         """
-        v_hat = torch.fft.rfft(v.to(self.dtype), dim=-1)
+        v_hat = self.grid.fft(v.to(self.dtype))
         out = self.linear_symbol * v_hat + self.nonlinear_symbol * self._nonlinear_hat(v_hat)
         if speed:
             out = out + speed * self.grid.derivative(1).to(out) * v_hat
         g_hat = self._forcing_hat(g)
         if g_hat is not None:
             out = out + g_hat
-        return torch.fft.irfft(out, n=self.grid.N, dim=-1)
+        return self.grid.ifft(out)
 
     def jacobian(self, v: torch.Tensor, speed: float = 0.0) -> torch.Tensor:
         r"""Dense Jacobian :math:`J_{ij} = \partial\,\mathrm{rhs}_i / \partial v_j` at one state ``v`` (float64).
 
         :math:`J = \Lambda + c\,D + \mathcal{P}\,\mathrm{diag}(f'(v))`, with :math:`\Lambda, D, \mathcal{P}`
         the circulant matrices of the linear symbol, :math:`\partial_x` and the nonlinear multiplier.
+        Any other PDE (a box, a nonlinear term not pointwise) is differentiated by forward-mode
+        autograd through :meth:`rhs`: ``(P, P)`` over the flattened grid of ``P`` points.
         """
         grid = self.grid
+        if not self.dense_capable:
+            v0 = v.to(torch.float64).to(self.device).reshape(grid.shape)
+            return torch.func.jacfwd(lambda u: self.rhs(u.reshape(grid.shape), speed=speed).reshape(-1))(
+                v0.reshape(-1))
         lin = self.linear_symbol.to(torch.complex128)
         if speed:
             lin = lin + speed * grid.derivative(1)

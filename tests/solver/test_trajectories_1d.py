@@ -74,6 +74,15 @@ def reference() -> dict:
     return out
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """The record was made on one thread, as the suite's workers run: the FFTs' sums depend on it."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize("name", sorted(_cases()))
 def test_trajectory_bit_identical(name):
     saved = torch.load(DATA, weights_only=True)[name]
@@ -88,5 +97,6 @@ def test_adjoint_gradient_bit_identical():
 
 
 if __name__ == "__main__":
+    torch.set_num_threads(1)   # as the suite's workers run (conftest.py): the FFTs' sums depend on it
     torch.save(reference(), DATA)
     print("wrote", DATA)
