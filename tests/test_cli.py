@@ -130,7 +130,9 @@ def test_recipe_yaml_and_recipe_key(capsys):
                                            (["E2", "env.target=E7"], "env.target='E7' is not valid"),
                                            (["E9"], "unknown recipe 'E9'"),
                                            (["E2", "junk"], "override 'junk' is not of the form key=value"),
-                                           (["E2", "recipe=E3"], "more than one recipe given: E2, E3")])
+                                           (["E2", "recipe=E3"], "more than one recipe given: E2, E3"),
+                                           (["smoke", "seed=-1"], "seed=-1 must be a non-negative integer"),
+                                           (["smoke", "seed=1.5"], "'seed': Value '1.5'")])
 def test_recipe_bad_input_is_one_line(args, message, capsys):
     assert main(["recipe", *args]) == 2
     captured = capsys.readouterr()
@@ -151,6 +153,14 @@ def test_train_rejects_what_it_used_to_drop(capsys):
     assert main(["train", "target=E3"]) == 2
     err = capsys.readouterr().err.strip()
     assert "'target'" in err and len(err.splitlines()) == 1
+
+
+def test_train_refuses_a_negative_seed_before_anything_is_built(tmp_path, capsys):
+    """``train seed=-1`` ended in numpy's traceback after the run had started."""
+    assert main(["train", "recipe=smoke", "seed=-1", f"run_dir={tmp_path / 'runs'}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "ks-torchrl train: seed=-1 must be a non-negative integer"
+    assert not (tmp_path / "runs").exists()
 
 
 # -- ks-torchrl evaluate starts= / save_starts= ---------------------------------------------------------

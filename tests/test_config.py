@@ -36,6 +36,22 @@ def test_bad_overrides_fail_naming_the_key(override, match):
         load_config("E2_sensors", [override])
 
 
+@pytest.mark.parametrize("seed, named", [("-1", "seed=-1"), ("1.5", "'1.5'"), ("abc", "'abc'"), ("true", "'True'")])
+def test_bad_seed_fails_naming_the_value(seed, named):
+    """numpy's generators refuse a negative seed: refused here, before a run starts."""
+    with pytest.raises(RecipeError, match="seed") as err:
+        load_config("smoke", [f"seed={seed}"])
+    assert named in str(err.value) and "\n" not in str(err.value)
+
+
+def test_bad_seed_in_a_recipe_file_and_good_seeds_load(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: smoke\nname: bad\nseed: -3\n")
+    with pytest.raises(RecipeError, match="^seed=-3 must be a non-negative integer$"):
+        load_config(str(bad))
+    assert [load_config("smoke", [f"seed={seed}"]).seed for seed in (0, 7)] == [0, 7]
+
+
 @pytest.mark.parametrize("target", ["E1", "E2", "E3"])
 def test_default_plant_is_the_variance_reading_and_std_recipes_keep_the_first(target):
     assert load_config(target).env.actuator_normalisation == "variance"

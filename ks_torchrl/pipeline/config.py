@@ -267,8 +267,9 @@ def check_stages(stages) -> None:
 
 
 def validate(cfg: DictConfig) -> None:
-    """Every check of a merged recipe: the stage list, each section beside its schema, the stages'
-    own sections, and the rules spanning sections."""
+    """Every check of a merged recipe: the top-level keys (``seed``), the stage list, each section
+    beside its schema, the stages' own sections, and the rules spanning sections."""
+    TrainConfig.check(cfg)
     check_stages(cfg.stages)
     for name, schema in ALWAYS_CHECKED.items():
         schema.check(cfg[name], cfg)
