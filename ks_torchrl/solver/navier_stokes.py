@@ -1,0 +1,172 @@
+r"""Two-dimensional incompressible flow in vorticity form: Kolmogorov flow.
+
+.. math::
+    \omega_t + \mathbf u\cdot\nabla\omega = \nu\Delta\omega - \alpha\,\omega + f + g,\qquad
+    \Delta\psi = -\omega,\quad \mathbf u = (\psi_y, -\psi_x),
+
+on the periodic box :math:`[0, L_x) \times [0, L_y)`, with :math:`\omega = v_x - u_y` and the
+forcing :math:`f = -\chi n \cos(n y)`, the curl of the body force :math:`\chi \sin(n y)\,\mathbf e_x`.
+In the scaling of Chandler & Kerswell (2013, JFM 722) :math:`\chi = 1`, :math:`\nu = 1/Re` on
+:math:`[0, 2\pi]^2`; the laminar flow is :math:`u = \chi \sin(n y) / (\nu n^2 + \alpha)`, with
+vorticity :math:`\omega_L = -\chi n \cos(n y) / (\nu n^2 + \alpha)` (:meth:`KolmogorovFlow.laminar`).
+
+The state is the vorticity's point values ``(*batch, N_y, N_x)`` (x on the last axis). The
+advection is evaluated pseudo-spectrally: the velocity and the vorticity's gradient are formed
+in Fourier space, taken to the grid in one batched inverse real FFT, multiplied there and taken
+back, with the 2/3 rule as exponax applies it (:func:`exponax_dealias_mask`: on the operands and
+on the product), so that the two codes step the same discrete equation.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .pde import PDE
+
+
+def exponax_dealias_mask(grid, fraction: float = 2.0 / 3.0) -> torch.Tensor:
+    """Boolean mask of the modes kept by the 2/3 rule as exponax 0.2 writes it:
+    ``|n_i| <= fraction * (N_i // 2) - 1`` along every axis (at ``N = 64``: ``|n| <= 20``, one
+    mode inside Orszag's ``|n| < N / 3``), shape ``grid.spectral_shape``."""
+    masks = []
+    for axis, n in enumerate(grid.sizes):   # x, then y
+        cutoff = fraction * (n // 2) - 1
+        index = (torch.arange(n // 2 + 1) if axis == 0 else torch.fft.fftfreq(n, 1.0 / n).abs())
+        masks.append(index <= cutoff)
+    return masks[1][:, None] & masks[0][None, :]
+
+
+class KolmogorovFlow(PDE):
+    r"""Kolmogorov flow in vorticity form (module docstring): linear symbol
+    :math:`-\nu|k|^2 - \alpha`, explicit term :math:`-\mathbf u\cdot\nabla\omega + f`.
+
+    Args:
+        Re: the Reynolds number, :math:`\nu = 1/Re` (Chandler & Kerswell's scaling, :math:`\chi = 1`).
+        n: the forcing wavenumber (the forcing varies as :math:`\cos(n y)`; ``n L_y / 2\pi`` must be
+            an integer).
+        drag: the linear drag :math:`\alpha \ge 0` (exponax's ``drag`` is :math:`-\alpha`).
+        amplitude: :math:`\chi`, the body force's amplitude.
+        dealias_fraction: the 2/3 rule's fraction (:func:`exponax_dealias_mask`); ``None`` keeps every mode.
+
+    Examples:
+        >>> from ks_torchrl.solver import SpectralSolver
+        >>> pde = KolmogorovFlow(Re=40.0, n=4)
+        >>> solver = SpectralSolver(pde, L=(2 * math.pi, 2 * math.pi), N=(32, 32), dt=0.01, scheme="etdrk2")
+        >>> w = pde.laminar(solver.grid)
+        >>> bool((solver.advance(w, 100) - w).abs().max() < 1e-10 * w.abs().max())   # steady
+        True
+    """
+
+    #: the mean vorticity of a periodic box is zero: the solver removes the mean of every forcing
+    state_mean_free = True
+
+    def __init__(self, Re: float = 40.0, n: int = 4, drag: float = 0.0, amplitude: float = 1.0,
+                 dealias_fraction: float | None = 2.0 / 3.0):
+        if not (isinstance(Re, (int, float)) and Re > 0 and math.isfinite(Re)):
+            raise ValueError(f"Re must be a positive number, got {Re!r}")
+        if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+            raise ValueError(f"the forcing wavenumber n must be a positive integer, got {n!r}")
+        if not (isinstance(drag, (int, float)) and drag >= 0):
+            raise ValueError(f"drag must be >= 0, got {drag!r}")
+        self.Re, self.n, self.drag, self.amplitude = float(Re), n, float(drag), float(amplitude)
+        self.viscosity = 1.0 / self.Re
+        self.dealias_fraction = dealias_fraction
+        self._cache: dict = {}
+
+    def _check_grid(self, grid) -> None:
+        if grid.ndim != 2:
+            raise ValueError(f"Kolmogorov flow needs a 2D grid, got a {grid.ndim}D one")
+        periods = self.n * grid.lengths[1] / (2 * math.pi)
+        if abs(periods - round(periods)) > 1e-9:
+            raise ValueError(f"the forcing cos({self.n} y) is not periodic on L_y={grid.lengths[1]!r}")
+
+    def linear_operator(self, grid) -> torch.Tensor:
+        self._check_grid(grid)
+        return (-self.viscosity * grid.wavenumber_squared.cpu() - self.drag).to(torch.complex128)
+
+    def forcing(self, grid) -> torch.Tensor:
+        """The vorticity forcing :math:`f = -\\chi n\\cos(n y)` on the grid, float64 ``grid.shape``."""
+        self._check_grid(grid)
+        y = grid.points[..., 1]
+        return -self.amplitude * self.n * torch.cos(self.n * y)
+
+    def laminar(self, grid) -> torch.Tensor:
+        """The laminar vorticity :math:`\\omega_L = f / (\\nu n^2 + \\alpha)`, in the grid's dtype and device."""
+        return (self.forcing(grid) / (self.viscosity * self.n**2 + self.drag)).to(grid.device, grid.dtype)
+
+    def _operators(self, grid, dtype):
+        key = (grid.shape, grid.lengths, str(grid.device), dtype)
+        if key not in self._cache:
+            self._check_grid(grid)
+            dx, dy = grid.derivative(1, 0), grid.derivative(1, 1)
+            k2 = grid.wavenumber_squared.clone()
+            k2[0, 0] = 1.0
+            inverse = 1.0 / k2   # psi_hat = omega_hat / |k|^2 (the mean mode is not used: only grad psi)
+            mask = (torch.ones(grid.spectral_shape, dtype=torch.bool) if self.dealias_fraction is None
+                    else exponax_dealias_mask(grid, self.dealias_fraction))
+            # the four operands of the advection, from omega_hat: u = psi_y, v = -psi_x, omega_x, omega_y
+            ops = torch.stack([dy * inverse, -dx * inverse, dx, dy]) * mask
+            f_hat = grid.fft(self.forcing(grid))
+            self._cache[key] = (ops.to(grid.device, dtype), mask.to(grid.device),
+                                f_hat.to(grid.device, dtype))
+        return self._cache[key]
+
+    def nonlinear(self, w_hat: torch.Tensor, grid) -> torch.Tensor:
+        r""":math:`-\widehat{\mathbf u\cdot\nabla\omega} + \hat f`: one batched inverse FFT of the four
+        operands, their products on the grid, one forward FFT."""
+        ops, mask, f_hat = self._operators(grid, w_hat.dtype)
+        fields = grid.ifft(w_hat.unsqueeze(-3) * ops)   # (*batch, 4, N_y, N_x)
+        u, v, wx, wy = fields.unbind(-3)
+        advection = grid.fft(u * wx + v * wy)
+        return torch.where(mask, -advection, 0) + f_hat
+
+    # -- diagnostics ------------------------------------------------------------------------
+    def velocity(self, w: torch.Tensor, grid) -> tuple[torch.Tensor, torch.Tensor]:
+        """The velocity ``(u, v)`` of the vorticity field ``w`` ``(*batch, N_y, N_x)``."""
+        full = grid.fft(w)
+        dx, dy = grid.derivative(1, 0).to(full), grid.derivative(1, 1).to(full)
+        k2 = grid.wavenumber_squared.clone()
+        k2[0, 0] = 1.0
+        psi = full / k2.to(full.device)
+        return grid.ifft(dy.to(full.device) * psi), grid.ifft(-dx.to(full.device) * psi)
+
+    def energy(self, w: torch.Tensor, grid) -> torch.Tensor:
+        r"""Kinetic energy per area :math:`E = \tfrac12\langle|\mathbf u|^2\rangle`, ``(*batch,)``."""
+        u, v = self.velocity(w, grid)
+        return 0.5 * (u * u + v * v).flatten(-2).mean(-1)
+
+    def dissipation(self, w: torch.Tensor, grid) -> torch.Tensor:
+        r"""Dissipation per area :math:`D = \nu\langle|\nabla\mathbf u|^2\rangle = \nu\langle\omega^2\rangle`
+        (equal on a periodic box), ``(*batch,)``."""
+        return self.viscosity * (w * w).flatten(-2).mean(-1)
+
+    def input_power(self, w: torch.Tensor, grid) -> torch.Tensor:
+        r"""The body force's power per area :math:`I = \chi\langle u \sin(n y)\rangle`, ``(*batch,)``."""
+        u, _ = self.velocity(w, grid)
+        y = grid.points[..., 1].to(u)
+        return self.amplitude * (u * torch.sin(self.n * y)).flatten(-2).mean(-1)
+
+    def laminar_energy(self) -> float:
+        r""":math:`E_L = U^2/4` with :math:`U = \chi/(\nu n^2 + \alpha)`."""
+        return (self.amplitude / (self.viscosity * self.n**2 + self.drag)) ** 2 / 4
+
+    def laminar_dissipation(self) -> float:
+        r""":math:`D_L = \nu U^2 n^2 / 2`."""
+        return self.viscosity * (self.amplitude / (self.viscosity * self.n**2 + self.drag)) ** 2 * self.n**2 / 2
+
+    def enstrophy_spectrum(self, w: torch.Tensor, grid) -> torch.Tensor:
+        r"""The enstrophy in each shell :math:`|k| \in [j - \tfrac12, j + \tfrac12)`, :math:`j = 0 .. N/2`,
+        of :math:`\tfrac12\langle\omega^2\rangle` (summing to it), ``(*batch, N_x // 2 + 1)``."""
+        w_hat = grid.fft(w)
+        weight = torch.full(grid.spectral_shape, 2.0, dtype=torch.float64, device=w.device)
+        weight[:, 0] = 1.0
+        if grid.sizes[0] % 2 == 0:
+            weight[:, -1] = 1.0
+        power = 0.5 * weight * w_hat.abs() ** 2 / grid.n_points**2
+        shells = grid.wavenumber_norm.to(w.device).round().long().clamp(max=grid.sizes[0] // 2)
+        out = torch.zeros(*w.shape[:-2], grid.sizes[0] // 2 + 1, dtype=power.dtype, device=w.device)
+        return out.index_add_(-1, shells.reshape(-1), power.flatten(-2))
+
+
+__all__ = ["KolmogorovFlow", "exponax_dealias_mask"]
