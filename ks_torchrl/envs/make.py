@@ -14,7 +14,7 @@ from torchrl.envs import (CatFrames, Compose, DoubleToFloat, InitTracker, Reward
 from ..plant.initial import Mixture, PerturbedState
 from ..plant.rewards import REWARDS, WithActionCost, WithDistanceCost
 from ..transforms import ActuatorAgents, ObservationDelay, SensorNoise
-from .systems import get_system, size_changes
+from .systems import get_system, plane_options, size_changes
 
 #: Seeds of the attractor banks: training, evaluation and validation (model selection during
 #: training) draw from disjoint runs; the fresh bank is used by none of them (a check outside every bank).
@@ -47,14 +47,16 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         reward = WithActionCost(reward, scale * env_cfg.action_cost)
     if env_cfg.distance_cost > 0:
         reward = WithDistanceCost(reward, scale * env_cfg.distance_cost)
-    system = get_system(env_cfg.system)
+    system = get_system(env_cfg.system)   # resolved once, handed to every helper below
+    shape = system_options(cfg, system)
     if initial is None:
         if bank_seed is None:
             bank_seed = TRAIN_BANK_SEED if train else EVAL_BANK_SEED
-        bank = initial_bank(cfg, bank_seed)
+        bank = system.initial_bank(bank_seed, env_cfg.scheme, **shape["grid"])
         initial = bank
         if train and env_cfg.near_target_fraction > 0:
-            near = PerturbedState(target_state(cfg), amplitude=env_cfg.near_target_rms, max_mode=8)
+            target = system.target_state(env_cfg.target, **shape["grid"]).reshape(-1)
+            near = PerturbedState(target, amplitude=env_cfg.near_target_rms, max_mode=8)
             initial = Mixture([bank, near], [1 - env_cfg.near_target_fraction, env_cfg.near_target_fraction])
     if include_state is None:
         include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys
@@ -73,7 +75,7 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         initial=initial, reward=reward, actuator_normalisation=env_cfg.actuator_normalisation,
         action_bound=env_cfg.action_bound, include_state=include_state,
         divergence_threshold=env_cfg.divergence_threshold if divergence_threshold is None else divergence_threshold,
-        divergence_penalty=env_cfg.divergence_penalty, **solver_options, **size_options(cfg))
+        divergence_penalty=env_cfg.divergence_penalty, **solver_options, **shape["env"])
     if env_cfg.solver_gradient != "adjoint":   # the solver's own switch (SpectralSolver.gradient)
         base.plant.solver.gradient = env_cfg.solver_gradient
     transforms = [InitTracker(), StepCounter(), RewardSum()]
@@ -114,18 +116,29 @@ def size_options(cfg: DictConfig) -> dict:
     return size_changes(cfg.env)
 
 
-def _grid(cfg: DictConfig) -> dict:
-    return {k: v for k, v in size_options(cfg).items() if k in ("L", "N")}
+def system_options(cfg: DictConfig, system=None) -> dict:
+    """What the recipe's system takes beyond the common keys: ``"env"``, the keyword arguments of its
+    env class (the size keys a sized system's recipe changes, or every plane key of a plane system),
+    and ``"grid"``, those its ``target_state`` and ``initial_bank`` take (``L``, ``N``; the plane keys)."""
+    system = get_system(cfg.env.system) if system is None else system
+    if system.plane:
+        options = plane_options(cfg.env)
+        return {"env": options, "grid": options}
+    options = size_options(cfg)
+    return {"env": options, "grid": {k: v for k, v in options.items() if k in ("L", "N")}}
 
 
-def target_state(cfg: DictConfig):
-    """The state ``(N,)`` of the recipe's target on its plant (``env.target`` at ``env.L``, ``env.N``)."""
-    return get_system(cfg.env.system).target_state(cfg.env.target, **_grid(cfg))
+def target_state(cfg: DictConfig, system=None):
+    """The state of the recipe's target on its plant (``env.target`` at ``env.L``, ``env.N``; in a
+    box at its plane keys): ``(N,)`` on a line, ``(N_y, N_x)`` in a box."""
+    system = get_system(cfg.env.system) if system is None else system
+    return system.target_state(cfg.env.target, **system_options(cfg, system)["grid"])
 
 
-def initial_bank(cfg: DictConfig, seed: int):
+def initial_bank(cfg: DictConfig, seed: int, system=None):
     """The recipe's bank of starts of the split ``seed`` (0 training, 1 evaluation, 2 validation, 3 fresh)."""
-    return get_system(cfg.env.system).initial_bank(seed, cfg.env.scheme, **_grid(cfg))
+    system = get_system(cfg.env.system) if system is None else system
+    return system.initial_bank(seed, cfg.env.scheme, **system_options(cfg, system)["grid"])
 
 
 def memory_primer(size: int) -> TensorDictPrimer:
@@ -154,4 +167,4 @@ def bank_seed_of(name: str) -> int:
 
 
 __all__ = ["BANKS", "EVAL_BANK_SEED", "FRESH_BANK_SEED", "TRAIN_BANK_SEED", "VALIDATION_BANK_SEED", "bank_seed_of",
-           "initial_bank", "local_policy", "make_env", "memory_primer", "size_options", "target_state"]
+           "initial_bank", "local_policy", "make_env", "memory_primer", "size_options", "system_options", "target_state"]

@@ -1,4 +1,4 @@
-"""A generic batched TorchRL env for control of a 1D periodic spectral PDE."""
+"""A generic batched TorchRL env for control of a periodic spectral PDE on a line or in a box."""
 from __future__ import annotations
 
 
@@ -19,13 +19,31 @@ def _to_float32(x: torch.Tensor) -> torch.Tensor:
     return x.clamp(-_F32_MAX, _F32_MAX).float()
 
 
-def fourier_moduli(state: torch.Tensor, n_modes: int = 3) -> torch.Tensor:
-    r"""Translation-invariant amplitudes :math:`2|\hat v_n|/N`, :math:`n = 1..n_{modes}`, along the last axis."""
-    return torch.fft.rfft(state, dim=-1)[..., 1:n_modes + 1].abs() * (2.0 / state.shape[-1])
+def fourier_moduli(state: torch.Tensor, n_modes: int = 3, ndim: int = 1) -> torch.Tensor:
+    r"""Translation-invariant amplitudes :math:`2|\hat v_n|/N`, :math:`n = 1..n_{modes}`, along the last axis.
+
+    In a box (``ndim=2``, states ``(*batch, N_y, N_x)``): the RMS amplitude of each shell of integer
+    lattice wavenumbers :math:`|n| \in [j - \tfrac12, j + \tfrac12)`, :math:`j = 1..n_{modes}`
+    (their squares sum to the mean square of the field in those shells), invariant under
+    translations along both axes."""
+    if ndim == 1:
+        return torch.fft.rfft(state, dim=-1)[..., 1:n_modes + 1].abs() * (2.0 / state.shape[-1])
+    ny, nx = state.shape[-2:]
+    power = torch.fft.rfft2(state).abs().pow(2) / (nx * ny) ** 2
+    weight = torch.full((nx // 2 + 1,), 2.0, dtype=power.dtype, device=state.device)
+    weight[0] = weight[-1] = 1.0
+    kx = torch.arange(nx // 2 + 1, device=state.device)
+    ky = torch.fft.fftfreq(ny, 1.0 / ny, device=state.device)
+    shell = (kx[None, :] ** 2 + ky[:, None] ** 2).sqrt().round().long()
+    out = [(power * weight * (shell == j)).sum((-2, -1)) for j in range(1, n_modes + 1)]
+    return torch.stack(out, -1).sqrt()
 
 
 class SpectralPDEEnv(EnvBase):
-    r"""Batched control of :math:`v_t = \mathcal{L}v + \mathcal{P}f(v) + \sum_i a_i \phi_i(x)` on a periodic grid.
+    r"""Batched control of :math:`v_t = \mathcal{L}v + \mathcal{N}(v) + \sum_i a_i \phi_i(x)` on a periodic grid.
+
+    The same env serves a line and a box: the state is ``(*batch, *state_shape)``, ``(*batch, N)``
+    or ``(*batch, N_y, N_x)``; actions, readings and distances are vectors either way.
 
     The physics is a :class:`~ks_torchrl.plant.Plant` (solver, actuators :math:`\phi_i`, sensors,
     target, control interval, action bound); the env adds TorchRL's duties: specs, checks of the
@@ -39,9 +57,10 @@ class SpectralPDEEnv(EnvBase):
 
     * ``"observation"``: sensor readings, float32 ``(*batch, n_sensors)``; the default policy input.
     * ``"state"`` and ``"fourier"`` (omitted with ``include_state=False``, e.g. to keep them out
-      of a replay buffer): ``"state"`` is the full grid state :math:`v(x_j)`, solver dtype ``(*batch, N)``.
-    * ``"fourier"``: amplitudes :math:`2|\hat v_n|/N` of the modes :math:`n = 1..n_{fourier}`,
-      float32; translation invariant (the phase-space coordinates of the figures).
+      of a replay buffer): ``"state"`` is the full grid state :math:`v(x_j)`, solver dtype ``(*batch, *state_shape)``.
+    * ``"fourier"``: amplitudes :math:`2|\hat v_n|/N` of the modes :math:`n = 1..n_{fourier}`
+      (in a box: the RMS of each wavenumber shell, :func:`fourier_moduli`), float32; translation
+      invariant (the phase-space coordinates of the figures).
     * ``"distance"``: RMS distance to the target :math:`\|v - v_T\|_2/\sqrt N`, float32 ``(*batch, 1)``.
     * ``"action"``: actuator amplitudes in ``[-action_bound, action_bound]``, float32.
     * ``"reward"``: ``reward(state, action, distance)`` after the step, float32 ``(*batch, 1)``.
@@ -100,20 +119,20 @@ class SpectralPDEEnv(EnvBase):
         self.n_fourier = n_fourier
         self.include_state, self.local_distance = bool(include_state), bool(local_distance)
         self.rng = torch.Generator()
-        self._state = torch.zeros(*self.batch_size, plant.grid_size, dtype=plant.dtype, device=device)
+        self._state = torch.zeros(*self.batch_size, *plant.state_shape, dtype=plant.dtype, device=device)
         self._steps = torch.zeros(*self.batch_size, 1, dtype=torch.int64, device=device)
         self._make_specs()
 
     # -- specs ---------------------------------------------------------------------------------
     def _make_specs(self):
         b, dev = self.batch_size, self.device
-        n = self.solver.grid.N
+        shape = self.plant.state_shape
         keys = dict(observation=Unbounded((*b, self.sensors.n_sensors), dtype=torch.float32, device=dev),
                     distance=Unbounded((*b, 1), dtype=torch.float32, device=dev))
         if self.local_distance:
             keys.update(local_distance=Unbounded((*b, self.actuators.n_actuators), dtype=torch.float32, device=dev))
         if self.include_state:
-            keys.update(state=Unbounded((*b, n), dtype=self.solver.dtype, device=dev),
+            keys.update(state=Unbounded((*b, *shape), dtype=self.solver.dtype, device=dev),
                         fourier=Unbounded((*b, self.n_fourier), dtype=torch.float32, device=dev))
         self.observation_spec = Composite(**keys, shape=b, device=dev)
         self.action_spec = Bounded(-self.action_bound, self.action_bound, (*b, self.actuators.n_actuators),
@@ -133,7 +152,7 @@ class SpectralPDEEnv(EnvBase):
         if self.local_distance:
             out["local_distance"] = _to_float32(self.plant.local_distance(state))
         if self.include_state:
-            out.update(state=state, fourier=_to_float32(fourier_moduli(state, self.n_fourier)))
+            out.update(state=state, fourier=_to_float32(fourier_moduli(state, self.n_fourier, self.solver.grid.ndim)))
         return out
 
     # -- EnvBase API -----------------------------------------------------------------------------
@@ -149,7 +168,7 @@ class SpectralPDEEnv(EnvBase):
         if n_new:
             new = self.initial.sample(n_new, self.rng).to(self.device, self.solver.dtype)
             state = self._state.clone()
-            state[mask] = new.reshape(-1, self.solver.grid.N) if self.batch_size else new[0]
+            state[mask] = new.reshape(-1, *self.plant.state_shape) if self.batch_size else new[0]
             self._state = state
             self._steps[mask] = 0
         out = self._observe(self._state)
@@ -215,7 +234,7 @@ class SpectralPDEEnv(EnvBase):
 
     @property
     def target(self) -> torch.Tensor:
-        """The target state ``(N,)`` in the solver's dtype."""
+        """The target state ``state_shape`` in the solver's dtype."""
         return self.plant.target
 
     @property
@@ -235,7 +254,7 @@ class SpectralPDEEnv(EnvBase):
 
     @property
     def state(self) -> torch.Tensor:
-        """The plants' current states ``(*batch, N)`` in the solver's dtype (a copy)."""
+        """The plants' current states ``(*batch, *state_shape)`` in the solver's dtype (a copy)."""
         return self._state.clone()
 
     @property

@@ -17,7 +17,7 @@ from typing import Callable
 
 import torch
 
-from . import burgers
+from . import burgers, kolmogorov
 from ..plant.initial import AttractorBank, InitialCondition
 from .ks import TARGETS, KuramotoSivashinskyEnv, resolve_target
 
@@ -33,6 +33,8 @@ class System:
         initial_bank: the initial-condition sampler of a split, from its bank seed and the
             solver's scheme (``env.scheme``).
         sized: whether the env class takes the :data:`SIZE_KEYS` and the two callables ``L=`` and ``N=``.
+        plane: whether the system is a flow in a box: its env class and its two callables take the
+            :data:`PLANE_KEYS` (``Re``, ``forcing_wavenumber``, ``drag``, ``box``, ``grid``, the lattices, ``dt``).
 
     Examples:
         >>> ks = get_system("ks")
@@ -45,6 +47,19 @@ class System:
     target_state: Callable[..., torch.Tensor]        # (name[, L=, N=]) -> state
     initial_bank: Callable[..., InitialCondition]    # (seed, scheme[, L=, N=]) -> sampler
     sized: bool = False
+    plane: bool = False
+
+
+#: The recipe's plane keys (``env.<key>``) and their defaults, Kolmogorov flow at Re = 40, n = 4 on
+#: the 2 pi box, 64 x 64, an 8 x 8 lattice of actuators and one of sensors at them.
+PLANE_KEYS = kolmogorov.PLANE_KEYS
+
+
+def _kolmogorov_bank(seed, scheme, **plane):
+    keys = ("Re", "forcing_wavenumber", "drag", "box", "grid", "dt")
+    return kolmogorov.TurbulentStates(*(plane.get(k, PLANE_KEYS[k]) for k in keys), scheme=scheme, seed=seed,
+                                      t_transient=plane.get("bank_transient", PLANE_KEYS["bank_transient"]),
+                                      t_sample=plane.get("bank_sample", PLANE_KEYS["bank_sample"]))
 
 
 #: The recipe's size keys (``env.<key>``) and their defaults, the paper's plant: what a ``sized``
@@ -59,7 +74,20 @@ SYSTEMS: dict[str, System] = {
                  sized=True),
     "burgers": System(burgers.BurgersEnv, burgers.TARGETS, lambda name: torch.zeros(64, dtype=torch.float64),
                       lambda seed, scheme: burgers.settled_states(seed, scheme)),
+    "kolmogorov": System(kolmogorov.KolmogorovEnv, kolmogorov.TARGETS,
+                         lambda name, **plane: kolmogorov.laminar_state(**plane), _kolmogorov_bank, plane=True),
 }
+
+
+def plane_options(env) -> dict:
+    """The plane keys of an ``env`` section (a mapping), as the env class takes them (every key)."""
+    return {k: (list(env[k]) if isinstance(default, list) else env[k]) for k, default in PLANE_KEYS.items()}
+
+
+def plane_changes(env) -> dict:
+    """The plane keys an ``env`` section sets to other than their defaults."""
+    return {k: env[k] for k, default in PLANE_KEYS.items()
+            if (list(env.get(k, default)) if isinstance(default, list) else env.get(k, default)) != default}
 
 
 def size_changes(env) -> dict:
@@ -98,4 +126,4 @@ def get_system(name: str) -> System:
     return SYSTEMS[name]
 
 
-__all__ = ["SIZE_KEYS", "SYSTEMS", "System", "get_system", "register_system", "size_changes"]
+__all__ = ["PLANE_KEYS", "SIZE_KEYS", "SYSTEMS", "plane_changes", "plane_options", "System", "get_system", "register_system", "size_changes"]

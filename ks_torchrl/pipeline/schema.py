@@ -29,7 +29,7 @@ from omegaconf import MISSING
 from ..envs.systems import SYSTEMS
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
 from .checks import RecipeError, check_init, choice, non_negative, positive, require_labels, unit_interval
-from .size import PretrainConfig, SizeConfig, check_local, check_size
+from .size import PlaneConfig, PretrainConfig, SizeConfig, check_local, check_size
 
 
 #: The stages a recipe can list (``stages: [ddpg, apg]``), the sections each reads, and whether it uses the
@@ -44,7 +44,7 @@ TEACHER_FROM_STAGE = "stage"
 
 
 @dataclass
-class EnvConfig(SizeConfig):
+class EnvConfig(SizeConfig, PlaneConfig):
     system: str = "ks"                  # a name in ks_torchrl.envs.SYSTEMS (ks, burgers, or registered)
     target: str = "E2"
     num_envs: int = 16                  # plants stepped together
@@ -82,7 +82,7 @@ class EnvConfig(SizeConfig):
                               f"write env.actuator_normalisation={RENAMED_NORMALISATIONS[old]}")
         choice("env.actuator_normalisation", env.actuator_normalisation, ("std", "peak", "area", "variance"))
         choice("env.dtype", env.dtype, ("float32", "float64"))
-        choice("env.scheme", env.scheme, ("sirk3", "ars443", "etdrk4"))
+        choice("env.scheme", env.scheme, ("sirk3", "ars443", "etdrk4", "etdrk2"))
         choice("env.solver_backend", env.solver_backend, ("fft", "dense"))
         choice("env.solver_gradient", env.solver_gradient, ("adjoint", "autograd"))
         if not (env.device == "cpu" or env.device.startswith("cuda")):

@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 from omegaconf import OmegaConf
 
 from ..envs.ks import SENSOR_PLACEMENTS
-from ..envs.systems import SYSTEMS, size_changes
+import math
+
+from ..envs.systems import PLANE_KEYS, SYSTEMS, plane_changes, size_changes
 from ..solver.solutions import periods
 from .checks import RecipeError, choice, non_negative, positive
 
@@ -35,8 +37,82 @@ class SizeConfig:
     sensor_sigma: float = 0.0           # 0: point sensors; > 0: Gaussian-weighted local averages
 
 
+@dataclass
+class PlaneConfig:
+    """The ``env`` section's plane keys (a flow in a box, ``env.system=kolmogorov``); the defaults are
+    Kolmogorov flow at Re = 40, n = 4 on the 2 pi box (:data:`~ks_torchrl.envs.systems.PLANE_KEYS`)."""
+
+    Re: float = 40.0                    # Reynolds number (Chandler & Kerswell: nu = 1 / Re, forcing sin(n y) e_x)
+    forcing_wavenumber: int = 4         # n
+    drag: float = 0.0                   # linear drag alpha >= 0
+    box: list = field(default_factory=lambda: [2 * math.pi, 2 * math.pi])   # [L_x, L_y]
+    grid: list = field(default_factory=lambda: [64, 64])                    # [N_x, N_y]
+    actuator_lattice: list = field(default_factory=lambda: [8, 8])          # [m_x, m_y] vorticity sources
+    actuator_width: float = 0.25        # each source's sigma over the lattice spacing
+    sensor_lattice: list = field(default_factory=lambda: [8, 8])            # [s_x, s_y] vorticity probes
+    sensor_offset: float = 0.0          # 0: at the lattice points (x = 0 first); 0.5: staggered by half a spacing
+    dt: float = 0.01                    # the solver's step
+    bank_transient: float = 100.0       # the banks of starts: uncontrolled runs, sampled after this long
+    bank_sample: float = 80.0           # ... every 5 time units over this long (16 runs a bank)
+
+
+def _pair(key, value, kind) -> list:
+    items = list(value) if not isinstance(value, (str, bytes)) and hasattr(value, "__iter__") else None
+    if items is None or len(items) != 2 or not all(isinstance(v, kind) and not isinstance(v, bool) for v in items):
+        raise RecipeError(f"env.{key}={value!r} must be a pair [x, y] of {'integers' if kind is int else 'numbers'}")
+    return items
+
+
+def check_plane(env) -> None:
+    """The ``env`` section's plane keys, each failure one :class:`RecipeError` line naming the key."""
+    plane, system = plane_changes(env), SYSTEMS[env.system]
+    if plane and not system.plane:
+        key = next(iter(plane))
+        raise RecipeError(f"env.{key}={plane[key]!r}: system {env.system!r} is not a flow in a box (no plane keys)")
+    if not system.plane:
+        return
+    sized = size_changes(env)
+    if sized:
+        key = next(iter(sized))
+        raise RecipeError(f"env.{key}={sized[key]!r}: system {env.system!r} is a flow in a box; its size is "
+                          f"env.box=[L_x, L_y] and env.grid=[N_x, N_y]")
+    box, grid = _pair("box", env.box, (int, float)), _pair("grid", env.grid, int)
+    actuators, sensors = _pair("actuator_lattice", env.actuator_lattice, int), _pair("sensor_lattice", env.sensor_lattice, int)
+    positive("env", env, ("Re", "forcing_wavenumber", "actuator_width", "dt", "bank_sample"))
+    non_negative("env", env, ("bank_transient",))
+    if env.bank_sample < 5.0:
+        raise RecipeError(f"env.bank_sample={env.bank_sample!r} must be at least 5 (one state every 5 time units)")
+    non_negative("env", env, ("drag",))
+    if not all(length > 0 and math.isfinite(length) for length in box):
+        raise RecipeError(f"env.box={box!r} must hold two positive lengths")
+    if not all(n % 2 == 0 and n >= 16 for n in grid):
+        raise RecipeError(f"env.grid={grid!r} must hold two even counts of at least 16")
+    for key, counts in (("actuator_lattice", actuators), ("sensor_lattice", sensors)):
+        if not all(m >= 1 for m in counts):
+            raise RecipeError(f"env.{key}={counts!r} must hold two positive counts")
+        if any(4 * m > n for m, n in zip(counts, grid)):
+            raise RecipeError(f"env.{key}={counts!r} is finer than the grid env.grid={grid!r}: at least 4 grid "
+                              f"points per lattice spacing along each axis")
+    if not 0 <= env.sensor_offset < 1:
+        raise RecipeError(f"env.sensor_offset={env.sensor_offset!r} must lie in [0, 1) (a fraction of the spacing: "
+                          "0 at the lattice points, 0.5 staggered)")
+    periods = env.forcing_wavenumber * box[1] / (2 * math.pi)
+    if abs(periods - round(periods)) > 1e-6:
+        raise RecipeError(f"env.forcing_wavenumber={env.forcing_wavenumber}: cos(n y) is not periodic on "
+                          f"L_y={box[1]:g} (n L_y / 2 pi must be an integer)")
+    if 3 * env.forcing_wavenumber * box[1] / (2 * math.pi) >= grid[1]:
+        raise RecipeError(f"env.forcing_wavenumber={env.forcing_wavenumber} is not resolved by env.grid={grid!r} "
+                          f"(n L_y / 2 pi must be below N_y / 3)")
+    if 0 < env.sensor_sigma < max(length / n for length, n in zip(box, grid)):
+        raise RecipeError(f"env.sensor_sigma={env.sensor_sigma!r} is narrower than the grid spacing: 0 (point "
+                          "probes) or a wider average")
+
+
 def check_size(env) -> None:
     """The ``env`` section's size keys, each failure one :class:`RecipeError` line naming the key."""
+    check_plane(env)
+    if SYSTEMS[env.system].plane:
+        return
     sized = size_changes(env)
     if sized and not SYSTEMS[env.system].sized:
         key = next(iter(sized))
@@ -81,9 +157,15 @@ def check_local(network, cfg) -> None:
                               f"env.n_sensors={cfg.env.n_sensors}; set {key}=0")
     if network.actor != "local":
         return
-    if not SYSTEMS[cfg.env.system].sized:
-        raise RecipeError(f"network.actor=local: system {cfg.env.system!r} has no actuator layout (a sized system)")
-    if not 1 <= network.local_window <= cfg.env.n_sensors:
+    system = SYSTEMS[cfg.env.system]
+    if not (system.sized or system.plane):
+        raise RecipeError(f"network.actor=local: system {cfg.env.system!r} has no actuator layout (a sized or plane system)")
+    if system.plane:
+        side = min(cfg.env.sensor_lattice)
+        if not 1 <= network.local_window <= side:
+            raise RecipeError(f"network.local_window={network.local_window!r} must be from 1 to the {side} sensors "
+                              f"of env.sensor_lattice={list(cfg.env.sensor_lattice)}'s shorter side (a k x k window)")
+    elif not 1 <= network.local_window <= cfg.env.n_sensors:
         raise RecipeError(f"network.local_window={network.local_window!r} must be from 1 to the "
                           f"{cfg.env.n_sensors} sensors")
     if len(set(network.actor_activations)) != 1:

@@ -184,6 +184,13 @@ def _attractor_bank(L, N, dt, scheme, seed, n_trajectories, t_transient, t_sampl
     fingerprint; it is written atomically, and one that cannot be read or written is recomputed.
     """
     key = (L, N, dt, scheme, seed, n_trajectories, t_transient, t_sample, every)
+    return cached_bank(key, N, lambda: _settle(SpectralSolver(L=L, N=N, dt=dt, scheme=scheme), seed, n_trajectories,
+                                                t_transient, t_sample, every))
+
+
+def cached_bank(key, width: int, compute) -> torch.Tensor:
+    """The float64 bank ``(n, width)`` of ``key`` from the disk cache (:func:`bank_cache_dir`), or
+    ``compute()`` written there atomically (a file that cannot be read or written is recomputed)."""
     folder = bank_cache_dir()
     path = None
     if folder is not None:
@@ -191,11 +198,11 @@ def _attractor_bank(L, N, dt, scheme, seed, n_trajectories, t_transient, t_sampl
         path = folder / "banks" / f"{name}.pt"
         try:
             bank = torch.load(path, map_location="cpu", weights_only=True)
-            if isinstance(bank, torch.Tensor) and bank.dtype == torch.float64 and bank.shape[-1] == N:
+            if isinstance(bank, torch.Tensor) and bank.dtype == torch.float64 and bank.shape[-1] == width:
                 return bank
         except Exception:   # absent, truncated or foreign: compute it
             pass
-    bank = _settle(SpectralSolver(L=L, N=N, dt=dt, scheme=scheme), seed, n_trajectories, t_transient, t_sample, every)
+    bank = compute()
     if path is not None:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)

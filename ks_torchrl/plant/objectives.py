@@ -23,8 +23,12 @@ def rms_distance(state: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     r"""RMS over the grid of :math:`v - v_{target}`: :math:`d = \|v - v_T\|_2 / \sqrt{N}`, shape ``(*batch, 1)``.
 
     This is the :math:`L^2` norm :math:`(\frac1L\int (v - v_T)^2 dx)^{1/2}` of the field, independent of N.
+    In a box (``target`` of shape ``(N_y, N_x)``) the mean is over both axes.
     """
-    return (state - target).pow(2).mean(-1, keepdim=True).sqrt()
+    diff = (state - target).pow(2)
+    if target.dim() > 1:
+        diff = diff.flatten(-target.dim())
+    return diff.mean(-1, keepdim=True).sqrt()
 
 
 def log_distance(d: torch.Tensor, eps: float = OBJECTIVE_EPS) -> torch.Tensor:

@@ -28,7 +28,8 @@ class Plant:
     One control step holds the amplitudes :math:`a` for ``control_interval`` solver steps of
     :math:`v_t = \mathcal{L}v + \mathcal{P}f(v) + \sum_i a_i\phi_i(x)`. Amplitudes are bounded
     by ``action_bound`` (the caller clips or refuses; :meth:`step` applies what it is given).
-    States are ``(*batch, N)`` tensors of the solver's dtype and device.
+    States are ``(*batch, *state_shape)`` tensors of the solver's dtype and device: ``(*batch, N)``
+    on a line, ``(*batch, N_y, N_x)`` in a box; actions and readings are vectors in both.
 
     Examples:
         The paper's actuators and sensors on the KS solver, with the target zero:
@@ -53,10 +54,11 @@ class Plant:
             raise ValueError(f"control_interval must be a positive integer, got {control_interval!r}")
         if not action_bound > 0:
             raise ValueError(f"action_bound must be positive, got {action_bound!r}")
-        n = solver.grid.N
-        target = torch.as_tensor(target, dtype=solver.dtype).reshape(-1)
-        if target.shape != (n,):
-            raise ValueError(f"target must have {n} grid values, got shape {tuple(target.shape)}")
+        shape = solver.grid.shape
+        target = torch.as_tensor(target, dtype=solver.dtype)
+        if target.numel() != solver.grid.n_points:
+            raise ValueError(f"target must have {solver.grid.n_points} grid values {shape}, got shape {tuple(target.shape)}")
+        target = target.reshape(shape)
         self.solver, self.actuators, self.sensors = solver, actuators, sensors
         self.target = target.to(solver.device)
         self.control_interval = control_interval
@@ -74,8 +76,13 @@ class Plant:
 
     @property
     def grid_size(self) -> int:
-        """The number of grid points ``N`` of a state."""
-        return self.solver.grid.N
+        """The number of grid points of a state (``N`` on a line, ``N_x N_y`` in a box)."""
+        return self.solver.grid.n_points
+
+    @property
+    def state_shape(self) -> tuple:
+        """The shape of one state: ``(N,)`` on a line, ``(N_y, N_x)`` in a box."""
+        return self.solver.grid.shape
 
     @property
     def dtype(self) -> torch.dtype:
@@ -126,17 +133,21 @@ class Plant:
             >>> plant.local_distance(v)
             tensor([1., 0., 0., 0.], dtype=torch.float64)
         """
-        return ((state - self.target).pow(2) @ self.cell_average).sqrt()
+        return ((state - self.target).pow(2).flatten(-self.solver.grid.ndim) @ self.cell_average).sqrt()
 
     @property
     def cell_average(self) -> torch.Tensor:
         """``(N, n_actuators)``: column ``i`` averages over the cell of actuator ``i`` (:meth:`local_distance`)."""
         if getattr(self, "_cell_average", None) is None:
             grid, positions = self.solver.grid, self.actuators.positions
-            L = grid.L
-            x = grid.x.to(torch.float64).cpu()
-            d = torch.remainder(x[:, None] - positions[None, :] + L / 2, L) - L / 2
-            nearest = (d.abs() - 1e-9 * L * (d > 0)).argmin(1)   # midway: the actuator on the left
+            if grid.ndim == 1:
+                L = grid.L
+                x = grid.x.to(torch.float64).cpu()
+                d = torch.remainder(x[:, None] - positions[None, :] + L / 2, L) - L / 2
+                nearest = (d.abs() - 1e-9 * L * (d > 0)).argmin(1)   # midway: the actuator on the left
+            else:   # the nearest actuator around the period, ties to the first of the lattice's order
+                d = grid.wrapped_offsets(positions).reshape(grid.n_points, positions.shape[0], 2)
+                nearest = (d.pow(2).sum(-1) + 1e-12 * torch.arange(positions.shape[0])).argmin(1)
             member = torch.nn.functional.one_hot(nearest, positions.shape[0]).to(torch.float64)
             self._cell_average = (member / member.sum(0).clamp(min=1)).to(self.device, self.dtype)
         return self._cell_average
@@ -204,8 +215,9 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
         raise ValueError(f"closed_loop: steps must be a positive integer, got {steps!r}")
     if policy_input not in ("observation", "state"):
         raise ValueError(f"closed_loop: policy_input must be 'observation' or 'state', got {policy_input!r}")
-    if state.dim() != 2 or state.shape[-1] != plant.grid_size:
-        raise ValueError(f"closed_loop: state must have shape (B, {plant.grid_size}), got {tuple(state.shape)}")
+    if state.dim() != 1 + len(plant.state_shape) or tuple(state.shape[1:]) != plant.state_shape:
+        raise ValueError(f"closed_loop: state must have shape (B, {', '.join(map(str, plant.state_shape))}), "
+                         f"got {tuple(state.shape)}")
     if actions is not None and (actions.dim() != 3 or actions.shape[0] != state.shape[0]
                                 or actions.shape[1] < steps or actions.shape[2] != plant.n_actuators):
         raise ValueError(f"closed_loop: actions must have shape ({state.shape[0]}, >= {steps}, "
@@ -228,7 +240,7 @@ def closed_loop(plant: Plant, state: torch.Tensor, steps: int, policy: Callable 
                                  f"got {tuple(history.shape)}")
             history = list(history.float().reshape(state.shape[0], frames, plant.n_sensors).unbind(1))
         for k in range(steps):
-            x = v.float() if policy_input == "state" else torch.cat(history[-frames:], dim=-1)
+            x = v.float().flatten(1) if policy_input == "state" else torch.cat(history[-frames:], dim=-1)
             if memory is None:
                 a = policy(x)
             else:

@@ -44,6 +44,12 @@ class GaussianActuators:
     et al. 2024 use ``"peak"`` shapes of gain 7.5). Defaults: the paper's 4 actuators at
     :math:`0, L/4, L/2, 3L/4` with :math:`\sigma = 0.4`.
 
+    **In a box** (a 2D grid): ``positions`` ``(n, 2)`` (x, y) are required (:func:`lattice`), the
+    distance is wrapped along both axes, the normalisation is ``"peak"`` or ``"area"``
+    (:math:`1/2\pi\sigma^2`), and with ``mean_free`` (default) each shape has its mean removed
+    (the forcing a periodic box's vorticity can take; it is what the solver applies in any case).
+    Shapes are ``(n, N_y, N_x)`` and forcings ``(*batch, N_y, N_x)``.
+
     Examples:
         >>> grid = SpectralGrid(22.0, 64)
         >>> act = GaussianActuators(grid)
@@ -54,7 +60,7 @@ class GaussianActuators:
     """
 
     def __init__(self, grid: SpectralGrid, positions=None, sigma: float = 0.4,
-                 normalisation: str = "std", gain: float = 1.0):
+                 normalisation: str = "std", gain: float = 1.0, mean_free: bool = True):
         if normalisation in RENAMED:
             raise ValueError(f"normalisation {normalisation!r} was renamed to {RENAMED[normalisation]!r}")
         if normalisation not in NORMALISATIONS:
@@ -63,17 +69,29 @@ class GaussianActuators:
             raise ValueError(f"sigma must be positive, got {sigma!r}")
         if not gain > 0:
             raise ValueError(f"gain must be positive, got {gain!r}")
-        L = grid.L
-        if positions is None:
-            positions = [0.0, L / 4, L / 2, 3 * L / 4]
         self.grid = grid
-        self.positions = torch.as_tensor(positions, dtype=torch.float64).reshape(-1)
         self.sigma, self.gain = float(sigma), float(gain)
         self.normalisation = normalisation
-        x = grid.x.to(torch.float64).cpu()
-        d = torch.remainder(x[None, :] - self.positions[:, None] + L / 2, L) - L / 2
         variance = _VARIANCE.get(normalisation, lambda s: s**2)(sigma)
-        shapes = self.gain * NORMALISATIONS[normalisation](sigma) * torch.exp(-(d**2) / (2 * variance))
+        if grid.ndim == 1:
+            L = grid.L
+            if positions is None:
+                positions = [0.0, L / 4, L / 2, 3 * L / 4]
+            self.positions = torch.as_tensor(positions, dtype=torch.float64).reshape(-1)
+            x = grid.x.to(torch.float64).cpu()
+            d = torch.remainder(x[None, :] - self.positions[:, None] + L / 2, L) - L / 2
+            shapes = self.gain * NORMALISATIONS[normalisation](sigma) * torch.exp(-(d**2) / (2 * variance))
+        else:
+            if normalisation not in PLANE_NORMALISATIONS:
+                raise ValueError(f"normalisation {normalisation!r} is a line's; in a box: {sorted(PLANE_NORMALISATIONS)}")
+            if positions is None:
+                raise ValueError("actuators in a box need their positions ((n, 2) coordinates, e.g. from lattice())")
+            self.positions = check_positions(grid, positions, "actuator")
+            r2 = grid.wrapped_offsets(self.positions).pow(2).sum(-1)             # (N_y, N_x, n)
+            shapes = self.gain * PLANE_NORMALISATIONS[normalisation](sigma) * torch.exp(-r2 / (2 * variance))
+            shapes = shapes.permute(2, 0, 1)
+            if mean_free:   # a vorticity source in a periodic box has no mean (the solver removes it anyway)
+                shapes = shapes - shapes.mean(dim=(-2, -1), keepdim=True)
         self.shapes = shapes.to(grid.device, grid.dtype)
 
     @property
@@ -85,7 +103,41 @@ class GaussianActuators:
         if amplitudes.shape[-1] != self.n_actuators:
             raise ValueError(
                 f"amplitudes must have last dimension {self.n_actuators}, got shape {tuple(amplitudes.shape)}")
-        return amplitudes.to(self.shapes.dtype) @ self.shapes
+        out = amplitudes.to(self.shapes.dtype) @ self.shapes.flatten(1)
+        return out if self.grid.ndim == 1 else out.reshape(*out.shape[:-1], *self.grid.shape)
+
+
+#: Prefactor of each Gaussian shape in a box, by name.
+PLANE_NORMALISATIONS = {"peak": lambda sigma: 1.0, "area": lambda sigma: 1.0 / (2 * math.pi * sigma**2)}
+
+
+def lattice(lengths, counts, offset: float = 0.0) -> list[list[float]]:
+    """Positions ``(m_x * m_y, 2)`` of an ``m_x x m_y`` lattice on the box ``lengths`` (x, y):
+    ``((i + offset) L_x / m_x, (j + offset) L_y / m_y)``, x fastest (the order of the agents).
+    ``offset=0.5`` staggers a lattice by half a spacing.
+
+    Examples:
+        >>> lattice((4.0, 2.0), (2, 2))
+        [[0.0, 0.0], [2.0, 0.0], [0.0, 1.0], [2.0, 1.0]]
+    """
+    (Lx, Ly), (mx, my) = lengths, counts
+    for m in (mx, my):
+        if not (isinstance(m, int) and not isinstance(m, bool) and m >= 1):
+            raise ValueError(f"a lattice's counts must be positive integers, got {counts!r}")
+    return [[(i + offset) * Lx / mx, (j + offset) * Ly / my] for j in range(my) for i in range(mx)]
+
+
+def check_positions(grid: SpectralGrid, positions, what: str) -> torch.Tensor:
+    """Positions ``(n, 2)`` in a box as float64, each inside ``[0, L_x) x [0, L_y)`` (one-line error naming the first outside)."""
+    positions = torch.as_tensor(positions, dtype=torch.float64)
+    if positions.dim() != 2 or positions.shape[-1] != 2 or positions.shape[0] < 1:
+        raise ValueError(f"{what} positions in a box must have shape (n, 2), got {tuple(positions.shape)}")
+    lengths = torch.tensor(grid.lengths, dtype=torch.float64)
+    outside = ((positions < 0) | (positions >= lengths)).any(-1)
+    if bool(outside.any()):
+        bad = positions[int(torch.nonzero(outside)[0])].tolist()
+        raise ValueError(f"{what} at {bad} lies outside the box [0, {grid.lengths[0]:g}) x [0, {grid.lengths[1]:g})")
+    return positions
 
 
 def evenly_spaced(L: float, n: int, offset: float = 0.0) -> list[float]:
@@ -113,11 +165,16 @@ class PointSensors:
     """
 
     def __init__(self, grid: SpectralGrid, positions=None):
-        L = grid.L
-        if positions is None:
-            positions = [L / 8, 3 * L / 8, 5 * L / 8, 7 * L / 8]
         self.grid = grid
-        self.positions = torch.as_tensor(positions, dtype=torch.float64).reshape(-1)
+        if grid.ndim == 1:
+            L = grid.L
+            if positions is None:
+                positions = [L / 8, 3 * L / 8, 5 * L / 8, 7 * L / 8]
+            self.positions = torch.as_tensor(positions, dtype=torch.float64).reshape(-1)
+        else:
+            if positions is None:
+                raise ValueError("sensors in a box need their positions ((n, 2) coordinates, e.g. from lattice())")
+            self.positions = check_positions(grid, positions, "sensor")
         self.matrix = grid.evaluation_matrix(self.positions).to(grid.dtype)
 
     @property
@@ -125,7 +182,8 @@ class PointSensors:
         return self.matrix.shape[1]
 
     def __call__(self, v: torch.Tensor) -> torch.Tensor:
-        return v.to(self.matrix.dtype) @ self.matrix
+        v = v.to(self.matrix.dtype)
+        return (v if self.grid.ndim == 1 else v.flatten(-2)) @ self.matrix
 
 
 class GaussianSensors(PointSensors):
@@ -143,16 +201,23 @@ class GaussianSensors(PointSensors):
     """
 
     def __init__(self, grid: SpectralGrid, positions=None, sigma: float = 1.0):
-        spacing = grid.L / grid.N
+        spacing = max(grid.spacing)
         if not sigma >= spacing:
             raise ValueError(f"sensor sigma={sigma!r} is narrower than the grid spacing {spacing:.3g}: "
                              "use point sensors (sensor sigma 0) or a wider average")
-        L = grid.L
-        if positions is None:
-            positions = evenly_spaced(L, 4, 0.5)
         self.grid, self.sigma = grid, float(sigma)
-        self.positions = torch.as_tensor(positions, dtype=torch.float64).reshape(-1)
-        x = grid.x.to(torch.float64).cpu()
-        d = torch.remainder(x[:, None] - self.positions[None, :] + L / 2, L) - L / 2
-        w = torch.exp(-(d**2) / (2 * self.sigma**2))
+        if grid.ndim == 1:
+            L = grid.L
+            if positions is None:
+                positions = evenly_spaced(L, 4, 0.5)
+            self.positions = torch.as_tensor(positions, dtype=torch.float64).reshape(-1)
+            x = grid.x.to(torch.float64).cpu()
+            d = torch.remainder(x[:, None] - self.positions[None, :] + L / 2, L) - L / 2
+            w = torch.exp(-(d**2) / (2 * self.sigma**2))
+        else:
+            if positions is None:
+                raise ValueError("sensors in a box need their positions ((n, 2) coordinates, e.g. from lattice())")
+            self.positions = check_positions(grid, positions, "sensor")
+            r2 = grid.wrapped_offsets(self.positions).pow(2).sum(-1).reshape(grid.n_points, -1)
+            w = torch.exp(-r2 / (2 * self.sigma**2))
         self.matrix = (w / w.sum(0, keepdim=True)).to(grid.device, grid.dtype)

@@ -11,6 +11,10 @@ advanced for ``qr_every`` steps, re-orthonormalised by QR (Benettin et al. 1980;
 Nagashima 1979), and :math:`\lambda_i = \frac{1}{T}\sum \log |R_{ii}|`. Several independent
 trajectories run side by side in one batch and their estimates are averaged; their spread
 gives the standard error reported.
+
+On a box (a 2D grid) the states and tangent vectors have the grid's shape ``(N_y, N_x)`` and
+are flattened for the QR; ``v0`` gives the starting states (e.g. a perturbed laminar flow) and
+``mean_energy`` is the PDE's own energy where it defines one (the kinetic energy of a flow).
 """
 from __future__ import annotations
 
@@ -25,34 +29,47 @@ from .solver import SpectralSolver
 def lyapunov_exponents(solver: SpectralSolver, n_exponents: int = 4, t_end: float = 1000.0,
                        n_trajectories: int = 8, t_transient: float = 100.0,
                        qr_interval: float = 1.0, seed: int = 0, tangent: str = "central",
-                       epsilon: float = 1e-6) -> dict:
+                       epsilon: float = 1e-6, v0: torch.Tensor | None = None) -> dict:
     """Leading ``n_exponents`` Lyapunov exponents, averaged over ``n_trajectories`` runs of ``t_end``.
 
     Returns ``{"exponents", "stderr", "t_end", "n_trajectories", "mean_energy", "wall_s"}``;
     ``mean_energy`` is the time- and ensemble-average of :math:`\\frac1L\\int v^2/2` over the
-    same runs.
+    same runs (on a box: the PDE's ``energy(v, grid)`` where it has one).
+
+    ``v0`` ``(n_trajectories, *grid.shape)``: the states the transient starts from (default: white
+    noise of amplitude 0.1, mean removed).
     """
-    if n_exponents < 1 or n_exponents >= solver.grid.N:
-        raise ValueError(f"n_exponents must be in [1, {solver.grid.N - 1}], got {n_exponents}")
+    grid = solver.grid
+    if n_exponents < 1 or n_exponents >= grid.n_points:
+        raise ValueError(f"n_exponents must be in [1, {grid.n_points - 1}], got {n_exponents}")
     if tangent not in ("central", "jvp"):
         raise ValueError(f"tangent must be 'central' or 'jvp', got {tangent!r}")
     if t_end <= 0:
         raise ValueError(f"t_end must be positive, got {t_end}")
     start = time.perf_counter()
-    n, m, b = solver.grid.N, n_exponents, n_trajectories
+    shape, n, m, b = grid.shape, grid.n_points, n_exponents, n_trajectories
     gen = torch.Generator().manual_seed(seed)
-    v = 0.1 * torch.randn(b, n, dtype=torch.float64, generator=gen)
-    v = solver.advance(v - v.mean(-1, keepdim=True), int(round(t_transient / solver.dt)))
+    if v0 is None:
+        v = 0.1 * torch.randn(b, n, dtype=torch.float64, generator=gen)
+        v = v - v.mean(-1, keepdim=True)
+    else:
+        v = torch.as_tensor(v0, dtype=torch.float64).reshape(b, n)
+    v = solver.advance(v.reshape(b, *shape), int(round(t_transient / solver.dt))).reshape(b, n)
     q = torch.randn(b, m, n, dtype=torch.float64, generator=gen)
     q = q - q.mean(-1, keepdim=True)
     q = torch.linalg.qr(q.transpose(-1, -2))[0].transpose(-1, -2)
+    if grid.ndim == 1:
+        energy = grid.energy
+    else:
+        pde_energy = getattr(solver.pde, "energy", None)
+        energy = (lambda u: pde_energy(u, grid)) if pde_energy is not None else grid.energy
     steps = max(1, int(round(qr_interval / solver.dt)))
     n_intervals = max(1, int(round(t_end / (steps * solver.dt))))
     log_r = torch.zeros(b, m, dtype=torch.float64)
     energy_sum = 0.0
 
-    def flow(u):
-        return solver.advance(u, steps)
+    def flow(u):   # (..., n) flattened states
+        return solver.advance(u.reshape(*u.shape[:-1], *shape), steps).reshape(*u.shape[:-1], n)
 
     for _ in range(n_intervals):
         if tangent == "jvp":
@@ -67,7 +84,7 @@ def lyapunov_exponents(solver: SpectralSolver, n_exponents: int = 4, t_end: floa
         qr_q, qr_r = torch.linalg.qr(dv.transpose(-1, -2))
         log_r += torch.log(torch.abs(torch.diagonal(qr_r, dim1=-2, dim2=-1)))
         q = qr_q.transpose(-1, -2)
-        energy_sum += float(solver.grid.energy(v).mean())
+        energy_sum += float(energy(v.reshape(b, *shape)).mean())
     t_total = n_intervals * steps * solver.dt
     per_run = log_r / t_total
     stderr = per_run.std(0) / max(1, b - 1) ** 0.5 if b > 1 else torch.full((m,), float("nan"))

@@ -16,16 +16,25 @@ from torchrl.envs import Transform
 GROUP = "agents"
 
 
-def sensor_windows(actuators: torch.Tensor, sensors: torch.Tensor, L: float, window: int) -> torch.Tensor:
+def sensor_windows(actuators: torch.Tensor, sensors: torch.Tensor, L, window: int) -> torch.Tensor:
     """``(n_actuators, window)`` indices of each actuator's ``window`` nearest sensors around the
     period, ordered from left to right, so that a shift of the plant by one actuator spacing
     shifts the windows by one actuator (translation equivariance, where the layout repeats).
+
+    In a box (positions ``(n, 2)``, ``L`` the pair ``(L_x, L_y)``) the sensors form a lattice and
+    each actuator reads the ``window x window`` block of it nearest to it, periodic in both
+    directions: ``(n_actuators, window**2)`` indices, row by row (y, then x, each increasing).
 
     Examples:
         >>> act = torch.tensor([0.0, 5.5, 11.0, 16.5]); sen = act + 2.75   # the paper's layout
         >>> sensor_windows(act, sen, 22.0, 2).tolist()
         [[3, 0], [0, 1], [1, 2], [2, 3]]
+        >>> box = [[x, y] for y in (0.0, 1.0, 2.0) for x in (0.0, 1.0, 2.0)]   # a 3 x 3 lattice
+        >>> sensor_windows(torch.tensor([[0.0, 0.0]]), torch.tensor(box), (3.0, 3.0), 3).tolist()
+        [[8, 6, 7, 2, 0, 1, 5, 3, 4]]
     """
+    if sensors.dim() == 2:
+        return _plane_windows(actuators, sensors, tuple(L), window)
     n_sensors = sensors.shape[0]
     if not (isinstance(window, int) and 1 <= window <= n_sensors):
         raise ValueError(f"window={window!r} must be an integer from 1 to the {n_sensors} sensors")
@@ -34,6 +43,39 @@ def sensor_windows(actuators: torch.Tensor, sensors: torch.Tensor, L: float, win
     nearest = key.argsort(dim=1, stable=True)[:, :window]
     order = torch.gather(d, 1, nearest).argsort(1)
     return torch.gather(nearest, 1, order)
+
+
+def _nearest(offsets: torch.Tensor, length: float, k: int) -> torch.Tensor:
+    """The ``k`` nearest of the distinct signed ``offsets`` (midway: the left one first), increasing."""
+    values = torch.unique(torch.round(offsets / (1e-9 * length)) * (1e-9 * length))
+    key = values.abs() + 1e-9 * length * (values > 0)
+    return values[key.argsort(stable=True)[:k]].sort().values
+
+
+def _plane_windows(actuators, sensors, lengths, window: int) -> torch.Tensor:
+    lengths_t = torch.tensor(lengths, dtype=torch.float64)
+    d = torch.remainder(sensors[None, :, :].double() - actuators[:, None, :].double() + lengths_t / 2,
+                        lengths_t) - lengths_t / 2                                   # (n_act, n_sen, 2)
+    columns = torch.unique(torch.round(sensors[:, 0].double() / (1e-9 * lengths[0]))).numel()
+    rows = torch.unique(torch.round(sensors[:, 1].double() / (1e-9 * lengths[1]))).numel()
+    if columns * rows != sensors.shape[0]:
+        raise ValueError(f"a {window} x {window} window needs the sensors on a lattice, got {sensors.shape[0]} sensors "
+                         f"in {columns} columns and {rows} rows")
+    if not (isinstance(window, int) and 1 <= window <= min(columns, rows)):
+        raise ValueError(f"window={window!r} must be an integer from 1 to the lattice's {min(columns, rows)} "
+                         f"sensors along its shorter side")
+    out = []
+    for i in range(actuators.shape[0]):
+        xs = _nearest(d[i, :, 0], lengths[0], window)
+        ys = _nearest(d[i, :, 1], lengths[1], window)
+        tol = 1e-6 * min(lengths)
+        row = []
+        for y in ys:
+            for x in xs:
+                hit = ((d[i, :, 0] - x).abs() < tol) & ((d[i, :, 1] - y).abs() < tol)
+                row.append(int(torch.nonzero(hit)[0]))
+        out.append(row)
+    return torch.tensor(out, dtype=torch.long)
 
 
 def agent_windows(observation: torch.Tensor, windows: torch.Tensor, frames: int, n_sensors: int) -> torch.Tensor:
@@ -109,6 +151,7 @@ class ActuatorAgents(Transform):
         """The transform of ``plant``'s layout: each actuator's ``window`` nearest sensors (with
         ``setpoint``, and the target's readings there)."""
         windows = sensor_windows(plant.actuators.positions, plant.sensors.positions, plant.solver.grid.L, window)
+        # a window of k x k sensors in a box: its observation holds k**2 readings a frame
         target = plant.observe(plant.target.unsqueeze(0))[0].float().cpu() if setpoint else None
         return cls(windows, plant.n_sensors, plant.action_bound, frames, reward, divergence_penalty, target)
 
