@@ -39,7 +39,7 @@ from torchrl.envs.libs._gym_utils import _TorchRLGymnasiumWrapper
 
 from ..plant.rewards import REWARDS, WithActionCost
 from .make import TRAIN_BANK_SEED
-from .systems import get_system
+from .systems import PLANE_KEYS, get_system
 
 #: The recipes' env settings shared by every id (recipes/base.yaml; tests/envs/test_gym.py checks them).
 COMMON = dict(actuator_normalisation="variance", control_interval=5, action_bound=0.5, reward="log_distance",
@@ -51,6 +51,10 @@ SETTINGS = {
     "ks_torchrl/KS-E2-v0": dict(COMMON, system="ks", target="E2", action_cost=0.5),
     "ks_torchrl/KS-E3-v0": dict(COMMON, system="ks", target="E3", action_cost=0.1),
     "ks_torchrl/Burgers-v0": dict(COMMON, system="burgers", target="E0", action_cost=0.5),
+    # recipes/kolmogorov.yaml: an action every 0.1 time units, 1000 of them (100 time units, as eval.t_end)
+    "ks_torchrl/Kolmogorov-v0": dict(COMMON, system="kolmogorov", target="laminar", actuator_normalisation="peak",
+                                     control_interval=10, action_bound=3.0, action_cost=0.0, divergence_threshold=100.0,
+                                     scheme="etdrk2", horizon=1000),
 }
 
 
@@ -63,7 +67,8 @@ def make_plant_env(system: str = "ks", target: str = "E2", reward: str = "log_di
     rew = REWARDS[reward](reward_scale)
     if action_cost > 0:
         rew = WithActionCost(rew, reward_scale * action_cost)
-    return sys_.env_class(target=target, batch_size=(), scheme=scheme, initial=sys_.initial_bank(bank_seed, scheme),
+    plane = {k: v for k, v in kwargs.items() if k in PLANE_KEYS} if sys_.plane else {}   # a box's bank: its grid
+    return sys_.env_class(target=target, batch_size=(), scheme=scheme, initial=sys_.initial_bank(bank_seed, scheme, **plane),
                           reward=rew, include_state=False, **kwargs)
 
 

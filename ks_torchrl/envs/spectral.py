@@ -168,7 +168,7 @@ class SpectralPDEEnv(EnvBase):
         if n_new:
             new = self.initial.sample(n_new, self.rng).to(self.device, self.solver.dtype)
             state = self._state.clone()
-            state[mask] = new.reshape(-1, *self.plant.state_shape) if self.batch_size else new[0]
+            state[mask] = new.reshape(-1, *self.plant.state_shape) if self.batch_size else new[0].reshape(self.plant.state_shape)
             self._state = state
             self._steps[mask] = 0
         out = self._observe(self._state)

@@ -20,7 +20,7 @@ RECIPES = {"ks_torchrl/KS-E1-v0": "E1", "ks_torchrl/KS-E2-v0": "E2", "ks_torchrl
 
 
 def test_ids_registered():
-    assert set(ks_gym.SETTINGS) == set(RECIPES)
+    assert set(ks_gym.SETTINGS) == set(RECIPES) | {"ks_torchrl/Kolmogorov-v0"}   # the box: test_kolmogorov_env.py
     assert set(RECIPES) <= set(gymnasium.registry)
 
 
