@@ -107,7 +107,7 @@ class MPC(TensorDictModuleBase):
         """The first action of the plan re-optimised from ``state`` ``(B, N)``, in the plant's dtype
         (a batch of another size starts a new plan)."""
         t0 = time.perf_counter()
-        state = state.to(self.plant.dtype).reshape(-1, self.plant.grid_size)
+        state = state.to(self.plant.dtype).reshape(-1, *self.plant.state_shape)
         if self.plan is None or self.plan.shape[0] != state.shape[0]:
             theta = torch.zeros(state.shape[0], self.steps, self.plant.n_actuators, dtype=self.plant.dtype,
                                 device=state.device)

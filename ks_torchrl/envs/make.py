@@ -8,8 +8,8 @@ from __future__ import annotations
 import torch
 from omegaconf import DictConfig
 from torchrl.data import Unbounded
-from torchrl.envs import (CatFrames, Compose, DoubleToFloat, InitTracker, RewardSum, StepCounter, TensorDictPrimer,
-                          TransformedEnv)
+from torchrl.envs import (CatFrames, Compose, DoubleToFloat, FlattenObservation, InitTracker, RewardSum, StepCounter,
+                          TensorDictPrimer, TransformedEnv)
 
 from ..plant.initial import Mixture, PerturbedState
 from ..plant.rewards import REWARDS, WithActionCost, WithDistanceCost
@@ -81,6 +81,8 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
     transforms = [InitTracker(), StepCounter(), RewardSum()]
     if include_state and env_cfg.dtype == "float64":
         transforms.append(DoubleToFloat(in_keys=["state"]))  # networks are float32
+    if include_state and len(base.plant.state_shape) > 1:   # a box: the networks read the state as one vector
+        transforms.append(FlattenObservation(-len(base.plant.state_shape), -1, in_keys=["state"]))
     if env_cfg.sensor_noise > 0:
         transforms.append(SensorNoise(env_cfg.sensor_noise, seed=cfg.seed + 1000 + (0 if train else 1)))
     if env_cfg.observation_delay > 0:

@@ -13,7 +13,8 @@ from ..solver import SpectralSolver
 
 
 class InitialCondition:
-    """Base class: ``sample(n, generator) -> (n, N)`` float64 zero-mean states on the CPU."""
+    """Base class: ``sample(n, generator) -> (n, N)`` float64 zero-mean states on the CPU (in a box,
+    each state flat, ``(n, N_y N_x)``: the env reshapes it)."""
 
     def sample(self, n: int, generator: torch.Generator) -> torch.Tensor:  # pragma: no cover
         raise NotImplementedError
@@ -142,16 +143,17 @@ class Mixture(InitialCondition):
 
 def _settle(solver, seed, n_trajectories, t_transient, t_sample, every, amplitude=0.5) -> torch.Tensor:
     """States of ``n_trajectories`` free runs from random zero-mean states, every ``every`` after ``t_transient``."""
-    n = solver.grid.N
+    grid = solver.grid
     gen = torch.Generator().manual_seed(seed)
-    v = amplitude * torch.randn(n_trajectories, n, dtype=torch.float64, generator=gen)
-    v = solver.advance((v - v.mean(-1, keepdim=True)).to(solver.device), int(round(t_transient / solver.dt)))
+    v = amplitude * torch.randn(n_trajectories, *grid.shape, dtype=torch.float64, generator=gen)
+    mean = v.mean(-1, keepdim=True) if grid.ndim == 1 else v.mean(grid.dims, keepdim=True)
+    v = solver.advance((v - mean).to(solver.device), int(round(t_transient / solver.dt)))
     steps = int(round(every / solver.dt))
     states = [v]
     for _ in range(int(t_sample / every) - 1):
         v = solver.advance(v, steps)
         states.append(v)
-    bank = torch.cat(states).to(torch.float64).cpu()
+    bank = torch.cat(states).to(torch.float64).cpu().reshape(-1, grid.n_points)   # flat rows in a box
     return bank - bank.mean(-1, keepdim=True)
 
 

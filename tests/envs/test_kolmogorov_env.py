@@ -96,7 +96,8 @@ def test_make_env_in_a_box_with_noise_delay_history_and_agents():
     td = env.rollout(3)
     assert td["next", "observation"].shape == (2, 3, 32)            # 2 frames of 16 probes
     assert td["next", "agents", "observation"].shape == (2, 3, 16, 2 * 9)   # 3 x 3 windows over 2 frames
-    assert td["next", "state"].shape == (2, 3, 32, 32) and td["next", "state"].dtype == torch.float32
+    # the networks read the box's state as one vector (TorchRL's FlattenObservation), float32
+    assert td["next", "state"].shape == (2, 3, 32 * 32) and td["next", "state"].dtype == torch.float32
 
 
 def _agents_and_actor(setpoint):

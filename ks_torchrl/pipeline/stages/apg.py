@@ -24,8 +24,8 @@ from .base import Policy, StageBase
 
 
 def sample_starts(base, n: int) -> torch.Tensor:
-    """``n`` starts from the env's sampler (training bank and near-target starts), ``(n, N)``."""
-    return base.initial.sample(n, base.rng).to(base.device, base.plant.dtype).reshape(-1, base.plant.grid_size)
+    """``n`` starts from the env's sampler (training bank and near-target starts), ``(n, *state_shape)``."""
+    return base.initial.sample(n, base.rng).to(base.device, base.plant.dtype).reshape(-1, *base.plant.state_shape)
 
 
 class APGStage(StageBase):
