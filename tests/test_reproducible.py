@@ -126,3 +126,13 @@ def test_a_run_stopped_and_resumed_equals_the_uninterrupted_run(tmp_path, monkey
     resumed = train(recipe, [f"resume={run_cut}"], log=QUIET)
     policies = ("teacher/policy.pt", "policy.pt") if recipe == "smoke_distill" else ("policy.pt",)
     assert_same_run(whole, resumed, (run_whole, run_cut), policies)
+
+
+def test_a_run_in_a_box_twice_gives_the_same_policy(tmp_path):
+    """Kolmogorov flow (32 x 32, a 4 x 4 lattice): the ddpg stage on the agents' keys, then APG through
+    the 2D plant (autograd through the FFT steps), twice with seed 3."""
+    box = ("logger.backend=none", "stages=[ddpg,apg]", "apg.iterations=2", "apg.batch=4", "apg.horizon=1.0")
+    a, run_a = _run(tmp_path, "a", "smoke_kolmogorov", *box)
+    b, run_b = _run(tmp_path, "b", "smoke_kolmogorov", *box)
+    assert a["updates"] == b["updates"] > 0
+    assert_same_run(a, b, (run_a, run_b))
