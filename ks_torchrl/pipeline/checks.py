@@ -52,4 +52,10 @@ def require_labels(source: str):
     return path
 
 
-__all__ = ["RecipeError", "check_init", "choice", "non_negative", "positive", "require_labels", "unit_interval"]
+def check_seed(cfg) -> None:
+    """The top-level ``seed``: a non-negative integer (numpy's generators refuse a negative one)."""
+    if cfg.seed < 0:
+        raise RecipeError(f"seed={cfg.seed!r} must be a non-negative integer")
+
+
+__all__ = ["RecipeError", "check_init", "check_seed", "choice", "non_negative", "positive", "require_labels", "unit_interval"]

@@ -28,6 +28,7 @@ from omegaconf import DictConfig, OmegaConf, read_write
 from omegaconf.errors import OmegaConfBaseException
 
 from ..solver.actuation import RENAMED as RENAMED_NORMALISATIONS
+from .checks import check_seed
 from .schema import (ALWAYS_CHECKED, FIRST_STAGES, MODEL_STAGES, STAGE_SCHEMAS, STAGE_SECTIONS, TEACHER_FROM_STAGE,
                      RecipeError, TrainConfig, require_labels)
 from .shipped import labels_file, policy_file, shipped_labels, shipped_policy  # noqa: F401  (their old home)
@@ -269,7 +270,7 @@ def check_stages(stages) -> None:
 def validate(cfg: DictConfig) -> None:
     """Every check of a merged recipe: the top-level keys (``seed``), the stage list, each section
     beside its schema, the stages' own sections, and the rules spanning sections."""
-    TrainConfig.check(cfg)
+    check_seed(cfg)
     check_stages(cfg.stages)
     for name, schema in ALWAYS_CHECKED.items():
         schema.check(cfg[name], cfg)

@@ -438,12 +438,6 @@ class TrainConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
-    @staticmethod
-    def check(cfg) -> None:
-        """The top-level keys: ``seed`` a non-negative integer (numpy's generators refuse a negative one)."""
-        if cfg.seed < 0:
-            raise RecipeError(f"seed={cfg.seed!r} must be a non-negative integer")
-
 
 #: The sections checked in every recipe (the defaults of each are valid); a stage's own section
 #: (apg, shac, distill) is checked when the stage is listed.

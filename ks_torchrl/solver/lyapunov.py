@@ -29,7 +29,8 @@ from .solver import SpectralSolver
 def lyapunov_exponents(solver: SpectralSolver, n_exponents: int = 4, t_end: float = 1000.0,
                        n_trajectories: int = 8, t_transient: float = 100.0,
                        qr_interval: float = 1.0, seed: int = 0, tangent: str = "central",
-                       epsilon: float = 1e-6, v0: torch.Tensor | None = None) -> dict:
+                       epsilon: float = 1e-6, v0: torch.Tensor | None = None,
+                       t_tangent_transient: float = 0.0) -> dict:
     """Leading ``n_exponents`` Lyapunov exponents, averaged over ``n_trajectories`` runs of ``t_end``.
 
     Returns ``{"exponents", "stderr", "t_end", "n_trajectories", "mean_energy", "wall_s"}``;
@@ -37,7 +38,9 @@ def lyapunov_exponents(solver: SpectralSolver, n_exponents: int = 4, t_end: floa
     same runs (on a box: the PDE's ``energy(v, grid)`` where it has one).
 
     ``v0`` ``(n_trajectories, *grid.shape)``: the states the transient starts from (default: white
-    noise of amplitude 0.1, mean removed).
+    noise of amplitude 0.1, mean removed). ``t_tangent_transient``: a time over which the tangent
+    vectors are advanced and re-orthonormalised before :math:`\log|R_{ii}|` is summed (they align
+    with the leading directions first; the trajectory keeps moving, so ``t_end`` is measured after it).
     """
     grid = solver.grid
     if n_exponents < 1 or n_exponents >= grid.n_points:
@@ -65,13 +68,14 @@ def lyapunov_exponents(solver: SpectralSolver, n_exponents: int = 4, t_end: floa
         energy = (lambda u: pde_energy(u, grid)) if pde_energy is not None else grid.energy
     steps = max(1, int(round(qr_interval / solver.dt)))
     n_intervals = max(1, int(round(t_end / (steps * solver.dt))))
+    n_relax = max(0, int(round(t_tangent_transient / (steps * solver.dt))))
     log_r = torch.zeros(b, m, dtype=torch.float64)
     energy_sum = 0.0
 
     def flow(u):   # (..., n) flattened states
         return solver.advance(u.reshape(*u.shape[:-1], *shape), steps).reshape(*u.shape[:-1], n)
 
-    for _ in range(n_intervals):
+    for interval in range(n_relax + n_intervals):
         if tangent == "jvp":
             base = v[:, None, :].expand(b, m, n).contiguous()
             v_new, dv = jvp(flow, (base,), (q,))
@@ -82,8 +86,10 @@ def lyapunov_exponents(solver: SpectralSolver, n_exponents: int = 4, t_end: floa
             v = out[:, 0, :]
             dv = (out[:, 1:m + 1] - out[:, m + 1:]) / (2 * epsilon)
         qr_q, qr_r = torch.linalg.qr(dv.transpose(-1, -2))
-        log_r += torch.log(torch.abs(torch.diagonal(qr_r, dim1=-2, dim2=-1)))
         q = qr_q.transpose(-1, -2)
+        if interval < n_relax:
+            continue
+        log_r += torch.log(torch.abs(torch.diagonal(qr_r, dim1=-2, dim2=-1)))
         energy_sum += float(energy(v.reshape(b, *shape)).mean())
     t_total = n_intervals * steps * solver.dt
     per_run = log_r / t_total

@@ -80,7 +80,6 @@ class SpectralSolver:
         self.dt = float(dt)
         self.scheme = scheme
         self.dealias = dealias
-        self.conserve_mean = conserve_mean
         self.dtype = dtype
         self.device = self.grid.device
         shape = self.grid.spectral_shape
@@ -98,8 +97,7 @@ class SpectralSolver:
         if backend == "dense" and not self.dense_capable:
             raise ValueError(f"backend='dense' needs a SemilinearPDE on a line, got {type(self.pde).__name__} "
                              f"in {self.grid.ndim}D: use backend='fft'")
-        self.conserve_mean = conserve_mean or getattr(self.pde, "state_mean_free", False)
-        self.backend = backend
+        self.conserve_mean, self.backend = conserve_mean or getattr(self.pde, "state_mean_free", False), backend
         self.compile = bool(compile)
         self.compile_steps = compile_steps
         if compile and backend != "dense":
