@@ -3,9 +3,10 @@ name (:data:`SUITES`), their text tables and the machine they ran on.
 
 Speed is measured here and reported, never asserted in tests. Each figure is the best of a
 few repeats of a timed loop after a warm-up, so one-off start-up costs are excluded. The
-measurements are :mod:`~ks_torchrl.analysis.bench_solver`'s (the solver, its gradient, the env)
-and :mod:`~ks_torchrl.analysis.bench_training`'s (the training stages, updates, collection);
-their names are importable from here too.
+measurements are :mod:`~ks_torchrl.analysis.bench_solver`'s (the solver, its gradient, the env),
+:mod:`~ks_torchrl.analysis.bench_training`'s (the training stages, updates, collection) and
+:mod:`~ks_torchrl.analysis.bench_2d`'s (the solver on Kolmogorov flow, beside exponax); their
+names are importable from here too.
 """
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ import platform
 
 import torch
 
+from . import peers
+from .bench_2d import KOLMOGOROV_BATCHES, KOLMOGOROV_DTYPES, KOLMOGOROV_SIZES, kolmogorov_rows
 from .bench_solver import (GRADIENT_CONFIGS, GRIDS, SOLVER_CONFIGS, env_scaling, env_throughput, gradient_throughput, grid_rows,
                            numpy_sirk3_steps_per_s, peer_solver_rows, solver_throughput)
 from .bench_training import (SIZE_LENGTHS, STAGE_PATHS, collector_scaling, plain_ddpg_updates_per_s, size_rows, stage_times,
@@ -46,6 +49,18 @@ def format_grids(rows: list[dict]) -> str:
                    "vs": "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"} for r in rows],
                  [("L", "L", ".0f"), ("N", "N", "d"), ("batch", "batch", "d"), ("steps/s", "steps_per_s", ".3e"),
                   ("exponax steps/s", "peer", ""), ("/ exponax", "vs", "")])
+
+
+def format_2d(rows: list[dict]) -> str:
+    """``bench 2d``'s table; a note below it where the peer's rows were skipped (exponax missing)."""
+    text = table([{**r, "peer_rate": "-" if r["peer_steps_per_s"] is None else f"{r['peer_steps_per_s']:.3e}",
+                   "vs": "-" if r["ratio"] is None else f"{r['ratio']:.2f}x"} for r in rows],
+                 [("N", "N", "d"), ("batch", "batch", "d"), ("dtype", "dtype", ""), ("steps/s", "steps_per_s", ".3e"),
+                  ("exponax steps/s", "peer_rate", ""), ("/ exponax", "vs", "")])
+    if rows and all(r["peer"] is None for r in rows):
+        why = "not asked for" if peers.available() else "exponax is not importable here (pip install .[peers])"
+        text += f"\n(exponax's rows skipped: {why})"
+    return text
 
 
 def format_gradient(rows: list[dict]) -> str:
@@ -99,9 +114,9 @@ def format_scaling(result: dict) -> str:
 SUITES = {"solver": (solver_throughput, format_solver), "gradient": (gradient_throughput, format_gradient),
           "env": (env_throughput, format_env), "train": (train_throughput, format_train),
           "scaling": (scaling, format_scaling), "stages": (stage_times, format_stages),
-          "size": (size_rows, format_size), "grids": (grid_rows, format_grids)}
+          "size": (size_rows, format_size), "grids": (grid_rows, format_grids), "2d": (kolmogorov_rows, format_2d)}
 
-__all__ = ["GRADIENT_CONFIGS", "GRIDS", "SIZE_LENGTHS", "SOLVER_CONFIGS", "STAGE_PATHS", "SUITES", "collector_scaling", "env_scaling",
-           "env_throughput", "format_env", "format_gradient", "format_grids", "grid_rows", "format_scaling", "format_solver", "format_stages",
+__all__ = ["GRADIENT_CONFIGS", "GRIDS", "KOLMOGOROV_BATCHES", "KOLMOGOROV_DTYPES", "KOLMOGOROV_SIZES", "SIZE_LENGTHS", "SOLVER_CONFIGS", "STAGE_PATHS", "SUITES", "collector_scaling", "env_scaling",
+           "env_throughput", "format_2d", "format_env", "format_gradient", "format_grids", "grid_rows", "format_scaling", "kolmogorov_rows", "format_solver", "format_stages",
            "format_size", "format_train", "gradient_throughput", "machine", "numpy_sirk3_steps_per_s", "peer_solver_rows",
            "plain_ddpg_updates_per_s", "scaling", "size_rows", "solver_throughput", "stage_times", "table", "train_throughput"]

@@ -5,7 +5,9 @@ measured. Each workload is the one the project's
 bench measures, written as exponax's users write it: the ETDRK2 stepper of the conservative
 Kuramoto-Sivashinsky equation (L = 22, N = 64, dt = 0.05, float64) under ``jax.jit``, ``vmap``
 over the batch and ``lax.scan`` over the steps, with the actuators' forcing added after each
-step (as the project's schemes add it inside the stages, at the same cost).
+step (as the project's schemes add it inside the stages, at the same cost). In two dimensions
+(:func:`kolmogorov_rows`), exponax's ``KolmogorovFlowVorticity`` stepper of the project's
+Kolmogorov flow.
 """
 from __future__ import annotations
 
@@ -92,6 +94,56 @@ def gradient_rows(batches=(1, 16, 64, 128, 256), control_steps: int = 80, interv
     return rows
 
 
+def kolmogorov_stepper(N: int, dtype: str = "float64", Re: float = 40.0, n: int = 4, dt: float = 0.01):
+    """exponax's ETDRK2 stepper of the project's :class:`~ks_torchrl.solver.KolmogorovFlow` (no drag)
+    on ``N x N`` points of ``[0, 2 pi)^2``, its arrays in ``dtype``. It steps exponax's state
+    ``-w.T[None]`` of the project's vorticity ``w`` ``(N_y, N_x)``: its forcing varies along its
+    last axis and its velocity is ``(+psi_1, -psi_0)``, so the field is transposed and negated,
+    and the forcing's scale is -1 (the two agree to 1e-13 relative, tests/solver/test_kolmogorov.py)."""
+    import math
+
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import exponax as ex
+    import jax.numpy as jnp
+    stepper = ex.stepper.KolmogorovFlowVorticity(2, 2 * math.pi, N, dt, diffusivity=1.0 / Re, drag=0.0,
+                                                 injection_mode=n, injection_scale=-1.0)
+    if dtype == "float64":
+        return stepper
+    real, complex_ = {"float32": (jnp.float32, jnp.complex64)}[dtype]
+
+    def cast(leaf):   # the stepper's operators, built in float64 under x64, cast as exponax's users do
+        if isinstance(leaf, jax.Array) and jnp.issubdtype(leaf.dtype, jnp.inexact):
+            return leaf.astype(complex_ if jnp.issubdtype(leaf.dtype, jnp.complexfloating) else real)
+        return leaf
+    return jax.tree_util.tree_map(cast, stepper)
+
+
+def kolmogorov_rows(sizes=(32, 64, 128), batches=(1, 16, 64), dtype: str = "float64", n_steps: int = 20,
+                    Re: float = 40.0, n: int = 4, dt: float = 0.01, min_time: float = 0.3) -> list[dict]:
+    """Solver-steps/s (batch x steps / s) of ``n_steps`` steps of Kolmogorov flow
+    (:func:`kolmogorov_stepper`) in ``dtype``, from a random state, for each grid and batch."""
+    import jax
+    import jax.numpy as jnp
+    rows = []
+    for N in sizes:
+        stepper = kolmogorov_stepper(N, dtype, Re, n, dt)
+
+        @jax.jit
+        def run(u, stepper=stepper):
+            def body(u, _):
+                return jax.vmap(stepper)(u), None
+            return jax.lax.scan(body, u, None, length=n_steps)[0]
+
+        for batch in batches:
+            u = jax.random.normal(jax.random.PRNGKey(batch), (batch, 1, N, N)).astype(getattr(jnp, dtype))
+            if run(u).dtype != u.dtype:
+                raise RuntimeError(f"exponax's stepper returned {run(u).dtype} from a {u.dtype} state")
+            rate = best_rate(lambda: run(u).block_until_ready(), batch * n_steps, min_time=min_time)
+            rows.append({"N": N, "batch": batch, "dtype": dtype, "peer": PEER, "steps_per_s": rate})
+    return rows
+
+
 if __name__ == "__main__":   # python -m ks_torchrl.analysis.peers (in an environment with exponax)
     import json
-    print(json.dumps({"solver": solver_rows(), "gradient": gradient_rows()}, indent=1))
+    print(json.dumps({"solver": solver_rows(), "gradient": gradient_rows(), "2d": kolmogorov_rows()}, indent=1))

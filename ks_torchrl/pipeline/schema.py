@@ -64,7 +64,7 @@ class EnvConfig(SizeConfig, PlaneConfig):
     solver_backend: str = "fft"         # fft | dense (dense matrices: faster at small batches, N = 64)
     compile_solver: bool = False        # torch.compile blocks of solver steps (CUDA graphs on CUDA)
     compile_gradient: bool = True       # torch.compile the adjoint sweeps of the model-based stages (APG, optimiser, MPC)
-    solver_gradient: str = "adjoint"    # adjoint (the dense plan's reverse sweep, N^2 a step) | autograd (FFT steps; N >= 256)
+    solver_gradient: str = "adjoint"    # adjoint (the dense plan's reverse sweep; a box: checkpoint) | autograd (FFT steps) | checkpoint
     dtype: str = "float64"
     device: str = "cpu"
     sensor_noise: float = 0.0
@@ -84,7 +84,7 @@ class EnvConfig(SizeConfig, PlaneConfig):
         choice("env.dtype", env.dtype, ("float32", "float64"))
         choice("env.scheme", env.scheme, ("sirk3", "ars443", "etdrk4", "etdrk2"))
         choice("env.solver_backend", env.solver_backend, ("fft", "dense"))
-        choice("env.solver_gradient", env.solver_gradient, ("adjoint", "autograd"))
+        choice("env.solver_gradient", env.solver_gradient, ("adjoint", "autograd", "checkpoint"))
         if not (env.device == "cpu" or env.device.startswith("cuda")):
             raise RecipeError(f"env.device={env.device!r} is not valid; valid values: cpu, cuda, cuda:<index>")
         if env.device.startswith("cuda") and not torch.cuda.is_available():

@@ -12,9 +12,10 @@ vorticity :math:`\omega_L = -\chi n \cos(n y) / (\nu n^2 + \alpha)` (:meth:`Kolm
 
 The state is the vorticity's point values ``(*batch, N_y, N_x)`` (x on the last axis). The
 advection is evaluated pseudo-spectrally: the velocity and the vorticity's gradient are formed
-in Fourier space, taken to the grid in one batched inverse real FFT, multiplied there and taken
-back, with the 2/3 rule as exponax applies it (:func:`exponax_dealias_mask`: on the operands and
-on the product), so that the two codes step the same discrete equation.
+in Fourier space, taken to the grid, multiplied there and taken back, with the 2/3 rule as
+exponax applies it (:func:`exponax_dealias_mask`: on the operands and on the product), so that
+the two codes step the same discrete equation (:meth:`KolmogorovFlow.nonlinear` says how the
+transforms are arranged).
 """
 from __future__ import annotations
 
@@ -35,6 +36,11 @@ def exponax_dealias_mask(grid, fraction: float = 2.0 / 3.0) -> torch.Tensor:
         index = (torch.arange(n // 2 + 1) if axis == 0 else torch.fft.fftfreq(n, 1.0 / n).abs())
         masks.append(index <= cutoff)
     return masks[1][:, None] & masks[0][None, :]
+
+
+#: Up to this many grid points over a batch (batch x N_y x N_x), :meth:`KolmogorovFlow.nonlinear`
+#: takes the four operands to the grid in one batched transform; above, one at a time.
+STACKED_POINTS = 16384
 
 
 class KolmogorovFlow(PDE):
@@ -108,18 +114,46 @@ class KolmogorovFlow(PDE):
             # the four operands of the advection, from omega_hat: u = psi_y, v = -psi_x, omega_x, omega_y
             ops = torch.stack([dy * inverse, -dx * inverse, dx, dy]) * mask
             f_hat = grid.fft(self.forcing(grid))
-            self._cache[key] = (ops.to(grid.device, dtype), mask.to(grid.device),
-                                f_hat.to(grid.device, dtype))
+            # the columns k_x < kept hold every mode the mask keeps and the forcing: the transforms
+            # along y run on those alone (at N_x = 64 the 2/3 rule keeps 21 of 33)
+            used = mask.any(0) | (f_hat != 0).any(0)
+            kept = int(used.nonzero().max()) + 1
+            real = torch.float32 if dtype == torch.complex64 else torch.float64
+            full = (ops.to(grid.device, dtype), (-mask.to(real)).to(grid.device), f_hat.to(grid.device, dtype))
+            self._cache[key] = (full, tuple(t[..., :kept].contiguous() for t in full), kept)
         return self._cache[key]
 
     def nonlinear(self, w_hat: torch.Tensor, grid) -> torch.Tensor:
-        r""":math:`-\widehat{\mathbf u\cdot\nabla\omega} + \hat f`: one batched inverse FFT of the four
-        operands, their products on the grid, one forward FFT."""
-        ops, mask, f_hat = self._operators(grid, w_hat.dtype)
-        fields = grid.ifft(w_hat.unsqueeze(-3) * ops)   # (*batch, 4, N_y, N_x)
-        u, v, wx, wy = fields.unbind(-3)
-        advection = grid.fft(u * wx + v * wy)
-        return torch.where(mask, -advection, 0) + f_hat
+        r""":math:`-\widehat{\mathbf u\cdot\nabla\omega} + \hat f`: the four operands on the grid, their
+        products, one forward FFT of the sum.
+
+        Up to :data:`STACKED_POINTS` grid points over the batch, the four operands go through one
+        batched ``irfftn`` (the fewest calls: at batch 1 the calls' overhead is most of a step).
+        Above, they are taken to the grid one at a time, ``u w_x`` formed before ``v`` and ``w_y``
+        are (the transients stay two fields of the batch), and each 2D transform is its two 1D
+        passes, the one along y on the columns ``k_x`` that the 2/3 rule keeps only (the others are
+        zero in the operands and dropped from the product): the same sums, to round-off. Measured
+        against the batched form at N = 64, batch 16, one thread: 1.2-1.4x the steps/s in CPU time,
+        1.5-2.2x in wall time in float64 (the batched transform's transients grew and shrank the
+        heap every call, and the pages came back faulting), 1.1x in float32.
+        """
+        full, columns, kept = self._operators(grid, w_hat.dtype)
+        if w_hat[..., 0, 0].numel() * grid.n_points <= STACKED_POINTS:
+            ops, negative_mask, f_hat = full
+            u, v, wx, wy = grid.ifft(w_hat.unsqueeze(-3) * ops).unbind(-3)   # (*batch, 4, N_y, N_x)
+            return torch.addcmul(f_hat, grid.fft(torch.addcmul(u * wx, v, wy)), negative_mask)
+        ops, negative_mask, f_hat = columns
+        n_x = grid.sizes[0]
+        w = w_hat[..., :kept]
+
+        def field(op):
+            return torch.fft.irfft(torch.fft.ifft(w * op, dim=-2), n=n_x, dim=-1)
+
+        product = field(ops[0]) * field(ops[2])                            # u w_x
+        product = torch.addcmul(product, field(ops[1]), field(ops[3]))     # + v w_y
+        advection = torch.fft.fft(torch.fft.rfft(product, dim=-1)[..., :kept], dim=-2)
+        out = torch.addcmul(f_hat, advection, negative_mask)
+        return torch.nn.functional.pad(out, (0, w_hat.shape[-1] - kept)) if kept < w_hat.shape[-1] else out
 
     # -- diagnostics ------------------------------------------------------------------------
     def velocity(self, w: torch.Tensor, grid) -> tuple[torch.Tensor, torch.Tensor]:

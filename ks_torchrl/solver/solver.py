@@ -39,6 +39,10 @@ class SpectralSolver:
     hand-written reverse sweep of the same plan backward (:mod:`~ks_torchrl.solver.adjoint`),
     the exact gradient of the discrete map. ``compile_gradient=True`` compiles both sweeps once
     per batch shape. ``gradient="autograd"`` records every operation of the backend instead.
+    ``gradient="checkpoint"`` is autograd through the FFT steps of each call, recomputed in the
+    backward from the call's input (``torch.utils.checkpoint``): one state kept per call, not every
+    stage of every step; it is what ``"adjoint"`` runs where the dense plan does not apply (a box,
+    a nonlinear term that is not pointwise).
     Both can be set on a built solver (a benchmark switches paths on one plant): a new
     ``compile_gradient`` rebuilds the sweeps at the next call that differentiates.
     The states the forward computes equal the FFT backend's to round-off (tested to 1e-12 over
@@ -178,11 +182,25 @@ class SpectralSolver:
                 with torch.no_grad():   # one compiled graph for inference, whatever the caller's grad mode
                     return self._advance_dense(v.to(self.dtype), int(n_steps), g)
             return self._advance_dense(v.to(self.dtype), int(n_steps), g)
+        if int(n_steps) > 0 and self._checkpoint_applies(v, g):
+            return torch.utils.checkpoint.checkpoint(self._advance_fft, v.to(self.dtype), int(n_steps), g,
+                                                     use_reentrant=True)
+        return self._advance_fft(v, int(n_steps), g)
+
+    def _advance_fft(self, v, n_steps: int, g):
         forcing_terms = self._forcing_terms(g)
         x_hat = self.grid.fft(v.to(self.dtype))
-        for _ in range(int(n_steps)):
+        for _ in range(n_steps):
             x_hat = self._step_hat(x_hat, forcing_terms)
         return self.grid.ifft(x_hat)
+
+    def _checkpoint_applies(self, v, g) -> bool:
+        """Whether a call differentiates through checkpointed FFT steps (``gradient="checkpoint"``,
+        or ``"adjoint"`` where the dense plan does not apply), outside ``torch.func`` transforms."""
+        wanted = self.gradient == "checkpoint" or (self.gradient == "adjoint" and not self.dense_capable)
+        return (wanted and torch.is_grad_enabled() and _needs_grad(v, g)
+                and not torch._C._are_functorch_transforms_active()
+                and not _dual(v) and not (isinstance(g, torch.Tensor) and _dual(g)))
 
     def _advance_dense(self, v, n_steps: int, g):
         with self._threads_for(v):
@@ -433,7 +451,7 @@ class _ThreadedRunner:
 BACKENDS = ("fft", "dense")
 #: How gradients through ``advance`` are formed: the hand-written adjoint sweep, or autograd
 #: through every operation of the backend.
-GRADIENTS = ("adjoint", "autograd")
+GRADIENTS = ("adjoint", "autograd", "checkpoint")
 #: Up to this many plants the compiled dense path runs on one CPU thread.
 SINGLE_THREAD_ROWS = 64
 

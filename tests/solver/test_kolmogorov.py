@@ -140,3 +140,23 @@ def test_lyapunov_exponent_of_stable_laminar_flow_is_its_leading_eigenvalue():
     assert -0.01 < lead < 0                            # measured -0.002504 at N = 16
     assert r["exponents"][0] == pytest.approx(lead, abs=1e-3)
     assert r["mean_energy"] == pytest.approx(solver.pde.laminar_energy(), rel=1e-10)
+
+
+def test_the_checkpointed_gradient_equals_autograd_through_every_step():
+    """In a box the solver's default gradient recomputes each call's FFT steps in the backward
+    (``gradient="checkpoint"``); the gradient is autograd's through every step, to round-off."""
+    grads = []
+    for gradient in ("adjoint", "checkpoint", "autograd"):
+        solver = SpectralSolver(KolmogorovFlow(40.0, 4), L=(2 * math.pi, 2 * math.pi), N=(16, 16), dt=0.01,
+                                scheme="etdrk2", gradient=gradient)
+        gen = torch.Generator().manual_seed(0)
+        w = solver.pde.laminar(solver.grid) + torch.randn(2, 16, 16, dtype=torch.float64, generator=gen)
+        g = torch.zeros(2, 16, 16, dtype=torch.float64, requires_grad=True)
+        v = w
+        for _ in range(3):
+            v = solver.advance(v, 5, g)
+        v.pow(2).sum().backward()
+        grads.append(g.grad)
+    assert grads[2].abs().max() > 1e-3
+    torch.testing.assert_close(grads[0], grads[2], rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(grads[1], grads[2], rtol=1e-10, atol=1e-12)

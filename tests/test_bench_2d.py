@@ -1,0 +1,27 @@
+"""``ks-torchrl bench 2d``: its rows at the smallest size (speed is reported, never asserted)."""
+from ks_torchrl.analysis import bench, peers
+
+KEYS = {"N", "batch", "dtype", "scheme", "dt", "threads", "steps_per_s", "peer", "peer_steps_per_s", "ratio"}
+
+
+def test_bench_2d_rows_have_the_documented_keys():
+    rows = bench.kolmogorov_rows(sizes=(16,), batches=(1, 2), n_steps=2, with_peers=False, min_time=0.02)
+    assert [(r["N"], r["batch"], r["dtype"]) for r in rows] == [(16, 1, "float64"), (16, 2, "float64"),
+                                                                (16, 1, "float32"), (16, 2, "float32")]
+    for r in rows:
+        assert set(r) == KEYS and r["scheme"] == "etdrk2" and r["dt"] == 0.01
+        assert r["steps_per_s"] > 0 and r["peer"] is None and r["peer_steps_per_s"] is None and r["ratio"] is None
+    text = bench.format_2d(rows)
+    assert "/ exponax" in text and "rows skipped" in text
+    assert bench.SUITES["2d"] == (bench.kolmogorov_rows, bench.format_2d)
+
+
+def test_bench_2d_peer_rows_beside_the_project_where_exponax_is_importable():
+    rows = bench.kolmogorov_rows(sizes=(16,), batches=(2,), n_steps=2, min_time=0.02)
+    for r in rows:
+        assert set(r) == KEYS and r["steps_per_s"] > 0
+        if peers.available():
+            assert r["peer"] == peers.PEER and r["peer_steps_per_s"] > 0
+            assert r["ratio"] == r["steps_per_s"] / r["peer_steps_per_s"]
+        else:
+            assert r["peer"] is None and r["ratio"] is None
