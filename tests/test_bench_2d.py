@@ -13,7 +13,17 @@ def test_bench_2d_rows_have_the_documented_keys():
         assert r["steps_per_s"] > 0 and r["peer"] is None and r["peer_steps_per_s"] is None and r["ratio"] is None
     text = bench.format_2d(rows)
     assert "/ exponax" in text and "rows skipped" in text
-    assert bench.SUITES["2d"] == (bench.kolmogorov_rows, bench.format_2d)
+    assert bench.SUITES["2d"] == (bench.kolmogorov_suite, bench.format_2d_suite)
+
+
+def test_bench_2d_env_and_apg_rows():
+    from ks_torchrl.analysis.bench_2d import kolmogorov_apg_row, kolmogorov_env_rows
+    env = kolmogorov_env_rows(N=16, batches=(2,), lattice=4, steps=2, min_time=0.02)
+    assert env[0]["frames_per_s"] > 0 and env[0]["solver_steps_per_s"] == 10 * env[0]["frames_per_s"]
+    apg = kolmogorov_apg_row(N=16, batch=2, horizon=0.2, lattice=4)
+    assert apg["iteration_s"] == apg["forward_s"] + apg["backward_s"] > 0 and apg["peak_rss_gb"] > 0
+    text = bench.format_2d_suite({"solver": [], "env": env, "apg": apg})
+    assert "one APG iteration, N = 16, 2 starts over 0.2 time units" in text
 
 
 def test_bench_2d_peer_rows_beside_the_project_where_exponax_is_importable():

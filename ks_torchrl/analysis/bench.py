@@ -15,7 +15,7 @@ import platform
 import torch
 
 from . import peers
-from .bench_2d import KOLMOGOROV_BATCHES, KOLMOGOROV_DTYPES, KOLMOGOROV_SIZES, kolmogorov_rows
+from .bench_2d import KOLMOGOROV_BATCHES, KOLMOGOROV_DTYPES, KOLMOGOROV_SIZES, kolmogorov_rows, kolmogorov_suite
 from .bench_solver import (GRADIENT_CONFIGS, GRIDS, SOLVER_CONFIGS, env_scaling, env_throughput, gradient_throughput, grid_rows,
                            numpy_sirk3_steps_per_s, peer_solver_rows, solver_throughput)
 from .bench_training import (SIZE_LENGTHS, STAGE_PATHS, collector_scaling, plain_ddpg_updates_per_s, size_rows, stage_times,
@@ -61,6 +61,17 @@ def format_2d(rows: list[dict]) -> str:
         why = "not asked for" if peers.available() else "exponax is not importable here (pip install .[peers])"
         text += f"\n(exponax's rows skipped: {why})"
     return text
+
+
+def format_2d_suite(result: dict) -> str:
+    """``bench 2d``: the solver beside exponax, the env's frames per second, one APG iteration."""
+    env = table(result["env"], [("N", "N", "d"), ("batch", "batch", "d"), ("frames/s", "frames_per_s", ".1f"),
+                                ("solver steps/s", "solver_steps_per_s", ".3e")])
+    a = result["apg"]
+    apg = (f"one APG iteration, N = {a['N']}, {a['batch']} starts over {a['horizon']:g} time units: "
+           f"{a['iteration_s']:.2f} s (forward {a['forward_s']:.2f} s, backward {a['backward_s']:.2f} s), "
+           f"peak resident memory {a['peak_rss_gb']:.2f} GB")
+    return "\n\n".join([format_2d(result["solver"]), env, apg])
 
 
 def format_gradient(rows: list[dict]) -> str:
@@ -114,9 +125,9 @@ def format_scaling(result: dict) -> str:
 SUITES = {"solver": (solver_throughput, format_solver), "gradient": (gradient_throughput, format_gradient),
           "env": (env_throughput, format_env), "train": (train_throughput, format_train),
           "scaling": (scaling, format_scaling), "stages": (stage_times, format_stages),
-          "size": (size_rows, format_size), "grids": (grid_rows, format_grids), "2d": (kolmogorov_rows, format_2d)}
+          "size": (size_rows, format_size), "grids": (grid_rows, format_grids), "2d": (kolmogorov_suite, format_2d_suite)}
 
 __all__ = ["GRADIENT_CONFIGS", "GRIDS", "KOLMOGOROV_BATCHES", "KOLMOGOROV_DTYPES", "KOLMOGOROV_SIZES", "SIZE_LENGTHS", "SOLVER_CONFIGS", "STAGE_PATHS", "SUITES", "collector_scaling", "env_scaling",
-           "env_throughput", "format_2d", "format_env", "format_gradient", "format_grids", "grid_rows", "format_scaling", "kolmogorov_rows", "format_solver", "format_stages",
+           "env_throughput", "format_2d", "format_2d_suite", "format_env", "format_gradient", "format_grids", "grid_rows", "format_scaling", "kolmogorov_rows", "kolmogorov_suite", "format_solver", "format_stages",
            "format_size", "format_train", "gradient_throughput", "machine", "numpy_sirk3_steps_per_s", "peer_solver_rows",
            "plain_ddpg_updates_per_s", "scaling", "size_rows", "solver_throughput", "stage_times", "table", "train_throughput"]

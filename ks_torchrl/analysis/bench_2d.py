@@ -9,10 +9,16 @@ figures compared stays small. The table is :mod:`~ks_torchrl.analysis.bench`'s.
 from __future__ import annotations
 
 import math
+import resource
+import time
 
 import torch
 
+from ..agents.networks import AgentsPolicy, LocalActorNet
+from ..envs.kolmogorov import KolmogorovEnv, laminar_state
+from ..plant import PerturbedState, closed_loop
 from ..solver import KolmogorovFlow, SpectralSolver
+from ..transforms import ActuatorAgents
 from . import peers
 from .timing import best_rate
 
@@ -56,4 +62,56 @@ def kolmogorov_rows(sizes=KOLMOGOROV_SIZES, batches=KOLMOGOROV_BATCHES, dtypes=K
     return rows
 
 
-__all__ = ["KOLMOGOROV_BATCHES", "KOLMOGOROV_DTYPES", "KOLMOGOROV_SIZES", "kolmogorov_rows"]
+def _plant_env(N: int, batch: int, lattice: int):
+    start = PerturbedState(laminar_state(grid=(N, N)).reshape(-1), amplitude=3.0)
+    return KolmogorovEnv(grid=(N, N), actuator_lattice=(lattice, lattice), sensor_lattice=(lattice, lattice),
+                         initial=start, batch_size=[batch], include_state=False, local_distance=True)
+
+
+def kolmogorov_env_rows(N: int = 64, batches=(1, 16), lattice: int = 8, steps: int = 10,
+                        min_time: float = 0.4) -> list[dict]:
+    """The env's frames per second (plants x control steps / s) of ``recipes/kolmogorov.yaml``'s plant
+    (an action every 10 solver steps of 0.01), random actions, at each batch."""
+    rows = []
+    for batch in batches:
+        env = _plant_env(N, batch, lattice)
+        env.set_seed(0)
+        rate = best_rate(lambda: env.rollout(steps, break_when_any_done=False), batch * steps, min_time=min_time)
+        rows.append({"N": N, "batch": batch, "frames_per_s": rate, "solver_steps_per_s": rate * env.control_interval})
+    return rows
+
+
+def kolmogorov_apg_row(N: int = 64, batch: int = 16, horizon: float = 10.0, lattice: int = 8) -> dict:
+    """One APG iteration through the 2D plant: the local actor (3 x 3 probes and their setpoint, [32, 32]
+    tanh) in the closed loop from ``batch`` starts over ``horizon`` time units, the mean log distance
+    back-propagated into it (the solver's default gradient in a box: checkpointed FFT steps). Seconds of
+    the forward and the backward, and the process's peak resident memory (GB) after it."""
+    env = _plant_env(N, batch, lattice)
+    agents = ActuatorAgents.for_plant(env.plant, window=3, setpoint=True)
+    torch.manual_seed(0)
+    policy = AgentsPolicy.of(agents, LocalActorNet(agents.n_agents, agents.width, [32, 32], ["tanh", "tanh"],
+                                                   env.action_bound))
+    starts = env.initial.sample(batch, torch.Generator().manual_seed(0)).reshape(batch, N, N)
+    steps = int(round(horizon / env.plant.control_dt))
+    t0 = time.perf_counter()
+    traj = closed_loop(env.plant, starts, steps=steps, policy=policy, grad=True)
+    loss = torch.log(traj.distances + 1e-3).mean()
+    t1 = time.perf_counter()
+    loss.backward()
+    t2 = time.perf_counter()
+    return {"N": N, "batch": batch, "horizon": horizon, "forward_s": t1 - t0, "backward_s": t2 - t1,
+            "iteration_s": t2 - t0, "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
+
+
+def kolmogorov_suite(sizes=KOLMOGOROV_SIZES, batches=KOLMOGOROV_BATCHES, dtypes=KOLMOGOROV_DTYPES,
+                     with_peers: bool = True, min_time: float = 0.4, env_N: int = 64, env_batches=(1, 16),
+                     apg_batch: int = 16, apg_horizon: float = 10.0, lattice: int = 8) -> dict:
+    """``bench 2d``: the solver's rows beside exponax (:func:`kolmogorov_rows`), the env's frames per
+    second (:func:`kolmogorov_env_rows`) and one APG iteration (:func:`kolmogorov_apg_row`)."""
+    return {"solver": kolmogorov_rows(sizes, batches, dtypes, with_peers=with_peers, min_time=min_time),
+            "env": kolmogorov_env_rows(env_N, env_batches, lattice, min_time=min_time),
+            "apg": kolmogorov_apg_row(env_N, apg_batch, apg_horizon, lattice)}
+
+
+__all__ = ["KOLMOGOROV_BATCHES", "KOLMOGOROV_DTYPES", "KOLMOGOROV_SIZES", "kolmogorov_apg_row", "kolmogorov_env_rows",
+           "kolmogorov_rows", "kolmogorov_suite"]
