@@ -26,11 +26,24 @@ def test_bench_2d_env_and_apg_rows():
     assert "one APG iteration, N = 16, 2 starts over 0.2 time units" in text
 
 
+PEER_ROWS = """
+import json
+from ks_torchrl.analysis import bench, peers
+rows = bench.kolmogorov_rows(sizes=(16,), batches=(2,), n_steps=2, min_time=0.02)
+print(json.dumps({"available": peers.available(), "rows": rows}))
+"""
+
+
 def test_bench_2d_peer_rows_beside_the_project_where_exponax_is_importable():
-    rows = bench.kolmogorov_rows(sizes=(16,), batches=(2,), n_steps=2, min_time=0.02)
-    for r in rows:
+    """In a process of its own: JAX's threads must not meet a later fork of the suite's worker."""
+    import json
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", PEER_ROWS], check=True, capture_output=True, text=True, timeout=120)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    for r in result["rows"]:
         assert set(r) == KEYS and r["steps_per_s"] > 0
-        if peers.available():
+        if result["available"]:
             assert r["peer"] == peers.PEER and r["peer_steps_per_s"] > 0
             assert r["ratio"] == r["steps_per_s"] / r["peer_steps_per_s"]
         else:

@@ -11,6 +11,8 @@ Kolmogorov flow.
 """
 from __future__ import annotations
 
+import importlib.util
+
 from .timing import best_rate
 
 #: The peer's name and version as the rows report them.
@@ -18,13 +20,9 @@ PEER = "exponax"
 
 
 def available() -> bool:
-    """Whether exponax (and JAX) can be imported here."""
-    try:
-        import exponax  # noqa: F401
-        import jax  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    """Whether exponax (and JAX) are installed here, found without importing them (JAX's threads
+    started in a process that forks later can deadlock its children)."""
+    return importlib.util.find_spec("exponax") is not None and importlib.util.find_spec("jax") is not None
 
 
 def _setup(L: float = 22.0, N: int = 64):

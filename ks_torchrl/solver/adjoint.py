@@ -7,7 +7,7 @@ arithmetic, is then most of the time (``ks-torchrl bench gradient``). This modul
 backward pass of the scheme by hand, as the exponax and JAX-CFD steppers get it from JAX's
 transformation of a fused step: :class:`DenseAdvance` is one ``torch.autograd.Function`` per
 call of ``advance`` (a control step), whose forward runs the steps on the dense plan (see
-:class:`~ks_torchrl.solver.solver._DensePlan`) and keeps the stage values the nonlinearity read,
+:class:`~ks_torchrl.solver.dense.DensePlan`) and keeps the stage values the nonlinearity read,
 and whose backward is the reverse sweep of the same plan with transposed matrices.
 
 For a stage :math:`U_i = x X_i + \sum_j f(U_j) C_{ij} + g G_i` (row vectors, :math:`U_0 = x`)
@@ -59,7 +59,7 @@ def dense_stage_values(v, x_all, f_mats, forcing, layout, pointwise) -> list:
 
 
 def dense_steps_saving(v, g, x_all, f_mats, g_all, layout, pointwise, n_steps: int):
-    """:func:`~ks_torchrl.solver.solver.dense_steps` with the forcing ``g`` (or ``None``) held,
+    """:func:`~ks_torchrl.solver.dense.dense_steps` with the forcing ``g`` (or ``None``) held,
     also returning every stage value the nonlinearity read, stacked ``(n_steps, n_read, *batch, N)``.
 
     ``g_all`` holds the forcing matrices of the stages that have one, side by side, so the

@@ -52,7 +52,7 @@ def test_recipes_pick_the_system_and_check_its_targets():
     assert isinstance(env.base_env, BurgersEnv)
     with pytest.raises(RecipeError, match="env.target='E2' is not valid; valid values: E0"):
         load_config("burgers", ["env.target=E2"])
-    with pytest.raises(RecipeError, match="env.system='heat'.*burgers, ks"):
+    with pytest.raises(RecipeError, match="env.system='heat'.*burgers, kolmogorov, ks"):
         load_config("smoke", ["env.system=heat"])
     with pytest.raises(ValueError, match="unknown system 'heat'"):
         get_system("heat")

@@ -77,20 +77,34 @@ def test_energy_budget_of_a_trajectory():
     assert de_dt == pytest.approx(budget, rel=1e-3, abs=1e-4)
 
 
-def test_matches_exponax_over_ten_time_units():
-    jax = pytest.importorskip("jax")
-    exponax = pytest.importorskip("exponax")
-    jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
+#: exponax's run, in a process of its own: JAX's threads must not meet a later fork of the suite's
+#: worker (collector workers), and importing it in a worker that ran a wandb test trips wandb's hooks
+EXPONAX_RUN = """
+import sys, math, numpy as np, jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp, exponax
+w0 = np.load(sys.argv[1])
+stepper = exponax.stepper.KolmogorovFlowVorticity(2, 2 * math.pi, w0.shape[0], 0.01, diffusivity=1 / 40, drag=0.0,
+                                                  injection_mode=4, injection_scale=-1.0)
+run = jax.jit(lambda u: jax.lax.scan(lambda s, _: (stepper(s), None), u, None, length=int(sys.argv[3]))[0])
+np.save(sys.argv[2], -np.asarray(run(jnp.asarray(-w0.T[None])))[0].T)   # ours [y, x] = -(exponax [x, y]).T
+"""
 
+
+def test_matches_exponax_over_ten_time_units(tmp_path):
+    import importlib.util
+    import subprocess
+    import sys
+    if importlib.util.find_spec("exponax") is None or importlib.util.find_spec("jax") is None:
+        pytest.skip("exponax is not installed (pip install .[peers])")
     n_points, steps = 32, 1000
     solver = kolmogorov(N=n_points)
     w0 = solver.pde.laminar(solver.grid) + smooth_perturbation(solver.grid, seed=1)
     ours = solver.advance(w0, steps).numpy()
-    stepper = exponax.stepper.KolmogorovFlowVorticity(
-        2, 2 * math.pi, n_points, 0.01, diffusivity=1 / 40, drag=0.0, injection_mode=4, injection_scale=-1.0)
-    run = jax.jit(lambda u: jax.lax.scan(lambda s, _: (stepper(s), None), u, None, length=steps)[0])
-    theirs = -np.asarray(run(jnp.asarray(-w0.numpy().T[None])))[0].T   # ours [y, x] = -(exponax [x, y]).T
+    np.save(tmp_path / "w0.npy", w0.numpy())
+    subprocess.run([sys.executable, "-c", EXPONAX_RUN, str(tmp_path / "w0.npy"), str(tmp_path / "out.npy"), str(steps)],
+                   check=True, timeout=120, env={**__import__("os").environ, "JAX_PLATFORMS": "cpu"})
+    theirs = np.load(tmp_path / "out.npy")
     w0 = w0.numpy()
     assert np.linalg.norm(ours - w0) / np.linalg.norm(w0) > 0.1   # the flow has moved far
     assert np.linalg.norm(ours - theirs) / np.linalg.norm(theirs) <= 1e-6
