@@ -31,7 +31,7 @@ def lyapunov_exponents(solver: SpectralSolver, n_exponents: int = 4, t_end: floa
                        qr_interval: float = 1.0, seed: int = 0, tangent: str = "central",
                        epsilon: float = 1e-6, v0: torch.Tensor | None = None,
                        t_tangent_transient: float = 0.0) -> dict:
-    """Leading ``n_exponents`` Lyapunov exponents, averaged over ``n_trajectories`` runs of ``t_end``.
+    r"""Leading ``n_exponents`` Lyapunov exponents, averaged over ``n_trajectories`` runs of ``t_end``.
 
     Returns ``{"exponents", "stderr", "t_end", "n_trajectories", "mean_energy", "wall_s"}``;
     ``mean_energy`` is the time- and ensemble-average of :math:`\\frac1L\\int v^2/2` over the
