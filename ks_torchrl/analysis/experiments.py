@@ -29,7 +29,7 @@ from tensordict.nn import TensorDictModuleBase
 from ..solver import solutions
 from ..agents.linear import LinearModel, LQGPolicy, LQRPolicy, ProportionalPolicy
 from ..envs import FixedState, PerturbedState, get_system, spectral
-from ..envs.make import VALIDATION_BANK_SEED, size_options
+from ..envs.make import VALIDATION_BANK_SEED, system_options
 from ..pipeline.evaluate import evaluate_policy, load_policy, run_policy, summarise
 from ..solver import ks_solver
 
@@ -72,13 +72,14 @@ def make_controller(name: str, cfg: DictConfig, actor=None, action_weight: float
         if actor is None:
             raise ValueError("controller 'ddpg' needs the actor of a policy file")
         return actor
-    if name == "none":
-        return ZeroPolicy(cfg.env.n_actuators)
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}")
     e = cfg.env
+    options = system_options(cfg)["env"]   # the size keys of a line, every plane key of a box (lists as tuples)
     plant = (e.system, e.target, e.control_interval, e.scheme, e.actuator_normalisation, e.action_bound,
-             tuple(sorted(size_options(cfg).items())))
+             tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in options.items())))
+    if name == "none":
+        return ZeroPolicy(_plant_env(plant).actuators.n_actuators if get_system(e.system).plane else e.n_actuators)
     if name == "proportional":
         return _proportional(plant, gain)
     return _linear_controller(name, plant, action_weight, process_noise, max(e.sensor_noise, 0.01))
@@ -87,7 +88,8 @@ def make_controller(name: str, cfg: DictConfig, actor=None, action_weight: float
 def _plant_env(plant):
     system, target, control_interval, scheme, normalisation, bound, size = plant
     size = dict(size)
-    state = get_system(system).target_state(target, **{k: v for k, v in size.items() if k in ("L", "N")})
+    grid = size if get_system(system).plane else {k: v for k, v in size.items() if k in ("L", "N")}
+    state = get_system(system).target_state(target, **grid)
     return get_system(system).env_class(target=target, control_interval=control_interval, scheme=scheme,
                                         actuator_normalisation=normalisation, action_bound=bound,
                                         initial=FixedState(state), **size)

@@ -142,3 +142,13 @@ def test_the_gymnasium_id_of_the_box():
     assert obs.shape == (16,) and env.action_space.shape == (16,) and env.action_space.high[0] == 3.0
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     assert np.isfinite(reward) and info["distance"].shape == (1,)
+
+
+def test_the_feedback_references_build_on_the_box():
+    """``ks-torchrl feedback`` on a plane recipe: the proportional law pairs each source with its probe."""
+    from ks_torchrl.analysis.experiments import make_controller
+    cfg = load_config("smoke_kolmogorov")
+    assert make_controller("none", cfg).n_actuators == 16
+    law = make_controller("proportional", cfg, gain=2.0)
+    env = small_env(batch=1)
+    assert torch.allclose(law.sensor_target, env.plant.observe(env.target[None])[0].float())
