@@ -22,7 +22,7 @@ import torch
 
 from ..solver import Burgers, GaussianActuators, PointSensors, SpectralSolver
 from ..plant.initial import FixedState, InitialCondition, PerturbedState, SettledStates
-from ..plant.rewards import REWARDS
+from ..plant.rewards import resolve_reward
 from ..plant import Plant
 from .spectral import SpectralPDEEnv
 
@@ -72,10 +72,7 @@ class BurgersEnv(SpectralPDEEnv):
                  compile_solver: bool = False, compile_gradient: bool = False):
         if target not in TARGETS:
             raise ValueError(f"unknown target {target!r}; valid targets: {', '.join(TARGETS)}")
-        if isinstance(reward, str):
-            if reward not in REWARDS:
-                raise ValueError(f"unknown reward {reward!r}; valid: {sorted(REWARDS)} or a callable")
-            reward = REWARDS[reward]()
+        reward = resolve_reward(reward)
         solver = burgers_solver(L=L, N=N, dt=dt, viscosity=viscosity, reaction=reaction, scheme=scheme,
                                 dtype=dtype, device=device, backend=solver_backend, compile=compile_solver,
                                 compile_gradient=compile_gradient)

@@ -25,7 +25,7 @@ import torch
 
 from ..plant import Plant
 from ..plant.initial import FixedState, InitialCondition, cached_bank
-from ..plant.rewards import REWARDS
+from ..plant.rewards import resolve_reward
 from ..solver import GaussianActuators, GaussianSensors, KolmogorovFlow, PointSensors, SpectralSolver, lattice
 from .spectral import SpectralPDEEnv
 
@@ -131,10 +131,7 @@ class KolmogorovEnv(SpectralPDEEnv):
                  bank_sample: float = 80.0):
         if target not in TARGETS:
             raise ValueError(f"unknown target {target!r}; valid targets: {', '.join(TARGETS)}")
-        if isinstance(reward, str):
-            if reward not in REWARDS:
-                raise ValueError(f"unknown reward {reward!r}; valid: {sorted(REWARDS)} or a callable")
-            reward = REWARDS[reward]()
+        reward = resolve_reward(reward)
         if solver_backend != "fft" or compile_solver:
             raise ValueError(f"Kolmogorov flow runs on the FFT backend uncompiled, got solver_backend={solver_backend!r}, "
                              f"compile_solver={compile_solver!r}")

@@ -6,7 +6,7 @@ import torch
 from ..solver import solutions
 from ..solver import GaussianActuators, GaussianSensors, PointSensors, evenly_spaced, ks_solver
 from ..plant.initial import AttractorBank, FixedState, InitialCondition, PerturbedState
-from ..plant.rewards import REWARDS
+from ..plant.rewards import resolve_reward
 from ..plant import Plant
 from .spectral import SpectralPDEEnv
 
@@ -123,10 +123,7 @@ class KuramotoSivashinskyEnv(SpectralPDEEnv):
                  divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
                  out_of_range: str = "clip", dealias: bool = False, include_state: bool = True,
                  solver_backend: str = "fft", compile_solver: bool = False, compile_gradient: bool = False):
-        if isinstance(reward, str):
-            if reward not in REWARDS:
-                raise ValueError(f"unknown reward {reward!r}; valid: {sorted(REWARDS)} or a callable")
-            reward = REWARDS[reward]()
+        reward = resolve_reward(reward)
         solver = ks_solver(L=L, N=N, dt=dt, scheme=scheme, dtype=dtype, device=device, dealias=dealias,
                            backend=solver_backend, compile=compile_solver, compile_gradient=compile_gradient)
         self.target_name = target if isinstance(target, str) else None

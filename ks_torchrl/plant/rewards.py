@@ -74,3 +74,13 @@ class WithDistanceCost:
 
 REWARDS = {"distance": NegativeDistance, "squared_distance": NegativeSquaredDistance,
            "log_distance": NegativeLogDistance}
+
+
+def resolve_reward(reward):
+    """A reward by name (a key of :data:`REWARDS`, built with its defaults) or the callable given;
+    an unknown name is a ``ValueError`` listing the known ones."""
+    if isinstance(reward, str):
+        if reward not in REWARDS:
+            raise ValueError(f"unknown reward {reward!r}; valid: {sorted(REWARDS)} or a callable")
+        return REWARDS[reward]()
+    return reward

@@ -169,6 +169,14 @@ ARS443 = IMEXRungeKutta(
 )
 
 
+def contour(lam: torch.Tensor, h: float, m: int) -> torch.Tensor:
+    """``(n_modes, m)`` points of the circle of radius 1 around each :math:`\lambda h` (Kassam &
+    Trefethen 2005): the means over them of the ETD coefficients' closed forms avoid their
+    cancellation for small :math:`|\lambda h|`."""
+    r = torch.exp(1j * math.pi * (torch.arange(1, m + 1, dtype=torch.float64) - 0.5) / m)
+    return h * lam[:, None] + r[None, :]
+
+
 class ETDRK4(Scheme):
     r"""Exponential time differencing RK4 of Cox & Matthews (2002), in the form of Kassam &
     Trefethen (2005), SIAM J. Sci. Comput. 26, 1214.
@@ -192,9 +200,7 @@ class ETDRK4(Scheme):
         self.n_contour = n_contour
 
     def coefficients(self, lam: torch.Tensor, h: float):
-        m = self.n_contour
-        r = torch.exp(1j * math.pi * (torch.arange(1, m + 1, dtype=torch.float64) - 0.5) / m)
-        lr = h * lam[:, None] + r[None, :]
+        lr = contour(lam, h, self.n_contour)
         exp_lr = torch.exp(lr)
         q = h * torch.mean((torch.exp(lr / 2) - 1) / lr, dim=1)
         f1 = h * torch.mean((-4 - lr + exp_lr * (4 - 3 * lr + lr**2)) / lr**3, dim=1)
@@ -241,9 +247,7 @@ class ETDRK2(Scheme):
         self.n_contour = n_contour
 
     def coefficients(self, lam: torch.Tensor, h: float):
-        m = self.n_contour
-        r = torch.exp(1j * math.pi * (torch.arange(1, m + 1, dtype=torch.float64) - 0.5) / m)
-        lr = h * lam[:, None] + r[None, :]
+        lr = contour(lam, h, self.n_contour)
         exp_lr = torch.exp(lr)
         phi1 = h * torch.mean((exp_lr - 1) / lr, dim=1)
         phi2 = h * torch.mean((exp_lr - 1 - lr) / lr**2, dim=1)
