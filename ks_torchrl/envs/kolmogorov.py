@@ -12,7 +12,9 @@ default, turbulent), stepped by ETDRK2 (the scheme of exponax's ``KolmogorovFlow
   time at its centre; the curl of a force is a dipole, whose effect on a local reading has no sign.
 * **Sensors**: an ``m_x x m_y`` lattice of point vorticity probes (exact spectral interpolation,
   off-grid allowed), at the actuators (``sensor_offset=0``) or staggered by half a spacing
-  (``0.5``); ``sensor_sigma > 0`` averages the vorticity with a Gaussian instead.
+  (``0.5``); ``sensor_sigma > 0`` averages the vorticity with a Gaussian instead;
+  ``sensor_kind="u"``, ``"v"`` or ``"speed"`` reads a velocity component or :math:`|\mathbf u|`
+  (:class:`~ks_torchrl.solver.navier_stokes.VelocityProbes`).
 * **Target**: the laminar state :math:`\omega_L = -\chi n \cos(n y)/(\nu n^2 + \alpha)` (``"laminar"``).
 * **Starts**: :class:`TurbulentStates`, a bank of turbulent states from uncontrolled runs
   started near the laminar state, cached on disk as the KS banks are.
@@ -27,15 +29,18 @@ from ..plant import Plant
 from ..plant.initial import FixedState, InitialCondition, cached_bank
 from ..plant.rewards import resolve_reward
 from ..solver import GaussianActuators, GaussianSensors, KolmogorovFlow, PointSensors, SpectralSolver, lattice
+from ..solver.navier_stokes import VelocityProbes
 from .spectral import SpectralPDEEnv
 
 TARGETS = ("laminar",)
+#: What the probes read: the vorticity (point or Gaussian average), a velocity component, or the speed.
+SENSOR_KINDS = ("vorticity", "u", "v", "speed")
 
 #: The plane keys of a recipe's ``env`` section (``env.<key>``) and their defaults: what a plane
 #: system's env class takes.
 PLANE_KEYS = {"Re": 40.0, "forcing_wavenumber": 4, "drag": 0.0, "box": [2 * math.pi, 2 * math.pi],
               "grid": [64, 64], "actuator_lattice": [8, 8], "actuator_width": 0.25, "sensor_lattice": [8, 8],
-              "sensor_offset": 0.0, "dt": 0.01, "bank_transient": 100.0, "bank_sample": 80.0}
+              "sensor_offset": 0.0, "sensor_kind": "vorticity", "dt": 0.01, "bank_transient": 100.0, "bank_sample": 80.0}
 
 
 def kolmogorov_solver(Re: float = 40.0, forcing_wavenumber: int = 4, drag: float = 0.0, box=(2 * math.pi, 2 * math.pi),
@@ -125,6 +130,7 @@ class KolmogorovEnv(SpectralPDEEnv):
                  initial="turbulent", initial_seed: int = 0, reward="distance", actuator_lattice=(8, 8),
                  actuator_width: float = 0.25, actuator_normalisation: str = "peak", action_bound: float = 3.0,
                  sensor_lattice=(8, 8), sensor_offset: float = 0.0, sensor_sigma: float = 0.0,
+                 sensor_kind: str = "vorticity",
                  local_distance: bool = False, divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
                  out_of_range: str = "clip", include_state: bool = True, solver_backend: str = "fft",
                  compile_solver: bool = False, compile_gradient: bool = False, bank_transient: float = 100.0,
@@ -141,8 +147,13 @@ class KolmogorovEnv(SpectralPDEEnv):
         actuators = GaussianActuators(g, lattice(g.lengths, tuple(actuator_lattice)), sigma=actuator_width * spacing,
                                       normalisation=actuator_normalisation)
         sensor_positions = lattice(g.lengths, tuple(sensor_lattice), sensor_offset)
-        sensors = (GaussianSensors(g, sensor_positions, sensor_sigma) if sensor_sigma > 0
-                   else PointSensors(g, sensor_positions))
+        if sensor_kind not in SENSOR_KINDS:
+            raise ValueError(f"unknown sensor_kind {sensor_kind!r}; valid: {', '.join(SENSOR_KINDS)}")
+        if sensor_kind != "vorticity":
+            sensors = VelocityProbes(g, sensor_positions, sensor_kind)
+        else:
+            sensors = (GaussianSensors(g, sensor_positions, sensor_sigma) if sensor_sigma > 0
+                       else PointSensors(g, sensor_positions))
         self.target_name = target
         laminar = solver.pde.laminar(g)
         # distances are relative to the laminar amplitude Re / n (the RMS of omega_L times sqrt 2)

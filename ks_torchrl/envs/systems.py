@@ -55,7 +55,7 @@ class System:
 PLANE_KEYS = kolmogorov.PLANE_KEYS
 
 
-def _kolmogorov_bank(seed, scheme, **plane):
+def _kolmogorov_bank(seed, scheme, **plane):   # the bank does not depend on the sensors
     keys = ("Re", "forcing_wavenumber", "drag", "box", "grid", "dt")
     return kolmogorov.TurbulentStates(*(plane.get(k, PLANE_KEYS[k]) for k in keys), scheme=scheme, seed=seed,
                                       t_transient=plane.get("bank_transient", PLANE_KEYS["bank_transient"]),
@@ -79,9 +79,15 @@ SYSTEMS: dict[str, System] = {
 }
 
 
+#: Size keys that a plane system takes too: ``env.sensor_sigma`` (> 0: Gaussian-averaged vorticity probes).
+PLANE_SHARED = ("sensor_sigma",)
+
+
 def plane_options(env) -> dict:
-    """The plane keys of an ``env`` section (a mapping), as the env class takes them (every key)."""
-    return {k: (list(env[k]) if isinstance(default, list) else env[k]) for k, default in PLANE_KEYS.items()}
+    """The plane keys of an ``env`` section (a mapping), as the env class takes them (every key, and
+    the size keys it shares, :data:`PLANE_SHARED`)."""
+    options = {k: (list(env[k]) if isinstance(default, list) else env[k]) for k, default in PLANE_KEYS.items()}
+    return {**options, **{k: env.get(k, SIZE_KEYS[k]) for k in PLANE_SHARED}}
 
 
 def plane_changes(env) -> dict:

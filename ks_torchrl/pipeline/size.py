@@ -17,7 +17,7 @@ from omegaconf import OmegaConf
 from ..envs.ks import SENSOR_PLACEMENTS
 import math
 
-from ..envs.systems import PLANE_KEYS, SYSTEMS, plane_changes, size_changes
+from ..envs.systems import PLANE_KEYS, PLANE_SHARED, SYSTEMS, plane_changes, size_changes
 from ..solver.solutions import periods
 from .checks import RecipeError, choice, non_negative, positive
 
@@ -51,6 +51,7 @@ class PlaneConfig:
     actuator_width: float = 0.25        # each source's sigma over the lattice spacing
     sensor_lattice: list = field(default_factory=lambda: [8, 8])            # [s_x, s_y] vorticity probes
     sensor_offset: float = 0.0          # 0: at the lattice points (x = 0 first); 0.5: staggered by half a spacing
+    sensor_kind: str = "vorticity"      # vorticity (env.sensor_sigma > 0: Gaussian averages) | u | v | speed
     dt: float = 0.01                    # the solver's step
     bank_transient: float = 100.0       # the banks of starts: uncontrolled runs, sampled after this long
     bank_sample: float = 80.0           # ... every 5 time units over this long (16 runs a bank)
@@ -71,7 +72,7 @@ def check_plane(env) -> None:
         raise RecipeError(f"env.{key}={plane[key]!r}: system {env.system!r} is not a flow in a box (no plane keys)")
     if not system.plane:
         return
-    sized = size_changes(env)
+    sized = {k: v for k, v in size_changes(env).items() if k not in PLANE_SHARED}
     if sized:
         key = next(iter(sized))
         raise RecipeError(f"env.{key}={sized[key]!r}: system {env.system!r} is a flow in a box; its size is "
@@ -93,6 +94,10 @@ def check_plane(env) -> None:
         if any(4 * m > n for m, n in zip(counts, grid)):
             raise RecipeError(f"env.{key}={counts!r} is finer than the grid env.grid={grid!r}: at least 4 grid "
                               f"points per lattice spacing along each axis")
+    choice("env.sensor_kind", env.sensor_kind, ("vorticity", "u", "v", "speed"))
+    if env.sensor_kind != "vorticity" and env.sensor_sigma > 0:
+        raise RecipeError(f"env.sensor_kind={env.sensor_kind} reads points: env.sensor_sigma={env.sensor_sigma!r} "
+                          "averages the vorticity only")
     if not 0 <= env.sensor_offset < 1:
         raise RecipeError(f"env.sensor_offset={env.sensor_offset!r} must lie in [0, 1) (a fraction of the spacing: "
                           "0 at the lattice points, 0.5 staggered)")

@@ -23,6 +23,7 @@ import math
 
 import torch
 
+from .actuation import check_positions
 from .pde import PDE
 
 
@@ -159,11 +160,8 @@ class KolmogorovFlow(PDE):
     def velocity(self, w: torch.Tensor, grid) -> tuple[torch.Tensor, torch.Tensor]:
         """The velocity ``(u, v)`` of the vorticity field ``w`` ``(*batch, N_y, N_x)``."""
         full = grid.fft(w)
-        dx, dy = grid.derivative(1, 0).to(full), grid.derivative(1, 1).to(full)
-        k2 = grid.wavenumber_squared.clone()
-        k2[0, 0] = 1.0
-        psi = full / k2.to(full.device)
-        return grid.ifft(dy.to(full.device) * psi), grid.ifft(-dx.to(full.device) * psi)
+        mu, mv = (m.to(full.device, full.dtype) for m in velocity_multipliers(grid))
+        return grid.ifft(mu * full), grid.ifft(mv * full)
 
     def energy(self, w: torch.Tensor, grid) -> torch.Tensor:
         r"""Kinetic energy per area :math:`E = \tfrac12\langle|\mathbf u|^2\rangle`, ``(*batch,)``."""
@@ -203,4 +201,55 @@ class KolmogorovFlow(PDE):
         return out.index_add_(-1, shells.reshape(-1), power.flatten(-2))
 
 
-__all__ = ["KolmogorovFlow", "exponax_dealias_mask"]
+def velocity_multipliers(grid) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""The Fourier multipliers from the vorticity to the velocity, :math:`\hat u = i k_y \hat\omega / |k|^2`
+    and :math:`\hat v = -i k_x \hat\omega / |k|^2` (complex128, ``grid.spectral_shape``; 0 at the mean)."""
+    k2 = grid.wavenumber_squared.clone()
+    k2[0, 0] = 1.0
+    return grid.derivative(1, 1) / k2, -grid.derivative(1, 0) / k2
+
+
+class VelocityProbes:
+    r"""A velocity component, or the speed :math:`|\mathbf u|`, of a vorticity field at points of the
+    box (HydroGym's Kolmogorov env reads :math:`|\mathbf u|` at 8 x 8 probes). Each component is the
+    exact spectral interpolant of :math:`u = \psi_y` or :math:`v = -\psi_x`: the linear map composed
+    with the point evaluation, one matrix ``(N_y N_x, n)`` per component (the map's transpose applied
+    to the evaluation's columns, its multiplier conjugated). Written here because no library maps a
+    vorticity to velocity probes; ``component`` is ``"u"``, ``"v"`` or ``"speed"``.
+
+    Examples:
+        >>> from ks_torchrl.solver import SpectralGrid
+        >>> grid = SpectralGrid((2 * math.pi, 2 * math.pi), (32, 32))
+        >>> probes = VelocityProbes(grid, [[0.0, math.pi / 8], [1.0, 3 * math.pi / 8]], "u")
+        >>> w = KolmogorovFlow(40.0, 4).laminar(grid)            # u = (Re / n^2) sin(4 y) = 2.5 sin(4 y)
+        >>> [round(x, 10) for x in probes(w).tolist()]
+        [2.5, -2.5]
+    """
+
+    def __init__(self, grid, positions, component: str = "speed"):
+        if component not in ("u", "v", "speed"):
+            raise ValueError(f"unknown velocity component {component!r}; valid: u, v, speed")
+        if grid.ndim != 2:
+            raise ValueError(f"velocity probes need a 2D grid, got a {grid.ndim}D one")
+        self.grid, self.component = grid, component
+        self.positions = check_positions(grid, positions, "sensor")
+        evaluation = grid.evaluation_matrix(self.positions).T.reshape(-1, *grid.shape)   # (n, N_y, N_x)
+        mats = [grid.ifft(m.conj().to(grid.device) * grid.fft(evaluation)).reshape(evaluation.shape[0], -1).T
+                for m in velocity_multipliers(grid)]
+        self.matrices = torch.stack(mats).to(grid.dtype)                                  # (2, N_y N_x, n)
+        #: the matrix of a linear probe (``u`` or ``v``), as the linear controllers read ``sensors.matrix``
+        self.matrix = None if component == "speed" else self.matrices[0 if component == "u" else 1]
+
+    @property
+    def n_sensors(self) -> int:
+        return self.positions.shape[0]
+
+    def __call__(self, w: torch.Tensor) -> torch.Tensor:
+        flat = w.to(self.matrices.dtype).flatten(-2)
+        if self.matrix is not None:
+            return flat @ self.matrix
+        u, v = flat @ self.matrices[0], flat @ self.matrices[1]
+        return (u * u + v * v).sqrt()
+
+
+__all__ = ["KolmogorovFlow", "VelocityProbes", "exponax_dealias_mask", "velocity_multipliers"]

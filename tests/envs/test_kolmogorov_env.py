@@ -152,3 +152,35 @@ def test_the_feedback_references_build_on_the_box():
     law = make_controller("proportional", cfg, gain=2.0)
     env = small_env(batch=1)
     assert torch.allclose(law.sensor_target, env.plant.observe(env.target[None])[0].float())
+
+
+def test_velocity_probes_read_the_flow_at_points():
+    from ks_torchrl.solver import KolmogorovFlow
+    from ks_torchrl.solver.navier_stokes import VelocityProbes
+    grid = SpectralGrid((2 * math.pi, 2 * math.pi), (32, 32))
+    pde = KolmogorovFlow(40.0, 4)
+    gen = torch.Generator().manual_seed(0)
+    w = pde.laminar(grid) + grid.ifft(grid.fft(torch.randn(2, 32, 32, dtype=torch.float64, generator=gen))
+                                      * (grid.wavenumber_norm <= 6))
+    w = w - w.mean((-2, -1), keepdim=True)
+    positions = lattice(grid.lengths, (4, 4))
+    u, v = pde.velocity(w, grid)
+    idx = [8 * j * 32 + 8 * i for j in range(4) for i in range(4)]   # the lattice's grid points
+    assert torch.allclose(VelocityProbes(grid, positions, "u")(w), u.flatten(-2)[:, idx], atol=1e-12)
+    assert torch.allclose(VelocityProbes(grid, positions, "v")(w), v.flatten(-2)[:, idx], atol=1e-12)
+    speed = VelocityProbes(grid, positions, "speed")(w)
+    assert torch.allclose(speed, (u * u + v * v).sqrt().flatten(-2)[:, idx], atol=1e-12)
+    off = [[0.3, 1.1]]   # off the grid: the interpolant of u
+    assert VelocityProbes(grid, off, "u")(pde.laminar(grid)).item() == pytest.approx(2.5 * math.sin(4 * 1.1), abs=1e-9)
+
+
+def test_the_probes_kind_is_a_recipe_key():
+    env = make_env(load_config("smoke_kolmogorov", ["env.sensor_kind=speed"]), batch=2)
+    td = env.rollout(2)
+    assert td["next", "observation"].shape == (2, 2, 16) and bool((td["next", "observation"] >= 0).all())
+    gauss = make_env(load_config("smoke_kolmogorov", ["env.sensor_sigma=0.5"]), batch=1).base_env
+    assert type(gauss.sensors).__name__ == "GaussianSensors"
+    with pytest.raises(RecipeError, match="env.sensor_kind='pressure' is not valid"):
+        load_config("smoke_kolmogorov", ["env.sensor_kind=pressure"])
+    with pytest.raises(RecipeError, match="env.sensor_kind=u reads points"):
+        load_config("smoke_kolmogorov", ["env.sensor_kind=u", "env.sensor_sigma=0.5"])
