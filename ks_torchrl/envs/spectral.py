@@ -19,24 +19,16 @@ def _to_float32(x: torch.Tensor) -> torch.Tensor:
     return x.clamp(-_F32_MAX, _F32_MAX).float()
 
 
-def fourier_moduli(state: torch.Tensor, n_modes: int = 3, ndim: int = 1) -> torch.Tensor:
+def fourier_moduli(state: torch.Tensor, n_modes: int = 3, grid=None) -> torch.Tensor:
     r"""Translation-invariant amplitudes :math:`2|\hat v_n|/N`, :math:`n = 1..n_{modes}`, along the last axis.
 
-    In a box (``ndim=2``, states ``(*batch, N_y, N_x)``): the RMS amplitude of each shell of integer
-    lattice wavenumbers :math:`|n| \in [j - \tfrac12, j + \tfrac12)`, :math:`j = 1..n_{modes}`
-    (their squares sum to the mean square of the field in those shells), invariant under
+    In a box (``grid`` a 2D :class:`~ks_torchrl.solver.SpectralGrid`, states ``(*batch, N_y, N_x)``):
+    the RMS amplitude of each shell of lattice wavenumbers :math:`|n| \in [j - \tfrac12, j + \tfrac12)`,
+    :math:`j = 1..n_{modes}` (:meth:`~ks_torchrl.solver.SpectralGrid.shell_power`), invariant under
     translations along both axes."""
-    if ndim == 1:
+    if grid is None or grid.ndim == 1:
         return torch.fft.rfft(state, dim=-1)[..., 1:n_modes + 1].abs() * (2.0 / state.shape[-1])
-    ny, nx = state.shape[-2:]
-    power = torch.fft.rfft2(state).abs().pow(2) / (nx * ny) ** 2
-    weight = torch.full((nx // 2 + 1,), 2.0, dtype=power.dtype, device=state.device)
-    weight[0] = weight[-1] = 1.0
-    kx = torch.arange(nx // 2 + 1, device=state.device)
-    ky = torch.fft.fftfreq(ny, 1.0 / ny, device=state.device)
-    shell = (kx[None, :] ** 2 + ky[:, None] ** 2).sqrt().round().long()
-    out = [(power * weight * (shell == j)).sum((-2, -1)) for j in range(1, n_modes + 1)]
-    return torch.stack(out, -1).sqrt()
+    return grid.shell_power(state)[..., 1:n_modes + 1].sqrt()
 
 
 class SpectralPDEEnv(EnvBase):
@@ -152,7 +144,7 @@ class SpectralPDEEnv(EnvBase):
         if self.local_distance:
             out["local_distance"] = _to_float32(self.plant.local_distance(state))
         if self.include_state:
-            out.update(state=state, fourier=_to_float32(fourier_moduli(state, self.n_fourier, self.solver.grid.ndim)))
+            out.update(state=state, fourier=_to_float32(fourier_moduli(state, self.n_fourier, self.solver.grid)))
         return out
 
     # -- EnvBase API -----------------------------------------------------------------------------

@@ -44,7 +44,7 @@ class SpectralGrid:
             if not (isinstance(n, int) and not isinstance(n, bool) and n >= 4 and n % 2 == 0):
                 raise ValueError(f"N must be an even integer >= 4, got {n!r}")
         for length in lengths:
-            if not (isinstance(length, (int, float)) and length > 0 and math.isfinite(length)):
+            if not (length > 0 and math.isfinite(length)):
                 raise ValueError(f"L must be a positive finite length, got {length!r}")
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
@@ -112,6 +112,22 @@ class SpectralGrid:
     def wavenumber_norm(self) -> torch.Tensor:
         """:math:`|k|` on the spectral lattice, float64, :attr:`spectral_shape`."""
         return self.wavenumber_squared.sqrt()
+
+    def shell_power(self, v: torch.Tensor) -> torch.Tensor:
+        r"""The mean square of the field ``v`` ``(*batch, *shape)`` in each shell of lattice wavenumbers
+        :math:`|n| \in [j - \tfrac12, j + \tfrac12)`, :math:`j = 0, 1, \dots` (on the :math:`2\pi` box,
+        :math:`|k|`), ``(*batch, n_shells)``: the shells sum to :math:`\langle v^2\rangle` (Parseval)."""
+        v_hat = self.fft(v)
+        weight = torch.full(self.spectral_shape, 2.0, dtype=torch.float64, device=v.device)
+        weight[..., 0] = 1.0
+        weight[..., -1] = 1.0   # the Nyquist column of an even N_x
+        power = weight * v_hat.abs() ** 2 / self.n_points**2
+        index = [torch.arange(n // 2 + 1, dtype=torch.float64) if axis == 0 else torch.fft.fftfreq(n, 1.0 / n,
+                 dtype=torch.float64) for axis, n in enumerate(self.sizes)]
+        norm = sum(i.reshape((-1,) + (1,) * axis) ** 2 for axis, i in enumerate(index)).sqrt()   # y rows, x columns
+        shells = norm.round().long().to(v.device).reshape(-1)
+        out = torch.zeros(*power.shape[:-self.ndim], int(shells.max()) + 1, dtype=power.dtype, device=v.device)
+        return out.index_add_(-1, shells, power.flatten(-self.ndim))
 
     # -- multipliers (float64/complex128, cast by the user of the multiplier) ----------------
     def derivative(self, order: int = 1, axis: int = 0) -> torch.Tensor:

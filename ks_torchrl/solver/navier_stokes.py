@@ -106,14 +106,10 @@ class KolmogorovFlow(PDE):
         key = (grid.shape, grid.lengths, str(grid.device), dtype)
         if key not in self._cache:
             self._check_grid(grid)
-            dx, dy = grid.derivative(1, 0), grid.derivative(1, 1)
-            k2 = grid.wavenumber_squared.clone()
-            k2[0, 0] = 1.0
-            inverse = 1.0 / k2   # psi_hat = omega_hat / |k|^2 (the mean mode is not used: only grad psi)
             mask = (torch.ones(grid.spectral_shape, dtype=torch.bool) if self.dealias_fraction is None
                     else exponax_dealias_mask(grid, self.dealias_fraction))
             # the four operands of the advection, from omega_hat: u = psi_y, v = -psi_x, omega_x, omega_y
-            ops = torch.stack([dy * inverse, -dx * inverse, dx, dy]) * mask
+            ops = torch.stack([*velocity_multipliers(grid), grid.derivative(1, 0), grid.derivative(1, 1)]) * mask
             f_hat = grid.fft(self.forcing(grid))
             # the columns k_x < kept hold every mode the mask keeps and the forcing: the transforms
             # along y run on those alone (at N_x = 64 the 2/3 rule keeps 21 of 33)
@@ -188,17 +184,12 @@ class KolmogorovFlow(PDE):
         return self.viscosity * (self.amplitude / (self.viscosity * self.n**2 + self.drag)) ** 2 * self.n**2 / 2
 
     def enstrophy_spectrum(self, w: torch.Tensor, grid) -> torch.Tensor:
-        r"""The enstrophy in each shell :math:`|k| \in [j - \tfrac12, j + \tfrac12)`, :math:`j = 0 .. N/2`,
-        of :math:`\tfrac12\langle\omega^2\rangle` (summing to it), ``(*batch, N_x // 2 + 1)``."""
-        w_hat = grid.fft(w)
-        weight = torch.full(grid.spectral_shape, 2.0, dtype=torch.float64, device=w.device)
-        weight[:, 0] = 1.0
-        if grid.sizes[0] % 2 == 0:
-            weight[:, -1] = 1.0
-        power = 0.5 * weight * w_hat.abs() ** 2 / grid.n_points**2
-        shells = grid.wavenumber_norm.to(w.device).round().long().clamp(max=grid.sizes[0] // 2)
-        out = torch.zeros(*w.shape[:-2], grid.sizes[0] // 2 + 1, dtype=power.dtype, device=w.device)
-        return out.index_add_(-1, shells.reshape(-1), power.flatten(-2))
+        r"""The enstrophy in each shell of lattice wavenumbers :math:`|n| \in [j - \tfrac12, j + \tfrac12)`,
+        :math:`j = 0 .. N_x/2` (the shells beyond in the last), of :math:`\tfrac12\langle\omega^2\rangle`
+        (summing to it), ``(*batch, N_x // 2 + 1)`` (:meth:`SpectralGrid.shell_power`)."""
+        power = 0.5 * grid.shell_power(w)
+        last = grid.sizes[0] // 2
+        return torch.cat([power[..., :last], power[..., last:].sum(-1, keepdim=True)], -1)
 
 
 def velocity_multipliers(grid) -> tuple[torch.Tensor, torch.Tensor]:
@@ -206,7 +197,8 @@ def velocity_multipliers(grid) -> tuple[torch.Tensor, torch.Tensor]:
     and :math:`\hat v = -i k_x \hat\omega / |k|^2` (complex128, ``grid.spectral_shape``; 0 at the mean)."""
     k2 = grid.wavenumber_squared.clone()
     k2[0, 0] = 1.0
-    return grid.derivative(1, 1) / k2, -grid.derivative(1, 0) / k2
+    inverse = 1.0 / k2   # psi_hat = omega_hat / |k|^2 (its mean mode unused: only grad psi is)
+    return grid.derivative(1, 1) * inverse, -grid.derivative(1, 0) * inverse
 
 
 class VelocityProbes:

@@ -199,9 +199,7 @@ class SpectralSolver:
         """Whether a call differentiates through checkpointed FFT steps (``gradient="checkpoint"``,
         or ``"adjoint"`` where the dense plan does not apply), outside ``torch.func`` transforms."""
         wanted = self.gradient == "checkpoint" or (self.gradient == "adjoint" and not self.dense_capable)
-        return (wanted and torch.is_grad_enabled() and _needs_grad(v, g)
-                and not torch._C._are_functorch_transforms_active()
-                and not _dual(v) and not (isinstance(g, torch.Tensor) and _dual(g)))
+        return wanted and _reverse_mode(v, g)
 
     def _advance_dense(self, v, n_steps: int, g):
         with self._threads_for(v):
@@ -217,9 +215,7 @@ class SpectralSolver:
         """Whether a call differentiates through the adjoint: gradients asked for, and no
         ``torch.func`` transform active (``jvp``, ``jacrev``, ``vmap`` go through autograd of
         every operation, as they need a rule the adjoint does not define)."""
-        return (self.gradient == "adjoint" and self.dense_capable and torch.is_grad_enabled() and _needs_grad(v, g)
-                and not torch._C._are_functorch_transforms_active()
-                and not _dual(v) and not (isinstance(g, torch.Tensor) and _dual(g)))
+        return self.gradient == "adjoint" and self.dense_capable and _reverse_mode(v, g)
 
     def _runner(self) -> "_ThreadedRunner":
         if self._adjoint is None:
@@ -333,6 +329,13 @@ class SpectralSolver:
 def _needs_grad(v: torch.Tensor, g) -> bool:
     """Whether the state or the forcing of a call requires grad."""
     return v.requires_grad or (isinstance(g, torch.Tensor) and g.requires_grad)
+
+
+def _reverse_mode(v: torch.Tensor, g) -> bool:
+    """Whether a call is differentiated in reverse mode by plain autograd: gradients enabled and
+    asked for, no ``torch.func`` transform active and no forward-mode tangent on the inputs."""
+    return (torch.is_grad_enabled() and _needs_grad(v, g) and not torch._C._are_functorch_transforms_active()
+            and not _dual(v) and not (isinstance(g, torch.Tensor) and _dual(g)))
 
 
 def _dual(t: torch.Tensor) -> bool:

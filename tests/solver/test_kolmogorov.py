@@ -174,3 +174,14 @@ def test_the_checkpointed_gradient_equals_autograd_through_every_step():
     assert grads[2].abs().max() > 1e-3
     torch.testing.assert_close(grads[0], grads[2], rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(grads[1], grads[2], rtol=1e-10, atol=1e-12)
+
+
+def test_shell_power_puts_a_mode_in_its_shell_and_sums_to_the_mean_square():
+    from ks_torchrl.solver import SpectralGrid
+    grid = SpectralGrid(BOX, (32, 32))
+    x, y = grid.points[..., 0], grid.points[..., 1]
+    w = torch.cos(3 * x + 4 * y) + 0.5 * torch.sin(2 * y)   # |n| = 5 and 2
+    power = grid.shell_power(w)
+    assert power[5].item() == pytest.approx(0.5) and power[2].item() == pytest.approx(0.125)
+    assert power.sum().item() == pytest.approx(w.pow(2).mean().item())
+    assert power[torch.tensor([j not in (2, 5) for j in range(power.shape[0])])].abs().max() < 1e-28
