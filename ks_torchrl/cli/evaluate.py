@@ -16,10 +16,13 @@ def eval_text(r: dict) -> str:
     median = f"{sorted(times)[len(times) // 2]:.1f}" if times else "-"
     ci = r.get("success_rate_ci95")
     ci = f" [95 % CI {100 * ci[0]:.0f}-{100 * ci[1]:.0f} %]" if ci else ""
+    # a box's flow figures (pipeline.evaluate.plane_figures)
+    flow = (f"; mean D/D_lam {r['dissipation_ratio']:.3f}, actuation power {r['actuation_power']:.3g}"
+            if "dissipation_ratio" in r else "")
     return (f"target {r['target']}: {r['successes']}/{r['n']} successes{ci} over {r['t_end']:.0f} time units; "
             f"{r.get('reached', len(times))}/{r['n']} reached and held; "
             f"time to target median {median}, worst {worst}; mean final distance "
-            f"{sum(r['final_distance']) / r['n']:.3f}; mean |a| {r['mean_action_norm']:.3f}")
+            f"{sum(r['final_distance']) / r['n']:.3f}; mean |a| {r['mean_action_norm']:.3f}{flow}")
 
 
 def read_json(path: str, key: str = "") -> dict:

@@ -4,14 +4,24 @@ The plant is :class:`~ks_torchrl.solver.KolmogorovFlow` on the box :math:`[0, L_
 (Chandler & Kerswell's scaling: Re = 40 and forcing wavenumber n = 4 on :math:`[0, 2\pi]^2` by
 default, turbulent), stepped by ETDRK2 (the scheme of exponax's ``KolmogorovFlowVorticity``).
 
-* **Actuators**: an ``m_x x m_y`` lattice of Gaussian vorticity sources, peak 1 (before the mean is
+* **Actuators**: an ``m_x x m_y`` lattice of Gaussian vorticity sources at the centres of its cells
+  (``lattice_offset=0.5``: on the laminar flow's vorticity nodes, where the local law reads the
+  unstable modes; at ``0`` they sit on its extrema, where those modes vanish, and no local gain
+  stabilises the laminar state: docs/physics.md), peak 1 (before the mean is
   removed: a source of vorticity in a periodic box has zero mean), of standard deviation
   ``actuator_width`` times the lattice spacing (a quarter by default), one bound on the amplitudes.
   The choice against the curl of localised body forces: a vorticity source acts on the state the
   solver steps, is one Gaussian per actuator, and its amplitude is the vorticity it adds per unit
   time at its centre; the curl of a force is a dipole, whose effect on a local reading has no sign.
+* ``actuation="shear"``: instead, HydroGym's actuation (``hydrogym/jax/envs/kolmogorov.py``), global
+  body forces :math:`\sum_m a_m \sin(k_m y)\,\mathbf e_x`, one amplitude per entry of ``shear_modes``
+  (periods over :math:`L_y`; HydroGym's 4, 5, 6, 7 by default), applied as their curl
+  (:class:`~ks_torchrl.solver.ShearActuators`); ``actuator_lattice``, ``actuator_width`` and
+  ``lattice_offset`` are not used, the probes' lattice starts at ``sensor_offset`` of a spacing (0:
+  at x = y = 0, HydroGym's grid points ``[::8, ::8]``), and the actuators have no cells (no
+  ``local_distance``, no per-actuator agents).
 * **Sensors**: an ``m_x x m_y`` lattice of point vorticity probes (exact spectral interpolation,
-  off-grid allowed), at the actuators (``sensor_offset=0``) or staggered by half a spacing
+  off-grid allowed), at the actuators (``sensor_offset=0``) or staggered from them by half a spacing
   (``0.5``); ``sensor_sigma > 0`` averages the vorticity with a Gaussian instead;
   ``sensor_kind="u"``, ``"v"`` or ``"speed"`` reads a velocity component or :math:`|\mathbf u|`
   (:class:`~ks_torchrl.solver.navier_stokes.VelocityProbes`).
@@ -28,19 +38,23 @@ import torch
 from ..plant import Plant
 from ..plant.initial import FixedState, InitialCondition, cached_bank
 from ..plant.rewards import resolve_reward
-from ..solver import GaussianActuators, GaussianSensors, KolmogorovFlow, PointSensors, SpectralSolver, lattice
+from ..solver import (HYDROGYM_MODES, GaussianActuators, GaussianSensors, KolmogorovFlow, PointSensors, ShearActuators,
+                      SpectralSolver, lattice)
 from ..solver.navier_stokes import VelocityProbes
 from .spectral import SpectralPDEEnv
 
 TARGETS = ("laminar",)
 #: What the probes read: the vorticity (point or Gaussian average), a velocity component, or the speed.
 SENSOR_KINDS = ("vorticity", "u", "v", "speed")
+#: How the flow is actuated: a lattice of Gaussian vorticity sources, or HydroGym's global shear modes.
+ACTUATIONS = ("lattice", "shear")
 
 #: The plane keys of a recipe's ``env`` section (``env.<key>``) and their defaults: what a plane
 #: system's env class takes.
 PLANE_KEYS = {"Re": 40.0, "forcing_wavenumber": 4, "drag": 0.0, "box": [2 * math.pi, 2 * math.pi],
-              "grid": [64, 64], "actuator_lattice": [8, 8], "actuator_width": 0.25, "sensor_lattice": [8, 8],
-              "sensor_offset": 0.0, "sensor_kind": "vorticity", "dt": 0.01, "bank_transient": 100.0, "bank_sample": 80.0}
+              "grid": [64, 64], "actuator_lattice": [8, 8], "actuator_width": 0.25, "lattice_offset": 0.5,
+              "sensor_lattice": [8, 8], "sensor_offset": 0.0, "sensor_kind": "vorticity", "dt": 0.01,
+              "bank_transient": 100.0, "bank_sample": 80.0, "actuation": "lattice", "shear_modes": list(HYDROGYM_MODES)}
 
 
 def kolmogorov_solver(Re: float = 40.0, forcing_wavenumber: int = 4, drag: float = 0.0, box=(2 * math.pi, 2 * math.pi),
@@ -109,8 +123,9 @@ class TurbulentStates(InitialCondition):
 class KolmogorovEnv(SpectralPDEEnv):
     """Steer Kolmogorov flow to its laminar state from a lattice of probes (module docstring).
 
-    The state is the vorticity ``(*batch, N_y, N_x)``; actions ``(*batch, m_x m_y)``; readings
-    ``(*batch, s_x s_y)``, both in the lattice's order (x fastest).
+    The state is the vorticity ``(*batch, N_y, N_x)``; actions ``(*batch, m_x m_y)`` (``actuation="shear"``:
+    one per shear mode, ``(*batch, len(shear_modes))``); readings ``(*batch, s_x s_y)``, in the lattice's
+    order (x fastest).
 
     Examples:
         >>> from torchrl.envs.utils import check_env_specs
@@ -128,9 +143,10 @@ class KolmogorovEnv(SpectralPDEEnv):
                  drag: float = 0.0, box=(2 * math.pi, 2 * math.pi), grid=(64, 64), dt: float = 0.01,
                  scheme: str = "etdrk2", dtype=torch.float64, control_interval: int = 10, horizon: int = 400,
                  initial="turbulent", initial_seed: int = 0, reward="distance", actuator_lattice=(8, 8),
-                 actuator_width: float = 0.25, actuator_normalisation: str = "peak", action_bound: float = 3.0,
+                 actuator_width: float = 0.25, lattice_offset: float = 0.5, actuator_normalisation: str = "peak",
+                 action_bound: float = 3.0,
                  sensor_lattice=(8, 8), sensor_offset: float = 0.0, sensor_sigma: float = 0.0,
-                 sensor_kind: str = "vorticity",
+                 sensor_kind: str = "vorticity", actuation: str = "lattice", shear_modes=HYDROGYM_MODES,
                  local_distance: bool = False, divergence_threshold: float = 10.0, divergence_penalty: float = -100.0,
                  out_of_range: str = "clip", include_state: bool = True, solver_backend: str = "fft",
                  compile_solver: bool = False, compile_gradient: bool = False, bank_transient: float = 100.0,
@@ -143,10 +159,18 @@ class KolmogorovEnv(SpectralPDEEnv):
                              f"compile_solver={compile_solver!r}")
         solver = kolmogorov_solver(Re, forcing_wavenumber, drag, box, grid, dt, scheme, dtype=dtype, device=device)
         g = solver.grid
-        spacing = min(length / m for length, m in zip(g.lengths, actuator_lattice))
-        actuators = GaussianActuators(g, lattice(g.lengths, tuple(actuator_lattice)), sigma=actuator_width * spacing,
-                                      normalisation=actuator_normalisation)
-        sensor_positions = lattice(g.lengths, tuple(sensor_lattice), sensor_offset)
+        if actuation not in ACTUATIONS:
+            raise ValueError(f"unknown actuation {actuation!r}; valid: {', '.join(ACTUATIONS)}")
+        if actuation == "shear":
+            if local_distance:
+                raise ValueError("actuation='shear': global modes have no cells, so no local_distance")
+            actuators = ShearActuators(g, tuple(shear_modes))
+            sensor_positions = lattice(g.lengths, tuple(sensor_lattice), sensor_offset)
+        else:
+            spacing = min(length / m for length, m in zip(g.lengths, actuator_lattice))
+            actuators = GaussianActuators(g, lattice(g.lengths, tuple(actuator_lattice), lattice_offset),
+                                          sigma=actuator_width * spacing, normalisation=actuator_normalisation)
+            sensor_positions = lattice(g.lengths, tuple(sensor_lattice), (lattice_offset + sensor_offset) % 1.0)
         if sensor_kind not in SENSOR_KINDS:
             raise ValueError(f"unknown sensor_kind {sensor_kind!r}; valid: {', '.join(SENSOR_KINDS)}")
         if sensor_kind != "vorticity":
@@ -173,4 +197,4 @@ class KolmogorovEnv(SpectralPDEEnv):
                          device=solver.device, local_distance=local_distance)
 
 
-__all__ = ["KolmogorovEnv", "PLANE_KEYS", "TARGETS", "TurbulentStates", "kolmogorov_solver", "laminar_state"]
+__all__ = ["ACTUATIONS", "KolmogorovEnv", "PLANE_KEYS", "TARGETS", "TurbulentStates", "kolmogorov_solver", "laminar_state"]

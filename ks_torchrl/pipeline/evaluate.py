@@ -1,4 +1,4 @@
-"""Evaluation protocol: the deterministic policy from held-out attractor states.
+r"""Evaluation protocol: the deterministic policy from held-out attractor states.
 
 ``n`` plants start from states of the evaluation attractor bank (runs disjoint from the
 training bank) and are controlled for ``t_end`` time units, with the observation pipeline of
@@ -6,6 +6,11 @@ the recipe (noise, delay, history) and no exploration noise. :math:`d(t)` is the
 to the target; a run *succeeds* when :math:`d` falls below ``success_distance`` (0.1) within
 ``success_within`` (20) time units and stays below it until the end. ``time_to_target`` is the
 time from which it stays below (``None`` for a failure).
+
+In a box (a ``plane`` system, Kolmogorov flow) the result also holds two figures of the flow,
+means over the starts and the control steps (:func:`plane_figures`): ``dissipation_ratio``,
+:math:`D(\omega)/D_L` with :math:`D = \nu\langle\omega^2\rangle`, and ``actuation_power``, the
+kinetic energy the actuators' vorticity sources put into the flow per unit time and area.
 """
 from __future__ import annotations
 
@@ -51,7 +56,8 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     t = 20); the policy still runs, so recurrent estimators start at the switch (see
     :class:`SwitchOn`). A policy with a ``make_tensordict_primer`` method (LQG, TorchRL's
     recurrent modules) gets its primer appended to the env. ``keep``: further keys of the
-    rollout to return, per control step (e.g. an estimator's ``"estimate"``).
+    rollout to return, per control step (e.g. an estimator's ``"estimate"``). In a box, also
+    ``"dissipation_ratio"`` and ``"actuation_power"`` per start and control step (:func:`plane_figures`).
     """
     if env is None:
         env = make_env(cfg, batch=n, train=False, initial=initial, seed=seed, include_state=True,
@@ -79,9 +85,54 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
            "state": torch.cat([traj["state"][:, :1], traj["next", "state"]], dim=1),
            "observation": traj["observation"], "x": env.base_env.solver.grid.x.cpu(), "start": start}
     out.update({key: traj[key] for key in keep})
+    if get_system(cfg.env.system).plane:
+        out.update(plane_figures(env.base_env.plant, out["state"], action))
     if critic is not None:
         out["value"] = critic(traj.select(*critic.in_keys).clone())["state_action_value"][..., 0]
     return out
+
+
+def source_power(pde, grid, w: torch.Tensor, sources: torch.Tensor) -> torch.Tensor:
+    r"""The rate at which each vorticity source ``sources`` ``(m, N_y, N_x)`` puts kinetic energy into the
+    flow of vorticity ``w`` ``(*batch, N_y, N_x)``, per unit area and unit amplitude, ``(*batch, m)``.
+
+    A vorticity source :math:`g` (:math:`\omega_t = \dots + g`) changes
+    :math:`E = \tfrac12\langle|\mathbf u|^2\rangle = \tfrac12\langle\psi\,\omega\rangle` (by parts, with
+    :math:`-\Delta\psi = \omega`) at the rate :math:`\langle\psi\, g\rangle = \langle\mathbf u\cdot\mathbf u_g\rangle`,
+    :math:`\mathbf u_g` the zero-mean solenoidal velocity of vorticity :math:`g`: the power of a body force
+    of curl :math:`g` (any other differs by a gradient, which does no work on an incompressible flow).
+    For the Kolmogorov forcing :math:`f` it is the ``input_power`` :math:`\chi\langle u\sin(ny)\rangle`.
+    Computed as :math:`\langle\omega\,(-\Delta)^{-1} g\rangle` (:math:`-\Delta` self-adjoint): one product
+    with the sources' streamfunctions, no transform of ``w``.
+    """
+    k2 = grid.wavenumber_squared.to(sources.device).clone()
+    k2[0, 0] = math.inf   # the mean: no flow
+    psi = grid.ifft(grid.fft(sources.to(torch.float64)) / k2).to(w)   # -Laplace psi = source
+    return w.flatten(-2) @ psi.flatten(1).T / grid.n_points
+
+
+def plane_figures(plant, state: torch.Tensor, action: torch.Tensor) -> dict:
+    r"""Per start and control step, the dissipation ratio and the actuation power of a closed-loop run
+    in a box: ``state`` ``(n, K + 1, N_y N_x)`` (as :func:`run_policy` returns it, float32), ``action``
+    ``(n, K, m)`` the amplitudes applied from the first ``K`` states (clipped to the bound, as the env does).
+
+    ``"dissipation_ratio"`` ``(n, K + 1)``: :math:`D(\omega_k)/D_L`, :math:`D = \nu\langle\omega^2\rangle` the
+    flow's ``dissipation``, :math:`D_L` the laminar state's (1 there, about 0.09 on the uncontrolled
+    attractor at Re = 40). ``"actuation_power"`` ``(n, K)``:
+    :math:`P_k = \sum_i a_{k,i}\langle\mathbf u(\omega_k)\cdot\mathbf u_{\phi_i}\rangle` (:func:`source_power`
+    of the actuators' shapes :math:`\phi_i`), the energy input rate at the start of each control
+    interval, signed (negative where the actuators take energy out). Computed in float64, one start
+    at a time, from the float32 states the rollout kept (relative error about 1e-7).
+    """
+    pde, grid = plant.solver.pde, plant.solver.grid
+    shapes = plant.actuators.shapes.to("cpu", torch.float64)
+    a = action.to("cpu", torch.float64).clamp(-plant.action_bound, plant.action_bound)
+    ratio, power = [], []
+    for i in range(state.shape[0]):    # one start at a time: a float64 copy of one run, not of all
+        w = state[i].to("cpu", torch.float64).reshape(-1, *grid.shape)
+        ratio.append(pde.dissipation(w, grid) / pde.laminar_dissipation())
+        power.append((source_power(pde, grid, w[:-1], shapes) * a[i]).sum(-1))
+    return {"dissipation_ratio": torch.stack(ratio), "actuation_power": torch.stack(power)}
 
 
 class SwitchOn(TensorDictModuleBase):
@@ -129,7 +180,9 @@ def summarise(res: dict, ev, control_from: float = 0.0) -> dict:
 
     Times are measured from ``control_from`` (the switch-on); ``reached`` counts runs that end
     below ``success_distance`` whatever the time; ``actuation_energy`` is the mean over control
-    steps of :math:`\sum_i a_i^2`.
+    steps of :math:`\sum_i a_i^2`. In a box (``res`` with :func:`plane_figures`' keys), also their
+    means over the starts and the control steps from ``control_from``: ``dissipation_ratio`` (the
+    states at the steps, the last included) and ``actuation_power``.
     """
     time = res["time"]
     start = int(round(control_from / float(time[1] - time[0])))
@@ -138,6 +191,8 @@ def summarise(res: dict, ev, control_from: float = 0.0) -> dict:
     reached = sorted(h for h in hits if h is not None)
     action = res["action"][:, start:]
     final = res["distance"][:, -1]
+    plane = {key: float(res[key][:, start:].mean()) for key in ("dissipation_ratio", "actuation_power")
+             if key in res}
     return {
         "n": len(hits), "successes": int(sum(success)), "success_rate": sum(success) / len(hits),
         "success_rate_ci95": list(wilson_interval(int(sum(success)), len(hits))),
@@ -146,7 +201,7 @@ def summarise(res: dict, ev, control_from: float = 0.0) -> dict:
         "time_worst": reached[-1] if reached else None,
         "final_distance": final.tolist(), "final_distance_mean": float(final.mean()),
         "mean_action_norm": float(action.norm(dim=-1).mean()),
-        "actuation_energy": float(action.pow(2).sum(-1).mean()),
+        "actuation_energy": float(action.pow(2).sum(-1).mean()), **plane,
     }
 
 
@@ -262,5 +317,5 @@ def on_plant(cfg: DictConfig, plant: str) -> DictConfig:
     return cfg
 
 
-__all__ = ["SwitchOn", "evaluate_policy", "PLANT_KEYS", "hit_times", "load_policy", "on_plant", "run_policy", "summarise", "validation_score",
-           "wilson_interval"]
+__all__ = ["SwitchOn", "evaluate_policy", "PLANT_KEYS", "hit_times", "load_policy", "on_plant", "plane_figures",
+           "run_policy", "source_power", "summarise", "validation_score", "wilson_interval"]

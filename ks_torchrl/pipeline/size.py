@@ -49,12 +49,15 @@ class PlaneConfig:
     grid: list = field(default_factory=lambda: [64, 64])                    # [N_x, N_y]
     actuator_lattice: list = field(default_factory=lambda: [8, 8])          # [m_x, m_y] vorticity sources
     actuator_width: float = 0.25        # each source's sigma over the lattice spacing
+    lattice_offset: float = 0.5         # both lattices from this fraction of a spacing: 0.5 cell centres, 0 from x = y = 0
     sensor_lattice: list = field(default_factory=lambda: [8, 8])            # [s_x, s_y] vorticity probes
-    sensor_offset: float = 0.0          # 0: at the lattice points (x = 0 first); 0.5: staggered by half a spacing
+    sensor_offset: float = 0.0          # 0: at the actuators' lattice points; 0.5: staggered by half a spacing
     sensor_kind: str = "vorticity"      # vorticity (env.sensor_sigma > 0: Gaussian averages) | u | v | speed
     dt: float = 0.01                    # the solver's step
     bank_transient: float = 100.0       # the banks of starts: uncontrolled runs, sampled after this long
     bank_sample: float = 80.0           # ... every 5 time units over this long (16 runs a bank)
+    actuation: str = "lattice"          # lattice (Gaussian vorticity sources) | shear (HydroGym's sin(k y) e_x forces)
+    shear_modes: list = field(default_factory=lambda: [4, 5, 6, 7])         # shear: periods over L_y, one amplitude each
 
 
 def _pair(key, value, kind) -> list:
@@ -98,9 +101,19 @@ def check_plane(env) -> None:
     if env.sensor_kind != "vorticity" and env.sensor_sigma > 0:
         raise RecipeError(f"env.sensor_kind={env.sensor_kind} reads points: env.sensor_sigma={env.sensor_sigma!r} "
                           "averages the vorticity only")
+    if not 0 <= env.lattice_offset < 1:
+        raise RecipeError(f"env.lattice_offset={env.lattice_offset!r} must lie in [0, 1) (a fraction of the spacing: "
+                          "0.5 at the cells' centres, 0 from the origin)")
     if not 0 <= env.sensor_offset < 1:
         raise RecipeError(f"env.sensor_offset={env.sensor_offset!r} must lie in [0, 1) (a fraction of the spacing: "
                           "0 at the lattice points, 0.5 staggered)")
+    choice("env.actuation", env.actuation, ("lattice", "shear"))
+    if env.actuation == "shear":
+        modes = list(env.shear_modes)
+        if not modes or len(set(modes)) != len(modes) or not all(isinstance(m, int) and not isinstance(m, bool)
+                                                                  and 1 <= m and 3 * m < grid[1] for m in modes):
+            raise RecipeError(f"env.shear_modes={modes!r} must be distinct integers from 1 to below N_y / 3 "
+                              f"(env.grid={grid!r}; periods of sin(k y) over L_y)")
     periods = env.forcing_wavenumber * box[1] / (2 * math.pi)
     if abs(periods - round(periods)) > 1e-6:
         raise RecipeError(f"env.forcing_wavenumber={env.forcing_wavenumber}: cos(n y) is not periodic on "
@@ -165,6 +178,9 @@ def check_local(network, cfg) -> None:
     system = SYSTEMS[cfg.env.system]
     if not (system.sized or system.plane):
         raise RecipeError(f"network.actor=local: system {cfg.env.system!r} has no actuator layout (a sized or plane system)")
+    if system.plane and cfg.env.actuation == "shear":
+        raise RecipeError("network.actor=local: env.actuation=shear has global modes, no actuator's neighbourhood "
+                          "(network.actor=dense)")
     if system.plane:
         side = min(cfg.env.sensor_lattice)
         if not 1 <= network.local_window <= side:

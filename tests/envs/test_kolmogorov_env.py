@@ -75,6 +75,8 @@ def test_bad_layouts_are_refused_in_one_line():
     ("env.sensor_lattice=[8,0]", r"env.sensor_lattice=\[8, 0\] must hold two positive counts"),
     ("env.box=[6.28,5.0]", "env.forcing_wavenumber=4: cos"),
     ("network.local_window=9", "network.local_window=9 must be from 1 to the 8 sensors"),
+    ("env.actuation=jets", "env.actuation='jets' is not valid; valid values: lattice, shear"),
+    ("env.actuation=shear", "network.actor=local: env.actuation=shear has global modes"),
 ])
 def test_the_recipes_plane_keys_are_checked_in_one_line(override, message):
     with pytest.raises(RecipeError, match=message) as err:
@@ -184,3 +186,41 @@ def test_the_probes_kind_is_a_recipe_key():
         load_config("smoke_kolmogorov", ["env.sensor_kind=pressure"])
     with pytest.raises(RecipeError, match="env.sensor_kind=u reads points"):
         load_config("smoke_kolmogorov", ["env.sensor_kind=u", "env.sensor_sigma=0.5"])
+
+
+def test_hydrogyms_shear_modes_on_the_box():
+    """K40_shear resolves; the env passes TorchRL's checks; a mode is the curl of its body force
+    a sin(m y) e_x, and from the laminar state (a parallel flow: no advection) a constant amplitude
+    adds exactly a sin(m y) (1 - exp(-nu m^2 t)) / (nu m^2) to the mean x-velocity."""
+    from ks_torchrl.solver import ShearActuators
+    cfg = load_config("K40_shear")
+    assert (cfg.env.actuation, list(cfg.env.shear_modes), cfg.env.action_bound, cfg.network.actor) == \
+        ("shear", [4, 5, 6, 7], 0.5, "dense")
+    with pytest.raises(RecipeError, match=r"env.shear_modes=\[4, 30\] must be distinct integers"):
+        load_config("K40_shear", ["env.shear_modes=[4,30]"])
+    lam = laminar_state(grid=(32, 32))
+    env = KolmogorovEnv(grid=(32, 32), actuation="shear", sensor_kind="speed", action_bound=0.5,
+                        initial=FixedState(lam.reshape(-1)), batch_size=[2])
+    check_env_specs(env)
+    assert env.action_spec.shape == (2, 4) and env.observation_spec["observation"].shape == (2, 64)
+    act, grid = env.plant.actuators, env.plant.solver.grid
+    a = torch.tensor([[0.3, -0.2, 0.1, 0.4]], dtype=torch.float64)
+    curl = grid.ifft(-grid.derivative(1, 1) * grid.fft(act.body_force(a)))            # -d f_x / d y
+    assert torch.allclose(act.forcing(a), curl, atol=1e-12) and float(curl.abs().max()) > 1.0
+    y = grid.points[:, 0, 1]                                                          # (N_y,)
+    assert torch.allclose(act.body_force(a)[0, :, 0], 0.3 * torch.sin(4 * y) - 0.2 * torch.sin(5 * y)
+                          + 0.1 * torch.sin(6 * y) + 0.4 * torch.sin(7 * y), atol=1e-12)
+    pde, t = env.plant.solver.pde, 5 * env.plant.control_dt
+    for i, m in enumerate((4, 5, 6, 7)):
+        action = torch.zeros(1, 4, dtype=torch.float64)
+        action[0, i] = -0.5
+        w = lam[None]
+        for _ in range(5):
+            w = env.plant.step(w, action)
+        u = pde.velocity(w, grid)[0].mean(-1)[0]                                    # the x-average of u(y)
+        nu = pde.viscosity
+        response = (1 - math.exp(-nu * m * m * t)) / (nu * m * m)
+        expected = pde.velocity(lam, grid)[0][:, 0] - 0.5 * torch.sin(m * y) * response
+        assert torch.allclose(u, expected, atol=1e-9), m
+    with pytest.raises(ValueError, match="shear wavenumbers must be integers"):
+        ShearActuators(grid, (4, 16))
