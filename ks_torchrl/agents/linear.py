@@ -15,6 +15,19 @@ so that :math:`\|z\|_2` is the RMS distance :math:`d` of the env. The translatio
 sensors break the translation symmetry, so it is controllable and observable, and the Riccati
 solvers accept it (checked by the tests through the closed-loop eigenvalues).
 
+**In a box** (Kolmogorov flow, a state of :math:`N_yN_x` points) a dense model of every point is
+too large for the Riccati solvers (4096 states at 64 x 64), and the model is a Galerkin truncation
+instead: :math:`z` holds the real and imaginary parts (the cosine and sine fields, scaled so that
+:math:`\|z\|_2` is the RMS of the deviation over the kept modes) of the Fourier modes with
+:math:`|k_x|, |k_y| \le K` (:data:`BOX_MODES`, physical wavenumbers; the mean and the Nyquist modes
+excluded), :math:`A = Q^\top J Q` from the Jacobian-vector products of the right-hand side on the
+:math:`m` basis fields alone (not the dense Jacobian), :math:`B = Q^\top\Phi^\top/\sqrt N`,
+:math:`C = \sqrt N\,S^\top Q`. The laminar flow :math:`\omega_L \propto \cos(ny)` couples
+:math:`(k_x, k_y)` to :math:`(k_x, k_y \pm n)` only; its 38 unstable eigenvalues at Re 40, n 4 (up to
+2.35) are all in the square truncation from :math:`K = 6` (a disc :math:`|k| \le 6` has 26), and
+the leading ones are within 1 % of the full grid's at :math:`K = 8`. The modes left out are damped by
+viscosity (:math:`\nu K^2 = 1.6`) and are not fed back: only LQR (full state) is built on a box.
+
 **Gains.** The continuous LQR gain minimises :math:`\int d^2 + r\,|a|^2\,dt`
 (``scipy.linalg.solve_continuous_are``). The env holds each action for
 :math:`T = ` ``control_interval`` :math:`\times\,\Delta t`, so the deployed controllers use the
@@ -39,6 +52,11 @@ from torchrl.data import Unbounded
 from torchrl.envs import TensorDictPrimer
 
 
+#: The Galerkin truncation of a box: the Fourier modes with :math:`|k_x|, |k_y| \le` 8 (twice the
+#: forcing wavenumber of the K40 plants; 288 coordinates on the :math:`2\pi` box).
+BOX_MODES = 8.0
+
+
 @dataclass
 class LinearModel:
     """Continuous linearisation about ``target`` in reduced coordinates ``z`` (see module doc)."""
@@ -46,16 +64,20 @@ class LinearModel:
     B: np.ndarray          # (m, n_actuators)
     C: np.ndarray          # (n_sensors, m)
     basis: np.ndarray      # (N, m): v = target + sqrt(N) basis z
-    target: np.ndarray     # (N,)
+    target: np.ndarray     # (N,): flattened in a box
     sensor_target: np.ndarray  # (n_sensors,)
     period: float          # control interval T in time units
     action_bound: float
+    state_shape: tuple | None = None   # the env's state (N_y, N_x) in a box; None on a line
 
     @classmethod
-    def from_env(cls, env) -> "LinearModel":
-        """The linearisation about the target of a :class:`SpectralPDEEnv` (or a transformed one)."""
+    def from_env(cls, env, modes: float = BOX_MODES) -> "LinearModel":
+        """The linearisation about the target of a :class:`SpectralPDEEnv` (or a transformed one);
+        in a box, the truncation to the Fourier modes ``|k_x|, |k_y| <= modes`` (module doc)."""
         base = getattr(env, "base_env", env)
         solver = base.solver
+        if solver.grid.ndim == 2:
+            return cls._from_box(base, modes)
         target = base.target.to(torch.float64).cpu()
         n = target.shape[-1]
         jac = solver.jacobian(target).cpu().numpy()
@@ -68,7 +90,29 @@ class LinearModel:
                    basis=basis, target=target.numpy(), sensor_target=target.numpy() @ sensors,
                    period=base.control_interval * solver.dt, action_bound=base.action_bound)
 
+    @classmethod
+    def _from_box(cls, base, modes: float) -> "LinearModel":
+        solver, grid = base.solver, base.solver.grid
+        n = grid.n_points
+        basis = _fourier_basis(grid, modes)                                   # (n, m), orthonormal
+        target = base.target.to(torch.float64).cpu().reshape(grid.shape)
+        fields = torch.from_numpy(basis.T * np.sqrt(n)).reshape(-1, *grid.shape).to(solver.device)
+        jq = torch.cat([torch.func.jvp(solver.rhs, (target.to(solver.device).expand_as(f).clone(),), (f,))[1]
+                        for f in fields.split(128)]).reshape(-1, n).cpu().numpy()   # J applied to each field
+        shapes = base.actuators.shapes.to(torch.float64).cpu().reshape(-1, n).numpy()
+        shapes = shapes - shapes.mean(-1, keepdims=True)
+        matrix = base.sensors.matrix                                          # None: a nonlinear probe
+        sensors = np.zeros((n, 0)) if matrix is None else matrix.to(torch.float64).cpu().numpy()
+        target = target.reshape(-1).numpy()
+        return cls(A=basis.T @ jq.T / np.sqrt(n), B=basis.T @ shapes.T / np.sqrt(n),
+                   C=np.sqrt(n) * sensors.T @ basis, basis=basis, target=target, sensor_target=target @ sensors,
+                   period=base.control_interval * solver.dt, action_bound=base.action_bound,
+                   state_shape=tuple(grid.shape))
+
     def reduce(self, v: np.ndarray) -> np.ndarray:
+        """The reduced deviation ``z`` of states ``(*batch, *state)`` (flattened in a box)."""
+        if self.state_shape is not None:
+            v = np.asarray(v).reshape(*np.shape(v)[:np.ndim(v) - len(self.state_shape)], -1)
         return (v - self.target) @ self.basis / np.sqrt(self.target.shape[-1])
 
     def discretise(self) -> tuple[np.ndarray, np.ndarray]:
@@ -90,8 +134,28 @@ class LinearModel:
         Ad, Bd = self.discretise()
         m, k = self.B.shape
         Q, R = self.period * np.eye(m), self.period * action_weight * np.eye(k)
-        P = sla.solve_discrete_are(Ad, Bd, Q, R)
-        return np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+        try:
+            P = sla.solve_discrete_are(Ad, Bd, Q, R)
+        except (np.linalg.LinAlgError, ValueError) as err:
+            raise ValueError(f"no LQR gain at action weight {action_weight:g}: {self._unreachable() or err}") from None
+        gain = np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+        # in a box, an unreachable unstable mode can give a finite P whose gain does not stabilise
+        if self.state_shape is not None and np.abs(np.linalg.eigvals(Ad - Bd @ gain)).max() >= 1.0:
+            raise ValueError(f"no stabilising LQR gain at action weight {action_weight:g}: "
+                             f"{self._unreachable() or 'the closed loop of the linear model is unstable'}")
+        return gain
+
+    def _unreachable(self) -> str | None:
+        """The fastest unstable eigenvalue of ``A`` the actuators cannot reach (the PBH rank test), in words."""
+        m = self.A.shape[0]
+        for lam in sorted(np.linalg.eigvals(self.A), key=lambda x: -x.real):
+            if lam.real <= 0:
+                return None
+            sv = np.linalg.svd(np.hstack([self.A - lam * np.eye(m), self.B]), compute_uv=False)
+            if sv[-1] < 1e-9 * sv[0]:
+                return (f"the actuators cannot reach the unstable mode of growth rate {lam.real:.3g} "
+                        "(not stabilisable: add or move actuators)")
+        return None
 
     def kalman(self, process_noise: float = 1e-4, sensor_noise: float = 0.05) -> np.ndarray:
         """Steady Kalman gain ``L`` of the measurement update :math:`z \\leftarrow z + L(y - Cz)`."""
@@ -100,6 +164,18 @@ class LinearModel:
         W, V = process_noise * np.eye(m), sensor_noise**2 * np.eye(p)
         P = sla.solve_discrete_are(Ad.T, self.C.T, W, V)                      # prior covariance
         return P @ self.C.T @ np.linalg.inv(self.C @ P @ self.C.T + V)
+
+
+def _fourier_basis(grid, modes: float) -> np.ndarray:
+    """Orthonormal ``(N, m)``: per mode of the half plane (k_x > 0, or k_x = 0 < k_y) with
+    ``|k_x|, |k_y| <= modes``, Nyquist rows and columns excluded, sqrt(2/N) cos(k.x) and sqrt(2/N) sin(k.x)."""
+    kx, ky = (k.expand(grid.spectral_shape).cpu() for k in grid.wavenumbers)
+    (nx, ny), tol = grid.sizes, 1e-9 * max(1.0, modes)
+    keep = (kx.abs() <= modes + tol) & (ky.abs() <= modes + tol) & ((kx > 0) | ((kx == 0) & (ky > 0)))
+    keep[ny // 2, :], keep[:, nx // 2] = False, False
+    phase = torch.einsum("md,yxd->myx", torch.stack([kx[keep], ky[keep]], -1), grid.points.cpu())
+    fields = torch.stack([phase.cos(), phase.sin()], 1).reshape(-1, grid.n_points)
+    return (fields.T * np.sqrt(2.0 / grid.n_points)).numpy()
 
 
 def _t(a) -> torch.Tensor:
@@ -129,9 +205,12 @@ class LQRPolicy(TensorDictModuleBase):
         self.register_buffer("gain", _t(model.basis @ gain.T / np.sqrt(model.target.shape[-1])))
         self.register_buffer("target", _t(model.target))
         self.bound = model.action_bound
+        self.state_dims = 1 if model.state_shape is None else len(model.state_shape)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         v = td.get(self.in_keys[0]).to(torch.float64)
+        if v.shape[-1] != self.target.shape[-1]:   # a box's (N_y, N_x), not yet flattened (make_env flattens it)
+            v = v.flatten(-self.state_dims)
         action = -(v - self.target) @ self.gain
         td.set("action", action.clamp(-self.bound, self.bound).to(torch.float32))
         return td
@@ -160,6 +239,9 @@ class LQGPolicy(TensorDictModuleBase):
 
     def __init__(self, model: LinearModel, action_weight: float = 1.0, process_noise: float = 1e-4,
                  sensor_noise: float = 0.05, observation_key="observation"):
+        if model.state_shape is not None:
+            raise ValueError("law 'lqg' is not built on a box: its model is a Galerkin truncation for full-state "
+                             "LQR (law 'lqr')")
         super().__init__()
         self.in_keys = [observation_key, self.estimate_key]
         self.out_keys = ["action", ("next", self.estimate_key)]
@@ -218,4 +300,4 @@ class ProportionalPolicy(TensorDictModuleBase):
         return td
 
 
-__all__ = ["LQGPolicy", "LQRPolicy", "LinearModel", "ProportionalPolicy"]
+__all__ = ["BOX_MODES", "LQGPolicy", "LQRPolicy", "LinearModel", "ProportionalPolicy"]

@@ -5,8 +5,9 @@ Every closed-loop experiment goes through :func:`ks_torchrl.pipeline.evaluate.ru
 12345) and observation pipeline for every controller. Controllers (:func:`make_controller`):
 
 * ``"ddpg"``: the deterministic actor of a policy file (no exploration noise);
-* ``"lqr"``: full-state LQR about the target (:class:`~ks_torchrl.agents.linear.LQRPolicy`);
-* ``"lqg"``: LQR on a steady Kalman estimate from the sensors (:class:`LQGPolicy`);
+* ``"lqr"``: full-state LQR about the target (:class:`~ks_torchrl.agents.linear.LQRPolicy`; in a box, on
+  the Galerkin truncation of :meth:`~ks_torchrl.agents.linear.LinearModel.from_env`);
+* ``"lqg"``: LQR on a steady Kalman estimate from the sensors (:class:`LQGPolicy`; on a line only);
 * ``"proportional"``: each actuator against its own sensor's deviation (:class:`ProportionalPolicy`);
 * ``"none"``: zero actuation.
 
@@ -82,6 +83,9 @@ def make_controller(name: str, cfg: DictConfig, actor=None, action_weight: float
         return ZeroPolicy(_plant_env(plant).actuators.n_actuators if get_system(e.system).plane else e.n_actuators)
     if name == "proportional":
         return _proportional(plant, gain)
+    if name == "lqg" and get_system(e.system).plane:
+        raise ValueError(f"law 'lqg' is not built on a box (system {e.system}): its linear model there is a "
+                         "Galerkin truncation for full-state LQR (law 'lqr')")
     return _linear_controller(name, plant, action_weight, process_noise, max(e.sensor_noise, 0.01))
 
 
@@ -103,7 +107,8 @@ def _proportional(plant, gain):
 
 @functools.lru_cache(maxsize=64)
 def _linear_controller(name, plant, action_weight, process_noise, sensor_noise):
-    """Riccati solutions are the slow part (0.3 s each at N = 64): one controller per plant and weights."""
+    """Riccati solutions are the slow part (0.3 s each at N = 64; 1-3 s on a 64 x 64 box, whose model is
+    the Galerkin truncation of :meth:`LinearModel.from_env`): one controller per plant and weights."""
     model = LinearModel.from_env(_plant_env(plant))
     if name == "lqr":
         return LQRPolicy(model, action_weight)

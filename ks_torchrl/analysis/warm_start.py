@@ -13,10 +13,17 @@ PLANT_KEYS = ("system", "target", "actuator_normalisation", "action_bound", "con
 
 def warm_start_controller(cfg: DictConfig, name: str):
     """``(cfg, policy)`` of the controller a warm start replays: ``lqr``/``lqg`` on ``cfg``'s plant,
-    or a policy file or shipped target name, which must have been trained on that plant (else a
+    ``proportional:<gain>`` (the local law ``a_i = -k (y_i - y_i*)``, e.g. ``proportional:8``), or a
+    policy file or shipped target name, which must have been trained on that plant (else a
     ValueError naming the key that differs)."""
     if name in ("lqr", "lqg"):
         return cfg, make_controller(name, cfg)
+    if name.startswith("proportional:"):
+        try:
+            gain = float(name.split(":", 1)[1])
+        except ValueError:
+            raise ValueError(f"warm_start={name}: proportional:<gain> takes a number, e.g. proportional:8") from None
+        return cfg, make_controller("proportional", cfg, gain=gain)
     pcfg, actor, _ = load_policy(name)
     for key in PLANT_KEYS:
         if pcfg.env[key] != cfg.env[key]:

@@ -196,7 +196,8 @@ class SpectralPDEEnv(EnvBase):
         # A diverged plant is frozen at its last state within bounds: what enters the
         # TensorDict stays finite, and the episode ends there.
         if bool(terminated.any()):
-            new = torch.where(terminated, self._state, new)
+            frozen = terminated.reshape(*terminated.shape[:-1], *([1] * len(self.plant.state_shape)))
+            new = torch.where(frozen, self._state, new)
             distance = self.plant.distance(new)
         out = self._observe(new, distance)
         reward = torch.where(terminated, torch.full_like(reward, self.divergence_penalty), reward)

@@ -22,7 +22,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from ..agents.ddpg import make_actor_critic
 from ..envs.make import make_env
-from ..envs.systems import SIZE_KEYS, get_system
+from ..envs.systems import PLANE_KEYS, SIZE_KEYS, get_system
 from .checkpoint import POLICY_FORMAT, load_checked
 from .config import load_config, policy_file, saved_config, shipped_policy
 from .schema import EnvConfig, check_local
@@ -300,9 +300,11 @@ def load_policy(path, target: str | None = None, plant: str | None = None):
     return cfg, actor.eval(), critic.eval()
 
 
-#: What ``plant=<recipe>`` takes from that recipe's ``env`` section: the plant (its size keys too);
-#: the rest (batch, episodes, rewards, the frame history the actor reads) stays the policy's.
-PLANT_KEYS = ("system", "target", "control_interval", "actuator_normalisation", "action_bound", "scheme", *SIZE_KEYS)
+#: What ``plant=<recipe>`` takes from that recipe's ``env`` section: the plant (its size keys, and a
+#: flow in a box's plane keys); the rest (batch, episodes, rewards, the frame history the actor
+#: reads) stays the policy's.
+PLANT_KEYS = ("system", "target", "control_interval", "actuator_normalisation", "action_bound", "scheme", *SIZE_KEYS,
+              *PLANE_KEYS)
 
 
 def on_plant(cfg: DictConfig, plant: str) -> DictConfig:
