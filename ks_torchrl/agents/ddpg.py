@@ -34,7 +34,15 @@ def make_actor_critic(cfg: DictConfig, env):
         spec = env.observation_spec[GROUP, "observation"]
         n_agents, n_in = spec.shape[-2], spec.shape[-1]
         n_state = env.observation_spec["state"].shape[-1] if net.local_critic == "state" else 0
-        actor = make_local_actor(n_agents, n_in, net.actor_hidden, net.actor_activations, cfg.env.action_bound)
+        center = None
+        if net.center_actor:   # each agent's input at the target's readings (over the frame history)
+            from ..transforms import ActuatorAgents
+
+            agents = next(t for t in env.transform if isinstance(t, ActuatorAgents))
+            base = env.base_env
+            center = agents.agent_observation(base.sensors(base.target).float().cpu().repeat(agents.frames))
+        actor = make_local_actor(n_agents, n_in, net.actor_hidden, net.actor_activations, cfg.env.action_bound,
+                                 center=center)
         critic = make_local_critic(n_agents, n_in, net.critic_hidden, net.critic_activations, n_state)
         return actor.to(cfg.env.device), critic.to(cfg.env.device)
     n_obs, n_act = observation_size(cfg, env), env.action_spec.shape[-1]

@@ -182,22 +182,34 @@ class LocalActorNet(_SharedAgents):
         (torch.Size([3, 8, 1]), torch.Size([3, 20, 1]))
     """
 
-    def __init__(self, n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5):
+    def __init__(self, n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5,
+                 center: torch.Tensor | None = None):
         super().__init__(n_agents, n_in, hidden, activations)
         self.shape = (int(n_in), list(hidden), list(activations), float(bound))
         self.squash = ScaledTanh(bound)
+        # centred (network.center_actor): each agent's input at the target, (n_agents, n_in); the
+        # plant's, not the weights' (not in the state dict: a policy carried to another plant is
+        # centred on that plant's target)
+        self.register_buffer("center", None if center is None else torch.as_tensor(center, dtype=torch.float32),
+                             persistent=False)
 
     @property
     def n_agents(self) -> int:
         return self.net.n_agents
 
     def forward(self, o: torch.Tensor) -> torch.Tensor:
-        return self.squash(self.net(o))
+        """``bound tanh(f(o_i))``, or centred ``bound tanh(f(o_i) - f(o_i^T))``: then exactly zero at the
+        target for any weights (as :class:`CenteredAtTarget` is for the dense actor), agent by agent."""
+        y = self.net(o)
+        if self.center is not None:
+            y = y - self.net(self.center.to(o.dtype))
+        return self.squash(y)
 
-    def at(self, n_agents: int) -> "LocalActorNet":
-        """The same actor for ``n_agents`` agents (``MultiAgentMLP`` checks its count): the weights copied."""
+    def at(self, n_agents: int, center: torch.Tensor | None = None) -> "LocalActorNet":
+        """The same actor for ``n_agents`` agents (``MultiAgentMLP`` checks its count): the weights
+        copied, centred on ``center`` (that plant's agents' inputs at its target) where given."""
         n_in, hidden, activations, bound = self.shape
-        other = LocalActorNet(n_agents, n_in, hidden, activations, bound)
+        other = LocalActorNet(n_agents, n_in, hidden, activations, bound, center=center)
         other.load_state_dict(self.state_dict())
         return other
 
@@ -237,10 +249,11 @@ class AgentsPolicy(nn.Module):
 
 
 def make_local_actor(n_agents: int, n_in: int, hidden=(6,), activations=("tanh",), bound: float = 0.5,
-                     group: str = "agents") -> TensorDictModule:
-    """The local actor (:class:`LocalActorNet`) reading ``(group, "observation")`` and writing
-    ``(group, "action")``, the keys of :class:`~ks_torchrl.transforms.ActuatorAgents`."""
-    return TensorDictModule(LocalActorNet(n_agents, n_in, hidden, activations, bound),
+                     group: str = "agents", center: torch.Tensor | None = None) -> TensorDictModule:
+    """The local actor (:class:`LocalActorNet`, centred on ``center`` where given) reading
+    ``(group, "observation")`` and writing ``(group, "action")``, the keys of
+    :class:`~ks_torchrl.transforms.ActuatorAgents`."""
+    return TensorDictModule(LocalActorNet(n_agents, n_in, hidden, activations, bound, center=center),
                             in_keys=[(group, "observation")], out_keys=[(group, "action")])
 
 

@@ -55,8 +55,9 @@ def make_env(cfg: DictConfig, *, batch: int | None = None, train: bool = True, i
         bank = system.initial_bank(bank_seed, env_cfg.scheme, **shape["grid"])
         initial = bank
         if train and env_cfg.near_target_fraction > 0:
-            target = system.target_state(env_cfg.target, **shape["grid"]).reshape(-1)
-            near = PerturbedState(target, amplitude=env_cfg.near_target_rms, max_mode=8)
+            target = system.target_state(env_cfg.target, **shape["grid"])   # a box's (N_y, N_x): smooth in both
+            near = PerturbedState(target if system.plane else target.reshape(-1), amplitude=env_cfg.near_target_rms,
+                                  max_mode=8)
             initial = Mixture([bank, near], [1 - env_cfg.near_target_fraction, env_cfg.near_target_fraction])
     if include_state is None:
         include_state = ("state" in cfg.network.critic_keys or "fourier" in cfg.network.critic_keys

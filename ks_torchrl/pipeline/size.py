@@ -196,8 +196,7 @@ def check_local(network, cfg) -> None:
         raise RecipeError(f"network.actor=local: the distill stage fits the shared actor on the teacher's labels "
                           f"alone; distill.state_head={cfg.distill.state_head} is not supported with it")
     other = [s for s in cfg.stages if s not in ("ddpg", "apg", "teacher", "distill", "pretrain")]
-    unsupported = {"stages": other, "network.memory": network.memory != "none", "network.center_actor":
-                   network.center_actor, "loss.n_steps": cfg.loss.n_steps > 1, "buffer.reflect": cfg.buffer.reflect > 0,
+    unsupported = {"stages": other, "network.memory": network.memory != "none", "loss.n_steps": cfg.loss.n_steps > 1, "buffer.reflect": cfg.buffer.reflect > 0,
                    "buffer.slice_len": cfg.buffer.slice_len > 0, "exploration.param_noise": cfg.exploration.param_noise}
     for key, bad in unsupported.items():
         if bad:

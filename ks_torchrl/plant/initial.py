@@ -99,11 +99,14 @@ class PerturbedState(InitialCondition):
     def __init__(self, state, amplitude: float = 1e-4, max_mode: int | None = None):
         if not amplitude >= 0:
             raise ValueError(f"amplitude must be >= 0, got {amplitude!r}")
+        self.shape = tuple(torch.as_tensor(state).shape)   # a box's (N_y, N_x): noise smooth in both
         self.base = FixedState(state)
         self.amplitude = float(amplitude)
         self.max_mode = max_mode
 
     def sample(self, n, generator):
+        if len(self.shape) > 1:
+            return self._sample_box(n, generator)
         size = self.base.state.shape[-1]
         noise = torch.randn(n, size, dtype=torch.float64, generator=generator)
         if self.max_mode is not None:
@@ -114,6 +117,27 @@ class PerturbedState(InitialCondition):
             noise = noise / noise.pow(2).mean(-1, keepdim=True).sqrt()
         noise = noise - noise.mean(-1, keepdim=True)
         return self.base.sample(n, generator) + self.amplitude * noise
+
+    def _sample_box(self, n, generator):
+        """A state in a box ``(N_y, N_x)``: the same noise, smooth in the Fourier modes with
+        ``|k_x|, |k_y| <= max_mode`` (integer indices, the mean excluded)."""
+        shape = self.shape
+        dims = tuple(range(-len(shape), 0))
+        noise = torch.randn(n, *shape, dtype=torch.float64, generator=generator)
+        if self.max_mode is not None:
+            spec = torch.fft.rfftn(noise, dim=dims)
+            keep = torch.ones(spec.shape[1:], dtype=torch.bool)
+            for axis, size in enumerate(shape):
+                last = axis == len(shape) - 1
+                k = torch.fft.rfftfreq(size, 1.0 / size) if last else torch.fft.fftfreq(size, 1.0 / size)
+                view = [1] * len(shape)
+                view[axis] = -1
+                keep &= (k.abs() <= self.max_mode).reshape(view)
+            keep[(0,) * len(shape)] = False
+            noise = torch.fft.irfftn(spec * keep, s=shape, dim=dims)
+        noise = noise - noise.mean(dims, keepdim=True)
+        noise = noise / noise.pow(2).mean(dims, keepdim=True).sqrt()
+        return self.base.sample(n, generator) + self.amplitude * noise.reshape(n, -1)
 
 
 class Mixture(InitialCondition):

@@ -152,3 +152,23 @@ def test_a_pretrain_recipe_with_another_actor_is_refused_in_one_line():
         load_config("smoke_local", ["stages=[pretrain]", "pretrain.recipe=smoke_local", "network.local_window=3"])
     with pytest.raises(RecipeError, match="the pretrain stage trains from scratch, so it comes first"):
         load_config("smoke_local", ["stages=[ddpg,pretrain]", "pretrain.recipe=smoke_local"])
+
+
+def test_a_centred_local_actor_is_exactly_zero_at_the_target_and_is_recentred_on_another_plant():
+    """network.center_actor on the local actor: a_i = b tanh(f(o_i) - f(o_i^T)), agent by agent; the
+    centre is the plant's (not in the state dict), so a policy carried to another size is centred there."""
+    from ks_torchrl.transforms import ActuatorAgents
+
+    cfg = load_config("smoke_local", ["network.center_actor=true", "network.local_window=3"])
+    env = make_env(cfg, batch=2)
+    actor, _ = make_actor_critic(cfg, env)
+    agents = next(t for t in env.transform if isinstance(t, ActuatorAgents))
+    net, base = actor.module, env.base_env
+    target = agents.agent_observation(base.sensors(base.target).float().repeat(agents.frames))
+    assert net(target).abs().max() == 0                       # for random weights
+    assert net(target + 0.3).abs().max() > 1e-3                # and not zero elsewhere
+    assert "center" not in net.state_dict()
+    other = net.at(3, center=torch.zeros(3, target.shape[-1]))
+    assert other(torch.zeros(2, 3, target.shape[-1])).abs().max() == 0
+    plain = net.at(3)
+    assert plain(torch.zeros(2, 3, target.shape[-1])).abs().max() > 0   # an uncentred net's bias
