@@ -122,7 +122,7 @@ class DAgger:
         for _ in range(steps):
             o = torch.cat(history[-self.frames:], dim=-1)
             d = plant.distance(v)[..., 0]
-            ok = ok & torch.isfinite(v).all(-1) & (d <= self.divergence_threshold)   # once diverged, never labelled
+            ok = ok & torch.isfinite(v.flatten(1)).all(-1) & (d <= self.divergence_threshold)   # once diverged, never labelled
             label = act(v).float().clamp(-plant.action_bound, plant.action_bound)
             if self.recurrent:   # a row once unlabelled stays so: its memory is past use
                 ok = ok & torch.isfinite(o).all(-1) & torch.isfinite(label).all(-1)

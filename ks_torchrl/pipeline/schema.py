@@ -224,6 +224,8 @@ class DistillConfig:
     reflect: float = 0.5                # share of each regression batch mirrored by v(x) -> -v(-x) (ks only)
     max_pairs: int = 200000
     state_head: float = 0.0             # > 0: loss weight of a head predicting the state from the last hidden layer
+    lqr_action_weight: float = 1e-3     # distill.teacher=lqr: LQR's action weight (agents/linear.py)
+    proportional_gain: float = 8.0      # distill.teacher=proportional: k of a_i = -k (y_i - y_i*)
     mpc_horizon: float = 20.0           # the teacher (agents/mpc.py): time units planned ahead
     mpc_iters: int = 5                  # Adam iterations per control step on the shifted plan
     mpc_first_iters: int = 400          # iterations of each round's first plan (from zero actuation)
@@ -246,7 +248,8 @@ class DistillConfig:
             raise RecipeError(f"distill.teacher={d.teacher} is the teacher stage's actor, but stages="
                               f"{list(cfg.stages)} has no teacher stage: write stages=[teacher,{','.join(cfg.stages)}] "
                               f"or name a teacher (mpc, a full-state policy file or shipped name)")
-        check_init("distill.teacher", "" if d.teacher in ("mpc", TEACHER_FROM_STAGE) else d.teacher)
+        check_init("distill.teacher", "" if d.teacher in ("mpc", "lqr", "proportional", TEACHER_FROM_STAGE)
+                   else d.teacher)
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
         if d.labels:

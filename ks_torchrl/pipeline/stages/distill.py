@@ -33,6 +33,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from ...agents.dagger import DAgger, PolicyTeacher, SequenceDAgger
+from ...agents.linear import LinearModel, LQRPolicy
 from ...agents.ddpg import make_actor_critic
 from ...agents.networks import AgentsPolicy, MemoryActor, StateHead
 from ...agents.mpc import MPC
@@ -114,8 +115,19 @@ class DistillStage(StageBase):
         """The teacher: the full-state actor of the run's teacher stage (``distill.teacher=stage``:
         the policy file ``source`` it handed on, or ``<run>/teacher/policy.pt`` on a resume), of the
         policy file or shipped name ``distill.teacher`` (trained on the same system and target, with
-        ``network.actor_key=state``), or the MPC on the plant (``distill.teacher=mpc``)."""
+        ``network.actor_key=state``), the MPC on the plant (``distill.teacher=mpc``), or LQR at the
+        target on the plant's linearisation (``distill.teacher=lqr``, action weight
+        ``distill.lqr_action_weight``), or the local proportional law on the sensors
+        (``distill.teacher=proportional``, gain ``distill.proportional_gain``; the one teacher that
+        does not read the state)."""
         cfg, d = self.cfg, self.cfg.distill
+        if d.teacher == "lqr":   # LQR at the target on the stage's plant (agents/linear.py): full state, the model
+            lqr = LQRPolicy(LinearModel.from_env(self.env), d.lqr_action_weight)
+            return PolicyTeacher(lambda v: lqr(TensorDict({"state": v}, batch_size=v.shape[:1]))["action"])
+        if d.teacher == "proportional":   # the local law a_i = -k (y_i - y_i*): the sensors only (model-free)
+            plant, gain = self.plant, d.proportional_gain
+            setpoint = plant.observe(plant.target[None])[0]
+            return PolicyTeacher(lambda v: -gain * (plant.observe(v.to(plant.dtype)) - setpoint))
         if d.teacher == "mpc":
             return MPC(self.plant, horizon=d.mpc_horizon, iters=d.mpc_iters, first_iters=d.mpc_first_iters,
                        lr=d.mpc_lr, objective=d.mpc_objective, success_distance=cfg.eval.success_distance,
@@ -192,7 +204,7 @@ class DistillStage(StageBase):
             r, t_round = self.round, time.perf_counter()
             base = self.env.base_env
             starts = base.initial.sample(d.starts, base.rng).to(base.device, self.plant.dtype)
-            stats = self.dagger.collect(starts.reshape(-1, self.plant.grid_size), d.steps, self.beta(r))
+            stats = self.dagger.collect(starts.reshape(-1, *self.plant.state_shape), d.steps, self.beta(r))
             t_fit = time.perf_counter()
             fit = self.dagger.fit(d.fit_updates)
             t_fitted = time.perf_counter()
