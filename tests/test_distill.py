@@ -183,3 +183,20 @@ def test_the_e1_recipe_trains_its_teacher_or_distils_the_shipped_teacher_of_its_
         assert actor.module.body[0].in_features == 64   # the full state, not the sensors
     with pytest.raises(RecipeError, match="distill.teacher='seeds/E1_state_9': no such policy file"):
         load_config("E1", ["distill.teacher=seeds/E1_state_9"])
+
+
+def test_the_proportional_teacher_in_a_box_labels_each_source_with_its_own_error_and_a_round_runs(tmp_path):
+    """distill.teacher=proportional on the Kolmogorov smoke plant: label_i = -k (y_i - y_i*) read from the
+    state's probes (clipped to the bound in the round), and one DAgger round in the box fills the buffer."""
+    cfg = load_config("smoke_kolmogorov", [*TINY, f"run_dir={tmp_path}", "distill.teacher=proportional",
+                                           "distill.proportional_gain=2", "distill.reflect=0", "distill.rounds=1",
+                                           "network.center_actor=true"])
+    stage = DistillStage(cfg, RunFolder.new(cfg), log=lambda *a: None)
+    plant = stage.plant
+    v = plant.target[None] + 0.3 * torch.randn(3, *plant.state_shape, dtype=plant.dtype,
+                                                 generator=torch.Generator().manual_seed(0))
+    y, y_target = plant.observe(v), plant.observe(plant.target[None])
+    assert torch.allclose(stage.teacher.act(v).double(), -2.0 * (y - y_target), atol=1e-5)
+    assert stage.teacher.act(plant.target[None]).abs().max() == 0
+    stats = stage.train()
+    assert len(stage.dagger.buffer) == 2 * 3 and stats["rounds"] == 1

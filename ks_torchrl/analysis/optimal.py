@@ -232,25 +232,29 @@ def receding_horizon(cfg: DictConfig, n: int = 128, horizon: float = 20.0, iters
 def best_reference(references: dict, within: float = 20.0) -> dict:
     """Per start, the earliest first-hit time of every reference in ``references`` (name -> result
     of :func:`open_loop_optimal` or :func:`receding_horizon` from the same starts): the strongest
-    full-knowledge reference, ``time_to_target`` per start with the name of the one that gave it."""
+    full-knowledge reference, ``time_to_target`` per start with the name of the one that gave it.
+
+    A reference run on fewer starts (one whose cost forbids them all) covers the first of them:
+    the evaluation bank's starts are drawn in order, so ``n=64`` runs the first 64 of ``n=128``.
+    The result has as many starts as the largest, and each reference's ``n``."""
     if not references:
         raise ValueError("best_reference: no reference given")
     times = {name: r.get("first_hit_times", r["time_to_target"]) for name, r in references.items()}
     sizes = {name: len(t) for name, t in times.items()}
-    if len(set(sizes.values())) != 1:
-        raise ValueError(f"best_reference: the references have different numbers of starts: {sizes}")
     targets = {r["target"] for r in references.values()}
     if len(targets) != 1:
         raise ValueError(f"best_reference: the references are of different targets: {sorted(targets)}")
     best, source = [], []
-    for k in range(next(iter(sizes.values()))):
-        time, name = min(((t[k], name) for name, t in times.items() if t[k] is not None), default=(None, None))
+    for k in range(max(sizes.values())):
+        time, name = min(((t[k], name) for name, t in times.items() if k < len(t) and t[k] is not None),
+                         default=(None, None))
         best.append(time)
         source.append(name)
     return {"target": targets.pop(), "n": len(best), "time_to_target": best, "source": source,
             "within": sum(t is not None and t <= within for t in best), "reached": sum(t is not None for t in best),
-            "references": {name: {"within": sum(t is not None and t <= within for t in ts),
-                                  "command": references[name].get("command")} for name, ts in times.items()}}
+            "references": {name: {"n": len(ts), "within": sum(t is not None and t <= within for t in ts),
+                                  "best_of": source.count(name), "command": references[name].get("command")}
+                           for name, ts in times.items()}}
 
 
 __all__ = ["against_reference", "best_reference", "closed_loop_actions", "open_loop_optimal", "per_start_ratios", "receding_horizon"]

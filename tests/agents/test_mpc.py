@@ -55,8 +55,10 @@ def test_best_reference_takes_the_earliest_time_per_start():
     r = best_reference({"a": a, "b": b})
     assert r["time_to_target"] == [5.0, 12.0, 18.0, None] and r["source"] == ["a", "b", "b", None]
     assert r["within"] == 3 and r["reached"] == 3 and r["references"]["a"]["within"] == 1
-    with pytest.raises(ValueError, match="different numbers of starts"):
-        best_reference({"a": a, "c": {"target": "E1", "time_to_target": [1.0]}})
+    # a reference on fewer starts covers the first of them (the evaluation bank's order)
+    short = best_reference({"a": a, "c": {"target": "E1", "time_to_target": [1.0, None]}})
+    assert short["time_to_target"] == [1.0, None, 30.0, None] and short["source"] == ["c", None, "a", None]
+    assert short["references"]["c"]["n"] == 2 and short["references"]["c"]["best_of"] == 1
     with pytest.raises(ValueError, match="different targets"):
         best_reference({"a": a, "c": {"target": "E2", "time_to_target": [1.0] * 4}})
 

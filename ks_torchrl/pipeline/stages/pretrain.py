@@ -19,6 +19,7 @@ from omegaconf import DictConfig
 
 from ...agents.ddpg import make_actor_critic
 from ...envs.make import make_env
+from ...envs.systems import get_system
 from ..checkpoint import POLICY_FORMAT, load_checked
 from ..config import pretrain_config
 from .base import Policy, StageBase
@@ -52,8 +53,12 @@ class PretrainStage(TeacherStage):
 
     def train(self) -> dict:
         t0 = time.perf_counter()
-        self.log(f"pretrain stage: recipe {self.teacher.recipe} (stages {list(self.teacher.stages)}, "
-                 f"L = {self.teacher.env.L:g}, {self.teacher.env.n_actuators} actuators) in {self.folder.path}")
+        e = self.teacher.env
+        plant = (f"box {e.box[0]:.4g} x {e.box[1]:.4g}, grid {e.grid[0]} x {e.grid[1]}, "
+                 f"{e.actuator_lattice[0]} x {e.actuator_lattice[1]} actuators" if get_system(e.system).plane
+                 else f"L = {e.L:g}, {e.n_actuators} actuators")
+        self.log(f"pretrain stage: recipe {self.teacher.recipe} (stages {list(self.teacher.stages)}, {plant}) "
+                 f"in {self.folder.path}")
         self.result = self.runner(self.teacher, self.folder, self.stop, self.log)
         path = self.folder.path / "policy.pt"
         ckpt = load_checked(path, POLICY_FORMAT, required=("config", "actor", "critic"))
