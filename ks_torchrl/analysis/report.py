@@ -41,6 +41,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from ..envs.systems import get_system
 from ..pipeline.checkpoint import POLICY_FORMAT, CheckpointError, load_checked
 from ..pipeline.config import RecipeError, available_recipes, load_config, saved_config
 from ..pipeline.evaluate import evaluate_policy, load_policy, shipped_policy, wilson_interval
@@ -52,6 +53,7 @@ NOT_CONFIGURATION = ("seed", "run_dir", "name", "resume", "threads", "logger.")
 #: Columns of a trial row, in the order of ``results.csv`` and of the Markdown table.
 TRIAL_FIELDS = ("row", "configuration", "recipe", "overrides", "seed", "target", "n", "within", "within_lo",
                 "within_hi", "held", "time_median", "ratio_median", "ratio_p90", "ratio_starts", "reference",
+                "dissipation_ratio", "actuation_power",
                 "teacher_within", "teacher_held", "teacher_ratio_median", "teacher_ratio_p90", "train_wall_s",
                 "wall_parts", "commit", "run")
 #: Columns of a configuration row: the figures of its trials, mean with minimum and maximum.
@@ -145,9 +147,16 @@ def wall_parts(result: dict) -> str:
     return ", ".join(parts)
 
 
+def reference_name(cfg, target: str) -> str:
+    """Whose ``<name>_best_n128.json`` a run is compared with: the target's (KS: E1, E2, E3), or on
+    a flow in a box, where one target (the laminar state) has a reference per plant, the recipe's (K40, K40_easy)."""
+    return _recipe_name(cfg) if get_system(cfg.env.system).plane else target
+
+
 def _ratios(result: dict, target: str, cfg) -> dict | None:
-    """The per-start time ratio of an evaluation against the target's reference, where it ran on its starts."""
-    reference = _reference(target) if cfg.env.system == "ks" else None
+    """The per-start time ratio of an evaluation against its reference, where it ran on its starts."""
+    plane = get_system(cfg.env.system).plane
+    reference = _reference(reference_name(cfg, target)) if cfg.env.system == "ks" or plane else None
     if reference is None or not math.isclose(float(cfg.eval.success_distance), 0.1):
         return None
     try:   # the same starts (number, bank, target) as the reference, or no ratio
@@ -172,7 +181,9 @@ def trial_row(cfg, result: dict, run: str, commit: str = "") -> dict:
     ratios = _ratios(result, row["target"], cfg)
     if ratios is not None:
         row.update(ratio_median=ratios["ratio_median"], ratio_p90=ratios["ratio_p90"],
-                   ratio_starts=ratios["both_reached"], reference=f"{row['target']}_best_n128.json")
+                   ratio_starts=ratios["both_reached"], reference=f"{reference_name(cfg, row['target'])}_best_n128.json")
+    for key in ("dissipation_ratio", "actuation_power"):   # a flow in a box's figures (evaluate_policy)
+        row[key] = result.get(key)
     teacher = result.get("teacher")
     if isinstance(teacher, dict) and "successes" in teacher:   # the teacher stage's eval.json
         row.update(teacher_within=teacher["successes"], teacher_held=teacher["reached"])
