@@ -114,7 +114,7 @@ def main():
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
-    cfg = load_config(args.recipe, ["network.actor=dense"])   # the laws' interface: every probe, every source
+    cfg = load_config(args.recipe, ["stages=[ddpg]", "network.actor=dense"])   # the laws' interface: every probe, every source
     t_end = args.t_end or cfg.eval.t_end
     base = make_env(cfg, batch=1, train=False).base_env
     scale, grid = base.distance_scale, base.solver.grid.shape
