@@ -27,6 +27,22 @@ def test_the_shipped_L200_policies_hold_v0_at_200_and_unchanged_at_500(name, pla
     assert float(res["distance"][:, 0].min()) > 0.5 and float(res["distance"][:, -1].max()) < 0.1
 
 
+def test_the_shipped_K40_easy_policy_laminarises_kolmogorov_flow_from_near_the_laminar_state():
+    """Trained on the 32 x 32 plant, run on the 64 x 64 one: from the laminar state plus 5 % of Re/n
+    (smooth noise), it brings the flow below 0.01 of Re/n within 8 time units; uncontrolled, the same
+    starts leave it (growth 2.35)."""
+    from ks_torchrl.envs.make import target_state
+
+    cfg, actor, _ = load_policy("K40_easy")
+    assert tuple(cfg.env.grid) == (64, 64) and tuple(cfg.env.actuator_lattice) == (8, 8)
+    start = PerturbedState(target_state(cfg), amplitude=0.5, max_mode=4)
+    res = run_policy(cfg, actor, 2, 8.0, initial=start)
+    assert float(res["distance"][:, -1].max()) < 0.1
+    zero = run_policy(cfg, lambda td: td.set(("agents", "action"), torch.zeros(*td.batch_size, 64, 1)),
+                      2, 8.0, initial=start)
+    assert float(zero["distance"][:, -1].min()) > 1.0
+
+
 @pytest.mark.parametrize("plant", [None, "L220_E2"])
 def test_the_shipped_L88_E2_policy_holds_the_tiled_E2_at_88_and_unchanged_at_220(plant):
     """Trained at L = 22 and 88 (16 actuators), it holds E2 tiled 4 times from near it (20 time
