@@ -331,6 +331,12 @@ def markdown(result: dict, command: str = "") -> str:
                      f"{100 * t['within_hi']:.0f} %] | {t['held']}/{t['n']} | {_cell(t['time_median'])} | {ratio} | "
                      f"{teacher} | {_cell(None if wall is None else wall / 60, '.1f')} | {_cell(t.get('wall_parts'))} | "
                      f"{_cell(t['commit'])} | {t['run']} |")
+    plane = [t for t in result["trials"] if t.get("dissipation_ratio") is not None]
+    if plane:   # a flow in a box: how it dissipates while controlled, and what the actuators put in
+        lines += ["", "| configuration | seed | mean D/D_lam while controlled | actuation power | run |",
+                  "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {t['configuration']} | {t['seed']} | {_cell(t['dissipation_ratio'], '.3f')} | "
+                  f"{_cell(t['actuation_power'], '.3g')} | {t['run']} |" for t in plane]
     return "\n".join(lines) + "\n"
 
 
