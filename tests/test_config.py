@@ -63,7 +63,7 @@ def test_default_plant_is_the_variance_reading_and_std_recipes_keep_the_first(ta
 def test_unknown_recipe_lists_recipes():
     with pytest.raises(RecipeError, match="valid recipes: E1, E1_memory, E1_peak, E1_sensors, E1_state, E1_std, E1_teacher, E2, E2_sensors, "
                                           "E2_state, E2_std, E2_teacher, E3, E3_sensors, E3_state, E3_std, E3_teacher, "
-                                          "L176_E2, L200, L200_ddpg, L220_E2, L22_E2_local, L22_local, L300, L500, L88_E2, base"):
+                                          "K40, K40_32, K40_box2, K40_easy, K40_easy_32, K40_shear, L176_E2, L200, L200_ddpg, L220_E2, L22_E2_local, L22_local, L300, L500, L88_E2, base"):
         load_config("E7")
 
 

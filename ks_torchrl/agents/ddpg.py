@@ -16,7 +16,7 @@ from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictPrioritizedR
 from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from ..envs.make import local_policy, make_env
-from ..transforms import ReflectionAugmentation
+from ..transforms import ActuatorAgents, ReflectionAugmentation
 from ..transforms.agents import GROUP
 from .networks import MemoryActor, make_actor, make_critic, make_local_actor, make_local_critic
 from .param_noise import ParameterNoiseActor
@@ -36,8 +36,6 @@ def make_actor_critic(cfg: DictConfig, env):
         n_state = env.observation_spec["state"].shape[-1] if net.local_critic == "state" else 0
         center = None
         if net.center_actor:   # each agent's input at the target's readings (over the frame history)
-            from ..transforms import ActuatorAgents
-
             agents = next(t for t in env.transform if isinstance(t, ActuatorAgents))
             base = env.base_env
             center = agents.agent_observation(base.sensors(base.target).float().cpu().repeat(agents.frames))

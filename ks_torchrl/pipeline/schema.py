@@ -1,6 +1,4 @@
-"""The recipe's typed schema: one dataclass per section, each with the checks that its types cannot
-express (choices, ranges) beside it.
-
+"""The recipe's typed schema: one dataclass per section, each with the checks that its types cannot express beside it.
 :func:`~ks_torchrl.pipeline.config.load_config` merges a recipe onto :class:`TrainConfig`
 (OmegaConf structured config: an unknown key or a value of the wrong type fails there) and then
 calls :func:`~ks_torchrl.pipeline.config.validate`: every section's ``check``, the sections of
@@ -205,11 +203,10 @@ class ShacConfig:
 
 @dataclass
 class DistillConfig:
-    """The ``distill`` stage: the sensor actor distilled from a full-state teacher by DAgger
-    (agents/dagger.py, pipeline/stages/distill.py). Uses the model: a policy teacher reads the
-    simulated true state; the MPC teacher plans with the solver."""
-    # stage: the actor the run's teacher stage trains (stages: [teacher, distill, ...]); mpc; or a
-    # full-state policy (network.actor_key=state) of a file or a shipped name, which drops the teacher stage
+    """The ``distill`` stage: the sensor actor distilled from a teacher by DAgger (agents/dagger.py,
+    pipeline/stages/distill.py). Uses the model, but for the proportional teacher (it reads the sensors)."""
+    # stage: the actor the run's teacher stage trains (stages: [teacher, distill, ...]); mpc; lqr; proportional;
+    # or a full-state policy (network.actor_key=state) of a file or a shipped name, which drops the teacher stage
     teacher: str = "mpc"
     labels: str = ""                    # a labels file (a run's labels.pt) or a shipped target (E1, E3): fitted first
     rounds: int = 4                     # DAgger rounds, each labelling `starts` x `steps` visited states by the MPC
@@ -248,8 +245,7 @@ class DistillConfig:
             raise RecipeError(f"distill.teacher={d.teacher} is the teacher stage's actor, but stages="
                               f"{list(cfg.stages)} has no teacher stage: write stages=[teacher,{','.join(cfg.stages)}] "
                               f"or name a teacher (mpc, a full-state policy file or shipped name)")
-        check_init("distill.teacher", "" if d.teacher in ("mpc", "lqr", "proportional", TEACHER_FROM_STAGE)
-                   else d.teacher)
+        check_init("distill.teacher", "" if d.teacher in ("mpc", "lqr", "proportional", TEACHER_FROM_STAGE) else d.teacher)
         if d.rounds == 0 and not d.labels:
             raise RecipeError("distill.rounds=0 needs distill.labels (a labels file or a shipped target)")
         if d.labels:
