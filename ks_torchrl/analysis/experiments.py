@@ -169,7 +169,8 @@ def feedback_reference(cfg: DictConfig, law: str, n: int = 128, values=(1.0,), t
             "time_to_target": times, "within": sum(t is not None and t <= within for t in times),
             "reached": sum(t is not None for t in times), "successes": r["successes"],
             "final_distance": r["final_distance"], "final_distance_mean": r["final_distance_mean"],
-            "actuation_energy": r["actuation_energy"], "wall_s": time.perf_counter() - t0}
+            "actuation_energy": r["actuation_energy"], "wall_s": time.perf_counter() - t0,
+            **{k: r[k] for k in ("dissipation_ratio", "actuation_power") if k in r}}   # a flow in a box's
 
 
 def uncontrolled(t_end: float = 3000.0, seed: int = 0, every: float = 0.5) -> dict:

@@ -1,7 +1,7 @@
 """A controller as the open-loop optimiser's warm start (``ks-torchrl optimal warm_start=``): the
 controller's own actions are the first iterate, so that the reference is at least as good as the
 controller on every start, and its own times are set beside the optimum's start by start."""
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from ..pipeline.evaluate import evaluate_policy, load_policy
 from .experiments import make_controller
@@ -16,14 +16,15 @@ def warm_start_controller(cfg: DictConfig, name: str):
     ``proportional:<gain>`` (the local law ``a_i = -k (y_i - y_i*)``, e.g. ``proportional:8``), or a
     policy file or shipped target name, which must have been trained on that plant (else a
     ValueError naming the key that differs)."""
-    if name in ("lqr", "lqg"):
-        return cfg, make_controller(name, cfg)
-    if name.startswith("proportional:"):
+    if name in ("lqr", "lqg") or name.startswith("proportional:"):
+        dense = OmegaConf.merge(cfg, {"network": {"actor": "dense"}})   # a law's interface: every sensor, every actuator
+        if name in ("lqr", "lqg"):
+            return dense, make_controller(name, dense)
         try:
             gain = float(name.split(":", 1)[1])
         except ValueError:
             raise ValueError(f"warm_start={name}: proportional:<gain> takes a number, e.g. proportional:8") from None
-        return cfg, make_controller("proportional", cfg, gain=gain)
+        return dense, make_controller("proportional", dense, gain=gain)
     pcfg, actor, _ = load_policy(name)
     for key in PLANT_KEYS:
         if pcfg.env[key] != cfg.env[key]:
