@@ -30,7 +30,7 @@ def _cfg(tmp_path, *extra):
     ("distill.starts=0", "distill.starts=0 must be positive"),
     ("distill.mpc_objective=fast", "distill.mpc_objective='fast' is not valid"),
     ("env.sensor_noise=0.1", "the distill stage uses the model, which has no sensor noise"),
-    ("distill.teacher=lqr", "distill.teacher"),
+    ("distill.teacher=lqx", "distill.teacher"),
     ("distill.state_head=-1", "distill.state_head=-1"),
 ])
 def test_bad_distill_settings_fail_before_training(override, message):

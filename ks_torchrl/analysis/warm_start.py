@@ -12,19 +12,20 @@ PLANT_KEYS = ("system", "target", "actuator_normalisation", "action_bound", "con
 
 
 def warm_start_controller(cfg: DictConfig, name: str):
-    """``(cfg, policy)`` of the controller a warm start replays: ``lqr``/``lqg`` on ``cfg``'s plant,
-    ``proportional:<gain>`` (the local law ``a_i = -k (y_i - y_i*)``, e.g. ``proportional:8``), or a
+    """``(cfg, policy)`` of the controller a warm start replays: ``lqr``/``lqg`` on ``cfg``'s plant
+    (``lqr:<action weight>``, 1 by default), ``proportional:<gain>`` (the local law
+    ``a_i = -k (y_i - y_i*)``, e.g. ``proportional:8``), or a
     policy file or shipped target name, which must have been trained on that plant (else a
     ValueError naming the key that differs)."""
-    if name in ("lqr", "lqg") or name.startswith("proportional:"):
+    law, _, value = name.partition(":")
+    if law in ("lqr", "lqg", "proportional") and (value or law != "proportional"):
         dense = OmegaConf.merge(cfg, {"network": {"actor": "dense"}})   # a law's interface: every sensor, every actuator
-        if name in ("lqr", "lqg"):
-            return dense, make_controller(name, dense)
         try:
-            gain = float(name.split(":", 1)[1])
+            v = float(value) if value else 1.0
         except ValueError:
-            raise ValueError(f"warm_start={name}: proportional:<gain> takes a number, e.g. proportional:8") from None
-        return dense, make_controller("proportional", dense, gain=gain)
+            raise ValueError(f"warm_start={name}: {law}:<value> takes a number, e.g. {law}:8") from None
+        return dense, (make_controller(law, dense, gain=v) if law == "proportional"
+                       else make_controller(law, dense, action_weight=v))
     pcfg, actor, _ = load_policy(name)
     for key in PLANT_KEYS:
         if pcfg.env[key] != cfg.env[key]:

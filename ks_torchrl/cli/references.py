@@ -45,7 +45,7 @@ class Optimal(_OnARecipe):
     iters: int = option(400, "optimiser iterations")
     lr: float = option(0.05, "the optimiser's learning rate")
     warm_start: str | None = option(None, "a controller whose actions are the first iterate: a policy file, a "
-                                    "shipped policy's name (E2, ...), lqr, lqg or proportional:<gain> (default: none)",
+                                    "shipped policy's name (E2, ...), lqr[:<weight>], lqg or proportional:<gain> (default: none)",
                                     metavar="policy")
     objective: str = option("log_distance", "what is minimised: log_distance or soft_time")
     tau: float = option(0.25, "the temperature of soft_time")

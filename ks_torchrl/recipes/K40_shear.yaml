@@ -8,6 +8,7 @@
 # (`ks-torchrl feedback law=lqr recipe=K40_shear`: not stabilisable); 30 apg iterations leave d at 6.8.
 base: K40_easy
 name: K40_shear
+stages: [apg]
 env:
   actuation: shear
   shear_modes: [4, 5, 6, 7]

@@ -79,7 +79,7 @@ def test_lqr_laminarises_the_nonlinear_box_from_a_perturbed_laminar_state(env, p
 def test_the_recipes_controllers_on_a_box_lqr_built_lqg_refused_in_one_line(model, policy):
     from ks_torchrl.analysis.experiments import make_controller
     from ks_torchrl.pipeline.config import load_config
-    cfg = load_config("K40_easy", ["env.grid=[32,32]", "env.action_bound=3.0"])
+    cfg = load_config("K40_easy", ["stages=[apg]", "env.grid=[32,32]", "env.action_bound=3.0"])
     lqr = make_controller("lqr", cfg, action_weight=0.01)
     assert lqr.gain.shape == (32 * 32, 64) and torch.allclose(lqr.gain, policy.gain)
     with pytest.raises(ValueError, match="law 'lqg'"):
