@@ -27,14 +27,15 @@ def test_the_shipped_L200_policies_hold_v0_at_200_and_unchanged_at_500(name, pla
     assert float(res["distance"][:, 0].min()) > 0.5 and float(res["distance"][:, -1].max()) < 0.1
 
 
-def test_the_shipped_K40_easy_policy_laminarises_kolmogorov_flow_from_near_the_laminar_state():
+@pytest.mark.parametrize("name", ["K40_easy", "K40"])
+def test_the_shipped_kolmogorov_policies_laminarise_the_flow_from_near_the_laminar_state(name):
     """Trained on the 32 x 32 plant, run on the 64 x 64 one: from the laminar state plus 5 % of Re/n
     (smooth noise), it brings the flow below 0.01 of Re/n within 8 time units; uncontrolled, the same
     starts leave it (growth 2.35)."""
     from ks_torchrl.envs.make import target_state
 
-    cfg, actor, _ = load_policy("K40_easy")
-    assert tuple(cfg.env.grid) == (64, 64) and tuple(cfg.env.actuator_lattice) == (8, 8)
+    cfg, actor, _ = load_policy(name)
+    assert tuple(cfg.env.grid) == (64, 64) and cfg.env.action_bound == (5.0 if name == "K40_easy" else 3.0)
     start = PerturbedState(target_state(cfg), amplitude=0.5, max_mode=4)
     res = run_policy(cfg, actor, 2, 8.0, initial=start)
     assert float(res["distance"][:, -1].max()) < 0.1
