@@ -75,39 +75,27 @@ class LinearModel:
         """The linearisation about the target of a :class:`SpectralPDEEnv` (or a transformed one);
         in a box, the truncation to the Fourier modes ``|k_x|, |k_y| <= modes`` (module doc)."""
         base = getattr(env, "base_env", env)
-        solver = base.solver
-        if solver.grid.ndim == 2:
-            return cls._from_box(base, modes)
-        target = base.target.to(torch.float64).cpu()
-        n = target.shape[-1]
-        jac = solver.jacobian(target).cpu().numpy()
-        shapes = base.actuators.shapes.to(torch.float64).cpu().numpy()
-        shapes = shapes - shapes.mean(-1, keepdims=True)
-        sensors = base.sensors.matrix.to(torch.float64).cpu().numpy()        # y = v @ sensors
-        basis = sla.null_space(np.ones((1, n)))                               # orthonormal, zero mean
-        scale = np.sqrt(n)
-        return cls(A=basis.T @ jac @ basis, B=basis.T @ shapes.T / scale, C=scale * sensors.T @ basis,
-                   basis=basis, target=target.numpy(), sensor_target=target.numpy() @ sensors,
-                   period=base.control_interval * solver.dt, action_bound=base.action_bound)
-
-    @classmethod
-    def _from_box(cls, base, modes: float) -> "LinearModel":
         solver, grid = base.solver, base.solver.grid
+        target = base.target.to(torch.float64).cpu()
         n = grid.n_points
-        basis = _fourier_basis(grid, modes)                                   # (n, m), orthonormal
-        target = base.target.to(torch.float64).cpu().reshape(grid.shape)
-        fields = torch.from_numpy(basis.T * np.sqrt(n)).reshape(-1, *grid.shape).to(solver.device)
-        jq = torch.cat([torch.func.jvp(solver.rhs, (target.to(solver.device).expand_as(f).clone(),), (f,))[1]
-                        for f in fields.split(128)]).reshape(-1, n).cpu().numpy()   # J applied to each field
+        if grid.ndim == 2:   # J on the m basis fields alone, by jvps: (n, m) = J Q
+            basis = _fourier_basis(grid, modes)                               # (n, m), orthonormal
+            fields = torch.from_numpy(basis.T * np.sqrt(n)).reshape(-1, *grid.shape).to(solver.device)
+            jq = torch.cat([torch.func.jvp(solver.rhs, (target.to(solver.device).expand_as(f).clone(),), (f,))[1]
+                            for f in fields.split(128)]).reshape(-1, n).cpu().numpy()
+            A = basis.T @ jq.T / np.sqrt(n)
+        else:
+            basis = sla.null_space(np.ones((1, n)))                           # orthonormal, zero mean
+            A = basis.T @ solver.jacobian(target).cpu().numpy() @ basis
+        target = target.reshape(-1).numpy()
         shapes = base.actuators.shapes.to(torch.float64).cpu().reshape(-1, n).numpy()
         shapes = shapes - shapes.mean(-1, keepdims=True)
-        matrix = base.sensors.matrix                                          # None: a nonlinear probe
+        matrix = base.sensors.matrix                                          # y = v @ sensors; None: a nonlinear probe
         sensors = np.zeros((n, 0)) if matrix is None else matrix.to(torch.float64).cpu().numpy()
-        target = target.reshape(-1).numpy()
-        return cls(A=basis.T @ jq.T / np.sqrt(n), B=basis.T @ shapes.T / np.sqrt(n),
-                   C=np.sqrt(n) * sensors.T @ basis, basis=basis, target=target, sensor_target=target @ sensors,
-                   period=base.control_interval * solver.dt, action_bound=base.action_bound,
-                   state_shape=tuple(grid.shape))
+        scale = np.sqrt(n)
+        return cls(A=A, B=basis.T @ shapes.T / scale, C=scale * sensors.T @ basis, basis=basis, target=target,
+                   sensor_target=target @ sensors, period=base.control_interval * solver.dt,
+                   action_bound=base.action_bound, state_shape=tuple(grid.shape) if grid.ndim == 2 else None)
 
     def reduce(self, v: np.ndarray) -> np.ndarray:
         """The reduced deviation ``z`` of states ``(*batch, *state)`` (flattened in a box)."""
