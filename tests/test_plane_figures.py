@@ -47,16 +47,16 @@ def test_the_power_of_a_source_is_the_rate_of_change_of_the_energy():
     env = KolmogorovEnv(initial=FixedState(laminar_state(grid=(32, 32)).reshape(-1)), **SMALL)
     plant, pde, g = env.plant, env.plant.solver.pde, env.plant.solver.grid
     w = _turbulent().reshape(2, 32, 32)
-    assert torch.allclose(source_power(pde, g, w, pde.forcing(g)[None])[:, 0], pde.input_power(w, g), rtol=1e-10)
+    assert torch.allclose(source_power(g, w, pde.forcing(g)[None])[:, 0], pde.input_power(w, g), rtol=1e-10)
     a = 2.0 * torch.randn(2, plant.n_actuators, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
     shapes = plant.actuators.shapes.to(torch.float64)
 
     def rate(v):
-        return (pde.input_power(v, g) + (source_power(pde, g, v, shapes) * a).sum(-1) - pde.dissipation(v, g))
+        return (pde.input_power(v, g) + (source_power(g, v, shapes) * a).sum(-1) - pde.dissipation(v, g))
 
     after = plant.step(w, a)
     measured = (pde.energy(after, g) - pde.energy(w, g)) / plant.control_dt
     predicted = 0.5 * (rate(w) + rate(after))
-    power = (source_power(pde, g, w, shapes) * a).sum(-1)
+    power = (source_power(g, w, shapes) * a).sum(-1)
     assert power.abs().min() > 0.05 * predicted.abs().max()   # the actuators' share is not negligible
     assert torch.allclose(measured, predicted, rtol=5e-3, atol=1e-4), (measured, predicted)

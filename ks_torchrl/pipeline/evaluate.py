@@ -92,7 +92,7 @@ def run_policy(cfg: DictConfig, policy, n: int, t_end: float, seed: int = 12345,
     return out
 
 
-def source_power(pde, grid, w: torch.Tensor, sources: torch.Tensor) -> torch.Tensor:
+def source_power(grid, w: torch.Tensor, sources: torch.Tensor) -> torch.Tensor:
     r"""The rate at which each vorticity source ``sources`` ``(m, N_y, N_x)`` puts kinetic energy into the
     flow of vorticity ``w`` ``(*batch, N_y, N_x)``, per unit area and unit amplitude, ``(*batch, m)``.
 
@@ -131,7 +131,7 @@ def plane_figures(plant, state: torch.Tensor, action: torch.Tensor) -> dict:
     for i in range(state.shape[0]):    # one start at a time: a float64 copy of one run, not of all
         w = state[i].to("cpu", torch.float64).reshape(-1, *grid.shape)
         ratio.append(pde.dissipation(w, grid) / pde.laminar_dissipation())
-        power.append((source_power(pde, grid, w[:-1], shapes) * a[i]).sum(-1))
+        power.append((source_power(grid, w[:-1], shapes) * a[i]).sum(-1))
     return {"dissipation_ratio": torch.stack(ratio), "actuation_power": torch.stack(power)}
 
 
